@@ -1,0 +1,119 @@
+"""The ``usv-swarm`` console script. Simulator and trainer code is imported lazily inside each
+subcommand, so the boat's commands never load matplotlib, PettingZoo or torch."""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import click
+
+from runtime.fusion import FUSION_MODES
+
+
+def _clean_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Bad input (ValueError, missing files) becomes one line on stderr and exit status 2."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except (ValueError, FileNotFoundError) as exc:
+            raise click.UsageError(str(exc)) from None
+
+    return wrapper
+
+
+def _mission(name: str, fusion: str | None, protocol: str | None) -> Any:
+    from sim_bridge.scenarios import scenario
+
+    overrides = {k: v for k, v in {"fusion": fusion, "protocol": protocol}.items() if v is not None}
+    return scenario(name, **overrides)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="usv-swarm")
+def main() -> None:
+    """usv-swarm: a USV swarm that searches a sea area for underwater targets."""
+
+
+@main.command()
+def scenarios() -> None:
+    """List the named scenarios."""
+    from sim_bridge.scenarios import SCENARIOS
+
+    for name, c in SCENARIOS.items():
+        click.echo(
+            f"{name:10s} {c.width}x{c.height}  N={c.n_vehicles} m={c.n_targets} obstacles={c.n_obstacles} "
+            f"k_max={c.k_max} fusion={c.fusion}"
+        )
+
+
+@main.command()
+@click.option("--scenario", "scenario_name", default="small", show_default=True, help="Named scenario.")
+@click.option("--policy", default="random", show_default=True, help="Baseline policy.")
+@click.option(
+    "--episode", default=0, show_default=True, type=click.IntRange(min=0), help="Episode index (seeds it)."
+)
+@click.option(
+    "--fusion", type=click.Choice(FUSION_MODES), default=None, help="Override the scenario's fusion mode."
+)
+@click.option(
+    "--protocol", type=click.Choice(["paper", "field"]), default=None, help="Override the protocol."
+)
+@click.option(
+    "--png",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("out/episode.png"),
+    show_default=True,
+)
+@click.option(
+    "--json",
+    "json_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write the outcome as JSON.",
+)
+@_clean_errors
+def sim(
+    scenario_name: str,
+    policy: str,
+    episode: int,
+    fusion: str | None,
+    protocol: str | None,
+    png: Path,
+    json_path: Path | None,
+) -> None:
+    """Run one simulated episode in-process; print the outcome and draw map and tracks."""
+    from runtime.policies import make_policy
+    from sim_bridge.batch import BatchCore
+    from sim_bridge.render import episode_figure, save
+    from sim_bridge.rollout import run_batch
+
+    cfg = _mission(scenario_name, fusion, protocol)
+    pol = make_policy(policy)
+    core = BatchCore(cfg, 1)
+    res = run_batch(core, pol, [episode])
+    outcome = {k: v[0].item() for k, v in res.items() if k != "eta_curve"}
+    outcome.update(scenario=cfg.name, policy=policy, fusion=cfg.fusion, protocol=cfg.protocol)
+    outcome["final_uncertainty"] = float(res["eta_curve"][0, -1])
+    click.echo(
+        f"{cfg.name} / {policy} / {cfg.fusion} / {cfg.protocol}: episode {episode} "
+        f"{'FOUND' if outcome['found'] else 'not found'} in {outcome['search_time']} steps"
+        f"{' (collision)' if outcome['collided'] else ''}, exact={outcome['exact']}, "
+        f"field complete at {outcome['field_time']} (success={outcome['field_success']}), "
+        f"final uncertainty {outcome['final_uncertainty']:.3f}"
+    )
+    path = save(episode_figure(core, 0, title=f"{cfg.name} / {policy}: episode {episode}"), png)
+    click.echo(f"map and trajectories: {path}")
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(outcome, indent=2))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,107 @@
+"""Headings, moves and the action masks (SPEC §1 "Vehicles", "Actions").
+
+Coordinates are integer cell centres ``(x, y)``, origin top-left, ``x`` east, ``y`` south.
+Heading ``h`` is one of ``M = 8`` directions ``0=E, 1=NE, 2=N, 3=NW, 4=W, 5=SW, 6=S, 7=SE``;
+north is ``y - 1``. Every function is batched over arbitrary leading dimensions.
+
+Mask rule (our choice where the paper is silent): a heading is allowed when it is within the
+turn limit, stays inside the area and, with the safety filter on, does not enter a known
+obstacle cell. If no heading passes, the turn limit widens one step (45 degrees) at a time
+until one does; if even the full circle has no free move (a vehicle boxed in by obstacles),
+the obstacle filter is dropped so that the vehicle is never stuck -- it then collides, which
+the simulator reports honestly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+M = 8
+DX = np.array([1, 1, 0, -1, -1, -1, 0, 1], dtype=np.int64)
+DY = np.array([0, -1, -1, -1, 0, 1, 1, 1], dtype=np.int64)
+HEADING_NAMES = ("E", "NE", "N", "NW", "W", "SW", "S", "SE")
+
+_idx = np.arange(M)
+# circ(a, b) = min(|a-b|, M-|a-b|): the paper's eq. 9 turn distance between two headings.
+CIRC = np.minimum(np.abs(_idx[:, None] - _idx[None, :]), M - np.abs(_idx[:, None] - _idx[None, :]))
+
+
+# _WITHIN[k, h, a]: heading a is within k + 1 steps of 45 degrees of heading h.
+_WITHIN = np.stack([k + 1 >= CIRC for k in range(M // 2)])
+
+
+def circ(a: np.ndarray | int, b: np.ndarray | int) -> np.ndarray:
+    """Turn distance between headings, in steps of 45 degrees (paper eq. 9, mended)."""
+    d = np.abs(np.asarray(a) - np.asarray(b)) % M
+    return np.minimum(d, M - d)
+
+
+def move(pos: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """Cell reached from ``pos`` (..., 2) by one step along ``heading`` (...)."""
+    h = np.asarray(heading)
+    return np.stack([pos[..., 0] + DX[h], pos[..., 1] + DY[h]], axis=-1)
+
+
+def inside_mask(pos: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(..., 8) bool: the move along each heading stays inside a ``width x height`` area."""
+    nx = pos[..., 0:1] + DX
+    ny = pos[..., 1:2] + DY
+    return (nx >= 0) & (nx < width) & (ny >= 0) & (ny < height)
+
+
+def obstacle_free_mask(pos: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
+    """(..., 8) bool: the move along each heading does not enter an obstacle cell.
+
+    ``obstacles`` is a bool map (H, W) shared by every vehicle, or (B, H, W) with one map per
+    leading index of ``pos`` (B, ..., 2). Moves that leave the area count as free here; the
+    inside mask rules them out.
+    """
+    h, w = obstacles.shape[-2:]
+    nx = np.clip(pos[..., 0:1] + DX, 0, w - 1)
+    ny = np.clip(pos[..., 1:2] + DY, 0, h - 1)
+    if obstacles.ndim == 2:
+        return ~obstacles[ny, nx]
+    bidx = np.arange(obstacles.shape[0]).reshape((-1,) + (1,) * (pos.ndim - 1))
+    return ~obstacles[bidx, ny, nx]
+
+
+def allowed_mask(
+    pos: np.ndarray,
+    heading: np.ndarray,
+    width: int,
+    height: int,
+    turn_limit: int = 1,
+    obstacles: np.ndarray | None = None,
+) -> np.ndarray:
+    """(..., 8) bool mask of allowed headings, never all False (see module docstring).
+
+    ``turn_limit`` is ``theta_max`` in steps of 45 degrees (1 = 45 deg: ``h-1, h, h+1``).
+    ``obstacles``, when given, is the known-obstacle map of the safety filter.
+    """
+    heading = np.asarray(heading)
+    inside = inside_mask(pos, width, height)
+    free = inside if obstacles is None else inside & obstacle_free_mask(pos, obstacles)
+    # levels[..., k, a]: heading a is free and within turn limit ``turn_limit + k``
+    levels = free[..., None, :] & np.moveaxis(_WITHIN[turn_limit - 1 :][:, heading], 0, -2)
+    ok = levels.any(-1)
+    first = np.argmax(ok, axis=-1)
+    out = np.take_along_axis(levels, first[..., None, None], axis=-2)[..., 0, :]
+    # Boxed in: no obstacle-free move exists at all, so fall back to any inside move.
+    stuck = ~ok.any(-1)
+    out[stuck] = inside[stuck]
+    return out
+
+
+def nearest_allowed(requested: np.ndarray, mask: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """Replace each requested heading that the mask forbids with the allowed heading nearest
+    to it; ties go to the one nearer the current heading, then the lower index."""
+    requested = np.asarray(requested)
+    cost = CIRC[requested] * 64 + CIRC[np.asarray(heading)] * 8 + np.arange(M)
+    cost = np.where(mask, cost, np.iinfo(np.int64).max)
+    return np.argmin(cost, axis=-1)
+
+
+def bearing_heading(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """Heading nearest to the bearing of the vector (dx, dy) in grid coordinates."""
+    ang = np.arctan2(-np.asarray(dy, dtype=float), np.asarray(dx, dtype=float))
+    return np.rint(ang / (2 * np.pi / M)).astype(np.int64) % M

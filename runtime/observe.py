@@ -1,0 +1,207 @@
+"""The policy's input (paper §4, SPEC §1 "Policy inputs"), shared by simulator, trainer and boat.
+
+For vehicle ``i`` at ``(x_i, y_i)``, square windows centred on it, each side ``2R - 1``
+(cells with ``|x - x_i| < R`` and ``|y - y_i| < R``), row-major with north up:
+
+* w-map (``R_s``, 13 x 13): the belief scaled into [-1, 1] (``belief.scaled``); cells outside
+  the area read +1 (nothing to find there);
+* c-map (``R_c``, 17 x 17): a sum of Gaussians (``sigma_c`` cells) centred on the other
+  vehicles strictly within ``R_c`` -- the vehicle itself is left out, it is always the centre;
+* o-map (``R_o``, 5 x 5): 1 on obstacle cells and on cells outside the area;
+* d-map (``R_d``, 9 x 9): 1 on the cells of other vehicles strictly within ``R_d``;
+* the current heading, one-hot (8).
+
+With ``global_summary`` on (a flag, off by default: the paper-faithful input stays the
+default) two ``G x G`` planes follow: the block-averaged uncertainty of the vehicle's whole
+map and a one-hot of the block the vehicle is in.
+
+Maps are passed *padded* by ``pad`` cells on every side so that no window leaves the array;
+``flat`` indices address the padded (Hp, Wp) plane.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from runtime.belief import SensorModel, scaled, uncertainty
+from runtime.grid import M
+
+OBS_SPEC_VERSION = 1
+
+
+@dataclass(frozen=True)
+class ObsSpec:
+    """Window radii and options of the observation; its layout is part of the model contract."""
+
+    r_s: int = 7
+    """Sensing radius: w-map half-width + 1."""
+    r_c: int = 9
+    """Communication radius: c-map half-width + 1."""
+    r_o: int = 3
+    """Obstacle detection radius: o-map half-width + 1."""
+    r_d: int = 5
+    """Danger radius: d-map half-width + 1."""
+    sigma_c: float = 2.0
+    """Standard deviation, in cells, of each neighbour's Gaussian in the c-map."""
+    global_summary: bool = False
+    """Append the coarse whole-map summary (block uncertainty + own block)."""
+    blocks: int = 8
+    """G: the summary's blocks per side."""
+
+    def __post_init__(self) -> None:
+        for name in ("r_s", "r_c", "r_o", "r_d", "blocks"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"ObsSpec.{name} must be >= 1, got {getattr(self, name)}")
+        if self.sigma_c <= 0:
+            raise ValueError(f"ObsSpec.sigma_c must be positive, got {self.sigma_c}")
+
+    def side(self, r: int) -> int:
+        return 2 * r - 1
+
+    @property
+    def parts(self) -> dict[str, int]:
+        """Name -> length of each part of the flat observation, in order."""
+        p = {
+            "w": self.side(self.r_s) ** 2,
+            "c": self.side(self.r_c) ** 2,
+            "o": self.side(self.r_o) ** 2,
+            "d": self.side(self.r_d) ** 2,
+            "heading": M,
+        }
+        if self.global_summary:
+            p["global_eta"] = self.blocks**2
+            p["global_pos"] = self.blocks**2
+        return p
+
+    @property
+    def size(self) -> int:
+        return sum(self.parts.values())
+
+    @property
+    def pad(self) -> int:
+        """Padding a map needs so that every window and the sensing disc stay in the array."""
+        return max(self.r_s, self.r_o, self.r_d)
+
+
+def window_offsets(r: int, wp: int) -> np.ndarray:
+    """Flat offsets (in a padded plane of width ``wp``) of a (2r-1)^2 window, row-major."""
+    k = np.arange(-(r - 1), r)
+    return (k[:, None] * wp + k[None, :]).ravel()
+
+
+def disc_offsets(r: float, wp: int) -> np.ndarray:
+    """Flat offsets of the cells whose centres lie within Euclidean distance ``r`` (sensing)."""
+    k = np.arange(-int(r), int(r) + 1)
+    dy, dx = np.meshgrid(k, k, indexing="ij")
+    keep = dx**2 + dy**2 <= r * r
+    return (dy[keep] * wp + dx[keep]).astype(np.int64)
+
+
+def pad_map(a: np.ndarray, pad: int, value: float | bool) -> np.ndarray:
+    """Pad the last two axes of ``a`` by ``pad`` cells of ``value``."""
+    widths = [(0, 0)] * (a.ndim - 2) + [(pad, pad), (pad, pad)]
+    return np.pad(a, widths, constant_values=value)
+
+
+def centre_index(pos: np.ndarray, pad: int, wp: int) -> np.ndarray:
+    """Flat padded index of the cells ``pos`` (..., 2)."""
+    return (pos[..., 1] + pad) * wp + (pos[..., 0] + pad)
+
+
+def _sparse_patch(out: np.ndarray, rel: np.ndarray, valid: np.ndarray, r: int, fn: str, sigma: float) -> None:
+    """Add, for every valid (vehicle, other) pair, a patch at the other's relative offset."""
+    v, k = np.nonzero(valid)
+    if v.size == 0:
+        return
+    half = r - 1
+    grid = np.arange(-half, r, dtype=np.float64)
+    rx = rel[v, k, 0].astype(np.float64)
+    ry = rel[v, k, 1].astype(np.float64)
+    if fn == "gauss":
+        gx = np.exp(-((grid[None, :] - rx[:, None]) ** 2) / (2 * sigma**2))
+        gy = np.exp(-((grid[None, :] - ry[:, None]) ** 2) / (2 * sigma**2))
+        np.add.at(out, v, (gy[:, :, None] * gx[:, None, :]).astype(np.float32))
+    else:  # one cell at the other's position, if inside the window
+        ix = rel[v, k, 0] + half
+        iy = rel[v, k, 1] + half
+        ok = (ix >= 0) & (ix <= 2 * half) & (iy >= 0) & (iy <= 2 * half)
+        out[v[ok], iy[ok], ix[ok]] = 1.0
+
+
+def observe(
+    belief_p: np.ndarray,
+    inside_p: np.ndarray,
+    obstacle_p: np.ndarray,
+    pos: np.ndarray,
+    heading: np.ndarray,
+    rel: np.ndarray,
+    rel_valid: np.ndarray,
+    spec: ObsSpec,
+    sensor: SensorModel,
+    block_eta: np.ndarray | None = None,
+    shape: tuple[int, int] | None = None,
+) -> np.ndarray:
+    """Flat observations (V, spec.size) float32 of V vehicles.
+
+    belief_p: (V, Hp, Wp) each vehicle's padded belief ``T``; inside_p: (Hp, Wp) bool, True on
+    real cells; obstacle_p: (Hp, Wp) or (V, Hp, Wp) bool, True on obstacles and outside cells;
+    pos (V, 2), heading (V,); rel (V, K, 2) offsets of other vehicles from each vehicle and
+    rel_valid (V, K) which of them exist. block_eta (V, G, G) mean uncertainty per block and
+    shape (W, H) of the area are needed only with ``spec.global_summary``.
+    """
+    nv, _, wp = belief_p.shape
+    pad = spec.pad
+    centre = centre_index(pos, pad, wp)
+    parts: list[np.ndarray] = []
+
+    w_idx = centre[:, None] + window_offsets(spec.r_s, wp)[None, :]
+    rows = np.arange(nv)[:, None]
+    w = scaled(belief_p.reshape(nv, -1)[rows, w_idx], sensor)
+    w[~inside_p.ravel()[w_idx]] = 1.0
+    parts.append(w)
+
+    dist = np.sqrt((rel.astype(np.float64) ** 2).sum(-1))
+    sc = spec.side(spec.r_c)
+    c = np.zeros((nv, sc, sc), dtype=np.float32)
+    _sparse_patch(c, rel, rel_valid & (dist < spec.r_c), spec.r_c, "gauss", spec.sigma_c)
+    parts.append(c.reshape(nv, -1))
+
+    o_idx = centre[:, None] + window_offsets(spec.r_o, wp)[None, :]
+    o = obstacle_p.ravel()[o_idx] if obstacle_p.ndim == 2 else obstacle_p.reshape(nv, -1)[rows, o_idx]
+    parts.append(o.astype(np.float32))
+
+    sd = spec.side(spec.r_d)
+    d = np.zeros((nv, sd, sd), dtype=np.float32)
+    _sparse_patch(d, rel, rel_valid & (dist < spec.r_d), spec.r_d, "cell", 1.0)
+    parts.append(d.reshape(nv, -1))
+
+    parts.append(np.eye(M, dtype=np.float32)[np.asarray(heading)])
+
+    if spec.global_summary:
+        if block_eta is None or shape is None:
+            raise ValueError("global_summary needs block_eta and shape")
+        g = spec.blocks
+        parts.append(block_eta.reshape(nv, g * g).astype(np.float32))
+        bx = pos[:, 0] * g // shape[0]
+        by = pos[:, 1] * g // shape[1]
+        parts.append(np.eye(g * g, dtype=np.float32)[by * g + bx])
+    return np.concatenate(parts, axis=1)
+
+
+def block_index(width: int, height: int, blocks: int) -> np.ndarray:
+    """(H, W) index of the summary block each cell belongs to (row-major, G x G)."""
+    bx = np.arange(width) * blocks // width
+    by = np.arange(height) * blocks // height
+    return by[:, None] * blocks + bx[None, :]
+
+
+def block_uncertainty(t: np.ndarray, sensor: SensorModel, blocks: int) -> np.ndarray:
+    """(..., G, G) mean uncertainty per block of unpadded maps ``t`` (..., H, W)."""
+    h, w = t.shape[-2:]
+    idx = block_index(w, h, blocks).ravel()
+    eta = uncertainty(t, sensor).reshape(-1, h * w)
+    sums = np.stack([np.bincount(idx, weights=row, minlength=blocks**2) for row in eta])
+    counts = np.bincount(idx, minlength=blocks**2)
+    return (sums / counts).reshape((*t.shape[:-2], blocks, blocks))

@@ -1,0 +1,445 @@
+"""The batched core: B episodes x N vehicles stepped at once, for training and evaluation.
+
+One step, for every running episode (the order the runtime follows too):
+
+1. the requested headings are checked against the action mask (a forbidden one becomes the
+   nearest allowed heading) and, with ``avoidance`` on, the collision rule overrides the
+   policy where other vehicles are within ``R_d``;
+2. all vehicles move at once; collisions are detected (obstacle, same cell, swap);
+3. every vehicle senses the cells within ``R_s`` and adds the observations to its own map;
+4. fusion, over the neighbourhoods of the new positions, all vehicles at once on the maps as
+   they stood after sensing (no vehicle uses a map already fused in this round);
+5. rewards, termination and outcomes; the next masks.
+
+Speed comes from touching only the cells that changed: a vehicle's own disc, the discs of
+neighbours it has been hearing continuously (evidence: their newest counts), and a full-map
+difference only when a vehicle hears another for the first time after a gap. Uncertainty,
+declared and unresolved counts are kept incrementally from those changes. Consensus fusion
+mixes whole maps, so it is full-map work whenever vehicles are in range.
+
+Each episode owns a Generator (from its seed) for its ground truth and sensor noise, so an
+episode is the same whatever batch it runs in; ``policy_rngs`` are separate streams for
+stochastic policies.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from runtime.avoid import avoid
+from runtime.fusion import consensus_fuse, consensus_weights, neighbours
+from runtime.grid import allowed_mask, move, nearest_allowed
+from runtime.observe import block_index, centre_index, disc_offsets, observe, pad_map, window_offsets
+from runtime.policies.base import Situation
+from sim_bridge.rewards import guide_reward, obstacle_reward, target_reward, terminal_reward
+from sim_bridge.scenarios import MissionConfig
+from sim_bridge.world_model import collisions, sample_world, sense
+
+
+@dataclass
+class StepOut:
+    """What one batched step returns (arrays over all B episodes; zeros where not running)."""
+
+    reward: np.ndarray
+    """(B, N) reward of each vehicle."""
+    ended: np.ndarray
+    """(B,) the episode ended at this step."""
+    stepped: np.ndarray
+    """(B,) the episode was running and took this step."""
+    taken: np.ndarray
+    """(B, N) headings actually taken."""
+    overridden: np.ndarray
+    """(B, N) the collision rule chose the heading, not the policy."""
+
+
+# Packed evidence increment by (z + 2 * valid): nothing outside the area, z=0 -> 1 << 16, z=1 -> 1.
+_PACKED_INC = np.array([0, 0, 1 << 16, 1], dtype=np.int32)
+
+
+def _as_seedseq(seed: int | np.random.SeedSequence) -> np.random.SeedSequence:
+    return seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
+
+
+class BatchCore:
+    """State and step of B independent episodes of one mission configuration."""
+
+    def __init__(self, cfg: MissionConfig, batch: int) -> None:
+        self.cfg, self.B, self.N = cfg, batch, cfg.n_vehicles
+        sp, sensor = cfg.obs, cfg.sensor
+        self.pad = p = sp.pad
+        self.Hp, self.Wp = cfg.height + 2 * p, cfg.width + 2 * p
+        self.P = self.Hp * self.Wp
+        self.inside_p = pad_map(np.ones((cfg.height, cfg.width), dtype=bool), p, False)
+        self.inside_cells = np.flatnonzero(self.inside_p)
+        self.disc = disc_offsets(sp.r_s, self.Wp)
+        self.thr = np.float32(sensor.threshold)
+        self.qh, self.qm = np.float32(sensor.q_hit), np.float32(sensor.q_miss)
+        self.G2 = sp.blocks**2
+        blk = block_index(cfg.width, cfg.height, sp.blocks)
+        self.block_p = pad_map(blk, p, 0).ravel()
+        self.block_cells = np.bincount(blk.ravel(), minlength=self.G2).astype(np.float64)
+        self.block_starts = (
+            np.flatnonzero(np.diff(blk[:, 0], prepend=-1)),
+            np.flatnonzero(np.diff(blk[0, :], prepend=-1)),
+        )
+        self.o_off = window_offsets(sp.r_o, self.Wp)
+        k = np.arange(-(sp.r_o - 1), sp.r_o)
+        self.o_dist = np.sqrt(k[:, None] ** 2 + k[None, :] ** 2).ravel()
+        B, N, P = batch, self.N, self.P
+        self.T = np.zeros((B, N, P), dtype=np.float32)
+        if cfg.fusion == "evidence":
+            # Counts are packed: z=1 count in the low 16 bits, z=0 count above. Copies never
+            # exceed their source, so packed differences never borrow across the halves.
+            # cnt[b, i, j]: what holder i knows of source j's own counts ([b, i, i]: its own).
+            self.cnt = np.zeros((B, N, N, P), dtype=np.int32)
+            self.tot = np.zeros((B, N, P), dtype=np.int32)
+        self.eta_blocks = np.zeros((B, N, self.G2))
+        self.eta_sum = np.zeros((B, N))
+        self.eta_prev = np.ones((B, N))
+        self.n_declared = np.zeros((B, N), dtype=np.int64)
+        self.n_unresolved = np.zeros((B, N), dtype=np.int64)
+        self.crossed = np.zeros((B, N), dtype=np.int64)
+        self.decl_start = np.zeros((B, N, P), dtype=bool)  # declared at the start of the step
+        self._touched: list[np.ndarray] = []
+        self.contact_prev = np.zeros((B, N, N), dtype=bool)
+        self.pos = np.zeros((B, N, 2), dtype=np.int64)
+        self.head = np.zeros((B, N), dtype=np.int64)
+        self.obst = np.zeros((B, cfg.height, cfg.width), dtype=bool)
+        self.obst_only = np.zeros((B, P), dtype=bool)
+        self.target_flat = np.zeros((B, P), dtype=bool)
+        self.target_idx = np.zeros((B, cfg.n_targets), dtype=np.int64)
+        self.targets = np.zeros((B, cfg.n_targets, 2), dtype=np.int64)
+        self.mask = np.ones((B, N, 8), dtype=bool)
+        self.t = np.zeros(B, dtype=np.int64)
+        self.done = np.ones(B, dtype=bool)
+        self.collided = np.zeros(B, dtype=bool)
+        self.found_step = np.full(B, -1, dtype=np.int64)
+        self.exact = np.zeros(B, dtype=bool)
+        self.complete_step = np.full(B, -1, dtype=np.int64)
+        self.field_success = np.zeros(B, dtype=bool)
+        self.traj = np.zeros((B, cfg.k_max + 1, N, 2), dtype=np.int16)
+        self.eta_hist = np.ones((B, cfg.k_max + 1), dtype=np.float32)
+        self.rngs: list[np.random.Generator] = [np.random.default_rng(0)] * B
+        self.policy_rngs: list[np.random.Generator] = [np.random.default_rng(0)] * B
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self, seeds: Sequence[int | np.random.SeedSequence], index: Sequence[int] | None = None
+    ) -> None:
+        """Start new episodes at ``index`` (all B by default) from ``seeds``."""
+        index = range(self.B) if index is None else index
+        if len(seeds) != len(index):
+            raise ValueError(f"need {len(index)} seeds, got {len(seeds)}")
+        for b, seed in zip(index, seeds, strict=True):
+            self._reset_one(int(b), _as_seedseq(seed))
+        self._update_masks(np.asarray(list(index), dtype=np.int64))
+
+    def _reset_one(self, b: int, seed: np.random.SeedSequence) -> None:
+        cfg, p = self.cfg, self.pad
+        env_ss, pol_ss = seed.spawn(2)
+        self.rngs[b] = np.random.Generator(np.random.PCG64(env_ss))
+        self.policy_rngs[b] = np.random.Generator(np.random.PCG64(pol_ss))
+        world = sample_world(cfg, self.rngs[b])
+        self.pos[b], self.head[b] = world.starts, world.headings
+        self.obst[b] = world.obstacles
+        self.obst_only[b] = pad_map(world.obstacles, p, False).ravel()
+        self.targets[b] = world.targets
+        self.target_idx[b] = centre_index(world.targets, p, self.Wp)
+        self.target_flat[b] = False
+        self.target_flat[b, self.target_idx[b]] = True
+        self.T[b] = 0.0
+        self.decl_start[b] = False
+        if cfg.fusion == "evidence":
+            self.cnt[b] = 0
+            self.tot[b] = 0
+        self.eta_blocks[b] = self.block_cells
+        self.eta_sum[b] = cfg.cells
+        self.eta_prev[b] = 1.0
+        self.n_declared[b] = 0
+        self.n_unresolved[b] = cfg.cells
+        self.contact_prev[b] = False
+        self.t[b] = 0
+        self.done[b] = self.collided[b] = self.exact[b] = self.field_success[b] = False
+        self.found_step[b] = self.complete_step[b] = -1
+        self.traj[b] = 0
+        self.traj[b, 0] = world.starts
+        self.eta_hist[b] = 1.0
+
+    # ------------------------------------------------------------- bookkeeping
+    def _apply(
+        self, veh: np.ndarray, cells: np.ndarray, new_t: np.ndarray, old: np.ndarray | None = None
+    ) -> None:
+        """Write beliefs ``new_t`` (K, S) at ``cells`` (K, S) of vehicles ``veh`` (K,) -- the
+        flat index ``b * N + i``, unique within the call -- keeping the statistics in step."""
+        flat = veh[:, None] * self.P + cells
+        tf = self.T.reshape(-1)
+        if old is None:
+            old = tf[flat]
+        tf[flat] = new_t
+        thr = self.thr
+        od, nd = old <= -thr, new_t <= -thr
+        # Net upward crossings over the whole step: the sum of (nd - od) over a cell's touches
+        # telescopes to final - initial, counted only where the cell was not declared at start.
+        fresh = ~self.decl_start.reshape(-1)[flat]
+        self.crossed.reshape(-1)[veh] += (nd & fresh).sum(-1, dtype=np.int64) - (od & fresh).sum(
+            -1, dtype=np.int64
+        )
+        self._touched.append(flat.ravel())
+        self.n_declared.reshape(-1)[veh] += nd.sum(-1, dtype=np.int64) - od.sum(-1, dtype=np.int64)
+        abs_new, abs_old = np.abs(new_t), np.abs(old)
+        self.n_unresolved.reshape(-1)[veh] += (abs_new < thr).sum(-1, dtype=np.int64) - (abs_old < thr).sum(
+            -1, dtype=np.int64
+        )
+        beta = np.float32(-self.cfg.sensor.beta_eta)
+        abs_new *= beta
+        abs_old *= beta
+        deta = np.exp(abs_new, out=abs_new) - np.exp(abs_old, out=abs_old)
+        self.eta_sum.reshape(-1)[veh] += deta.sum(-1, dtype=np.float64)
+        if self.cfg.obs.global_summary:  # per-block sums cost a scatter-add: only when observed
+            bins = veh[:, None] * self.G2 + self.block_p[cells]
+            np.add.at(self.eta_blocks.reshape(-1), bins.ravel(), deta.ravel().astype(np.float64))
+
+    def _decode(self, packed: np.ndarray) -> np.ndarray:
+        return (packed & 0xFFFF).astype(np.float32) * self.qh + (packed >> 16).astype(np.float32) * self.qm
+
+    def _belief_at(self, veh: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        return self._decode(self.tot.reshape(-1)[veh[:, None] * self.P + cells])
+
+    def _absorb(self, holder: np.ndarray, source: np.ndarray, cells: np.ndarray) -> None:
+        """Evidence fusion: holders (K,) take sources' (K,) latest counts at ``cells`` (K, S)."""
+        n, p = self.N, self.P
+        cntf = self.cnt.reshape(-1)
+        j = (source % n)[:, None]
+        src = (source[:, None] * n + j) * p + cells
+        have = (holder[:, None] * n + j) * p + cells
+        delta = cntf[src] - cntf[have]
+        cntf[have] += delta
+        self.tot.reshape(-1)[holder[:, None] * p + cells] += delta
+        self._apply(holder, cells, self._belief_at(holder, cells))
+
+    # -------------------------------------------------------------------- step
+    def step(self, actions: np.ndarray) -> StepOut:
+        """Advance every running episode by one step with requested headings (B, N)."""
+        cfg, n = self.cfg, self.N
+        out = StepOut(
+            reward=np.zeros((self.B, n)),
+            ended=np.zeros(self.B, dtype=bool),
+            stepped=~self.done.copy(),
+            taken=np.zeros((self.B, n), dtype=np.int64),
+            overridden=np.zeros((self.B, n), dtype=bool),
+        )
+        e = np.flatnonzero(~self.done)
+        if e.size == 0:
+            return out
+        pos, head, mask = self.pos[e], self.head[e], self.mask[e]
+        a = nearest_allowed(np.asarray(actions)[e], mask, head)
+        if cfg.avoidance:
+            esc, active = avoid(pos, head, mask, cfg.obs.r_d)
+            a = np.where(active, esc, a)
+            out.overridden[e] = active
+        out.taken[e] = a
+        new = move(pos, a)
+        hit = collisions(pos, new, self.obst[e])
+        self.pos[e], self.head[e] = new, a
+        self.t[e] += 1
+
+        veh = (e[:, None] * n + np.arange(n)).ravel()  # (E*N,)
+        cells = (centre_index(new, self.pad, self.Wp)[..., None] + self.disc).reshape(veh.size, -1)
+        valid = self.inside_p.ravel()[cells]
+        truth = self.target_flat[np.repeat(e, n)[:, None], cells]
+        s = self.disc.size
+        u = np.concatenate([self.rngs[b].random(n * s, dtype=np.float32) for b in e]).reshape(veh.size, s)
+        z = sense(truth, u, cfg.sensor)
+        self.crossed[e] = 0
+        contact = neighbours(new, cfg.obs.r_c) & ~np.eye(n, dtype=bool)
+        if cfg.fusion == "evidence":
+            self._own_evidence(veh, cells, z, valid)
+            self._fuse_evidence(e, cells.reshape(e.size, n, s), contact)
+        else:
+            tf = self.T.reshape(-1)
+            old = tf[veh[:, None] * self.P + cells]
+            inc = np.where(z, self.qh, self.qm) * valid
+            self._apply(veh, cells, old + inc)
+            self._fuse_consensus(e, new)
+        self.contact_prev[e] = contact
+        if self._touched:
+            flat = np.concatenate(self._touched)
+            self.decl_start.reshape(-1)[flat] = self.T.reshape(-1)[flat] <= -self.thr
+            self._touched.clear()
+
+        self._finish(e, new, hit, out)
+        return out
+
+    def _own_evidence(self, veh: np.ndarray, cells: np.ndarray, z: np.ndarray, valid: np.ndarray) -> None:
+        n, p = self.N, self.P
+        inc = _PACKED_INC[z.astype(np.int8) + 2 * valid.astype(np.int8)]
+        own = (veh * n + veh % n)[:, None] * p + cells
+        cntf, totf = self.cnt.reshape(-1), self.tot.reshape(-1)
+        cntf[own] += inc
+        tot_idx = veh[:, None] * p + cells
+        before = totf[tot_idx]
+        after = before + inc
+        totf[tot_idx] = after
+        self._apply(veh, cells, self._decode(after), old=self._decode(before))
+
+    def _fuse_evidence(self, e: np.ndarray, cells: np.ndarray, contact: np.ndarray) -> None:
+        n = self.N
+        cont = contact & self.contact_prev[e]
+        for j in range(n):  # one source at a time keeps each holder's cells unique per call
+            ee, i = np.nonzero(cont[:, :, j])
+            if ee.size:
+                self._absorb(e[ee] * n + i, e[ee] * n + j, cells[ee, j])
+        for ee, i, j in zip(*np.nonzero(contact & ~self.contact_prev[e]), strict=True):
+            b = e[ee]
+            changed = np.flatnonzero(self.cnt[b, j, j] != self.cnt[b, i, j])
+            if changed.size:
+                self._absorb(np.array([b * n + i]), np.array([b * n + j]), changed[None, :])
+
+    def _fuse_consensus(self, e: np.ndarray, new: np.ndarray) -> None:
+        nbr = neighbours(new, self.cfg.obs.r_c)
+        ec = np.flatnonzero((nbr.sum(-1) > 1).any(-1))
+        if ec.size == 0:
+            return
+        b = e[ec]
+        old = self.T[b]
+        fused = consensus_fuse(old, consensus_weights(nbr[ec]))
+        self.T[b] = fused
+        self._recount(b, old, fused)
+
+    def _recount(self, b: np.ndarray, old: np.ndarray, new: np.ndarray) -> None:
+        """Recompute the statistics of whole maps ``new`` (K, N, P) of episodes ``b`` (K,)."""
+        thr, p, cfg = self.thr, self.pad, self.cfg
+        nd, od = new <= -thr, old <= -thr
+        fresh = ~self.decl_start[b]
+        self.crossed[b] += (nd & fresh).sum(-1) - (od & fresh).sum(-1)
+        self.n_declared[b] = nd.sum(-1)
+        self.decl_start[b] = nd
+        plane = new.reshape(b.size, self.N, self.Hp, self.Wp)[..., p : p + cfg.height, p : p + cfg.width]
+        self.n_unresolved[b] = (np.abs(plane) < thr).sum((-2, -1))
+        eta = np.exp(np.float32(-cfg.sensor.beta_eta) * np.abs(plane))
+        ys, xs = self.block_starts
+        sums = np.add.reduceat(np.add.reduceat(eta, ys, axis=-2, dtype=np.float64), xs, axis=-1)
+        self.eta_blocks[b] = sums.reshape(b.size, self.N, self.G2)
+        self.eta_sum[b] = self.eta_blocks[b].sum(-1)
+
+    def _finish(self, e: np.ndarray, new: np.ndarray, hit: np.ndarray, out: StepOut) -> None:
+        cfg, n = self.cfg, self.N
+        eta_now = self.eta_sum[e] / cfg.cells
+        near = self.obst_only[e[:, None, None], centre_index(new, self.pad, self.Wp)[..., None] + self.o_off]
+        reward = (
+            target_reward(self.crossed[e], cfg.rewards)
+            + guide_reward(self.eta_prev[e], eta_now, cfg.rewards)
+            + obstacle_reward(near, self.o_dist, cfg.obs.r_o, hit, cfg.rewards)
+        )
+        self.eta_prev[e] = eta_now
+        t = self.t[e]
+        self.traj[e, t] = new
+        self.eta_hist[e, t] = eta_now.mean(-1)
+
+        tflat = (e[:, None, None] * n + np.arange(n)[None, :, None]) * self.P + self.target_idx[e][:, None, :]
+        found = (self.T.reshape(-1)[tflat] <= -self.thr).any(1).all(-1)
+        first = found & (self.found_step[e] < 0)
+        for ee in np.flatnonzero(first):
+            self.found_step[e[ee]] = t[ee]
+            self.exact[e[ee]] = self._declared_equals_truth(e[ee], self.T[e[ee]])
+        collided = hit.any(-1)
+        self.collided[e] |= collided
+        if cfg.protocol == "paper":
+            ended = found | collided | (t >= cfg.k_max)
+        else:
+            done_map = self.n_unresolved[e] == 0
+            if cfg.field_rule == "count":
+                done_map &= self.n_declared[e] == cfg.n_targets
+            complete = done_map.any(-1)
+            for ee in np.flatnonzero(complete):
+                b = e[ee]
+                i = int(np.argmax(done_map[ee]))
+                self.complete_step[b] = t[ee]
+                self.field_success[b] = (
+                    self._declared_equals_truth(b, self.T[b, i][None]) and not collided[ee]
+                )
+            ended = complete | collided | (t >= cfg.k_max)
+        reward += terminal_reward(ended, found, t, cfg.k_max, cfg.rewards)[:, None]
+        out.reward[e] = reward
+        out.ended[e] = ended
+        self.done[e] |= ended
+        self._update_masks(e)
+
+    def _declared_equals_truth(self, b: int, maps: np.ndarray) -> bool:
+        """The union of the declared cells of ``maps`` (K, P) equals episode b's true targets."""
+        union = (maps <= -self.thr).any(0) & self.inside_p.ravel()
+        return bool(np.array_equal(union, self.target_flat[b]))
+
+    def _update_masks(self, e: np.ndarray) -> None:
+        cfg = self.cfg
+        obst = self.obst[e] if cfg.safety_filter else None
+        self.mask[e] = allowed_mask(self.pos[e], self.head[e], cfg.width, cfg.height, cfg.turn_limit, obst)
+
+    # --------------------------------------------------------------- outputs
+    def observe(self) -> np.ndarray:
+        """(B, N, obs_size) float32 policy inputs of every vehicle (see runtime.observe)."""
+        cfg, n, b = self.cfg, self.N, self.B
+        rel = self.pos[:, None, :, :] - self.pos[:, :, None, :]  # [b, i, j] = a_j - a_i
+        valid = np.broadcast_to(~np.eye(n, dtype=bool), (b, n, n))
+        obstacle_p = pad_map(self.obst, self.pad, True)
+        block_eta = None
+        if cfg.obs.global_summary:
+            block_eta = (self.eta_blocks / self.block_cells).reshape(b * n, cfg.obs.blocks, cfg.obs.blocks)
+        obs = observe(
+            self.T.reshape(b * n, self.Hp, self.Wp),
+            self.inside_p,
+            np.repeat(obstacle_p, n, axis=0),
+            self.pos.reshape(b * n, 2),
+            self.head.reshape(b * n),
+            rel.reshape(b * n, n, 2),
+            valid.reshape(b * n, n),
+            cfg.obs,
+            cfg.sensor,
+            block_eta=block_eta,
+            shape=(cfg.width, cfg.height),
+        )
+        return obs.reshape(b, n, -1)
+
+    def situation(self) -> Situation:
+        """What the policies see, for all B x N vehicles (rows ``b * N + i``)."""
+        b, n = self.B, self.N
+        return Situation(
+            pos=self.pos.reshape(b * n, 2),
+            heading=self.head.reshape(b * n),
+            mask=self.mask.reshape(b * n, 8),
+            vehicle=np.tile(np.arange(n), b),
+            n_vehicles=n,
+            shape=(self.cfg.width, self.cfg.height),
+            rngs=[rng for rng in self.policy_rngs for _ in range(n)],
+            observation=lambda: self.observe().reshape(b * n, -1),
+            extra={"core": self},
+        )
+
+    def belief(self, b: int) -> np.ndarray:
+        """(N, H, W) the unpadded beliefs of episode ``b``."""
+        p = self.pad
+        return self.T[b].reshape(self.N, self.Hp, self.Wp)[:, p : p + self.cfg.height, p : p + self.cfg.width]
+
+    def uncertainty_mean(self) -> np.ndarray:
+        """(B, N) each vehicle's global uncertainty (mean eta over the area)."""
+        return self.eta_sum / self.cfg.cells
+
+    def outcomes(self) -> dict[str, np.ndarray]:
+        """Per-episode results so far (SPEC §2): arrays over the B episodes."""
+        k = self.cfg.k_max
+        found = self.found_step >= 0
+        complete = self.complete_step >= 0
+        return {
+            "steps": self.t.copy(),
+            "found": found,
+            "collided": self.collided.copy(),
+            "search_time": np.where(found, self.found_step, k),
+            "success": found & ~self.collided,
+            "exact": found & self.exact & ~self.collided,
+            "complete": complete,
+            "field_time": np.where(complete, self.complete_step, k),
+            "field_success": self.field_success & complete,
+        }

@@ -1,0 +1,132 @@
+"""Mission configuration and the named scenarios (SPEC §1, §2).
+
+Every constant of the mission model lives in :class:`MissionConfig`; the defaults are SPEC's.
+Episode ``e`` of a scenario is seeded from the scenario's name and ``e`` (:func:`episode_seed`),
+so that every policy meets the same episodes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import zlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from runtime.belief import SensorModel
+from runtime.fusion import FUSION_MODES
+from runtime.observe import ObsSpec
+from sim_bridge.rewards import RewardConfig
+
+PROTOCOLS = ("paper", "field")
+FIELD_RULES = ("resolved", "count")
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """One mission: area, swarm, targets, sensing, fusion, termination and rewards."""
+
+    name: str = "custom"
+    """Scenario name; seeds its episodes."""
+    width: int = 100
+    """Area width L in cells (x, east)."""
+    height: int = 100
+    """Area height W in cells (y, south)."""
+    n_vehicles: int = 5
+    """N, the number of vehicles."""
+    n_targets: int = 2
+    """m, the number of targets."""
+    n_obstacles: int = 0
+    """Number of rectangular obstacles."""
+    obstacle_min: int = 2
+    """Smallest obstacle side, cells."""
+    obstacle_max: int = 5
+    """Largest obstacle side, cells."""
+    turn_limit: int = 1
+    """theta_max in steps of 45 degrees."""
+    k_max: int = 500
+    """Step limit of an episode."""
+    fusion: str = "consensus"
+    """Map fusion: 'consensus' (paper eq. 7) or 'evidence' (exact, no double counting)."""
+    protocol: str = "paper"
+    """Termination: 'paper' (ground truth: all targets declared) or 'field' (belief only)."""
+    field_rule: str = "resolved"
+    """Field completion: 'resolved' = every cell resolved in one vehicle's map; 'count' = in
+    one map exactly n_targets cells declared and every other cell resolved."""
+    avoidance: bool = True
+    """Apply the collision-avoidance rule over the policy when vehicles are within R_d."""
+    safety_filter: bool = True
+    """Mask headings that enter a known obstacle cell (obstacles within R_o are sensed)."""
+    sensor: SensorModel = field(default_factory=SensorModel)
+    """Sonar model and decision thresholds."""
+    obs: ObsSpec = field(default_factory=ObsSpec)
+    """Radii R_s, R_c, R_o, R_d and the observation layout."""
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    """Reward weights."""
+
+    def __post_init__(self) -> None:
+        checks = [
+            (
+                self.width >= 4 and self.height >= 4,
+                f"area must be at least 4 x 4, got {self.width} x {self.height}",
+            ),
+            (self.n_vehicles >= 1, f"n_vehicles must be >= 1, got {self.n_vehicles}"),
+            (self.n_targets >= 1, f"n_targets must be >= 1, got {self.n_targets}"),
+            (self.n_obstacles >= 0, f"n_obstacles must be >= 0, got {self.n_obstacles}"),
+            (1 <= self.obstacle_min <= self.obstacle_max, "need 1 <= obstacle_min <= obstacle_max"),
+            (1 <= self.turn_limit <= 4, f"turn_limit must be 1..4, got {self.turn_limit}"),
+            (self.k_max >= 1, f"k_max must be >= 1, got {self.k_max}"),
+            (self.fusion in FUSION_MODES, f"fusion must be one of {FUSION_MODES}, got {self.fusion!r}"),
+            (self.protocol in PROTOCOLS, f"protocol must be one of {PROTOCOLS}, got {self.protocol!r}"),
+            (
+                self.field_rule in FIELD_RULES,
+                f"field_rule must be one of {FIELD_RULES}, got {self.field_rule!r}",
+            ),
+            (
+                self.n_targets + self.n_vehicles < self.width * self.height // 4,
+                "too many targets and vehicles for the area",
+            ),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise ValueError(msg)
+
+    @property
+    def cells(self) -> int:
+        return self.width * self.height
+
+    def replace(self, **changes: object) -> MissionConfig:
+        return dataclasses.replace(self, **changes)
+
+
+def _paper(name: str, n: int, m: int, obstacles: int) -> MissionConfig:
+    return MissionConfig(name=name, n_vehicles=n, n_targets=m, n_obstacles=obstacles)
+
+
+SCENARIOS: dict[str, MissionConfig] = {
+    "small": MissionConfig(
+        name="small", width=32, height=32, n_vehicles=3, n_targets=2, n_obstacles=2, k_max=300
+    ),
+    "paper-t1": _paper("paper-t1", 3, 2, 1),
+    "paper-t2": _paper("paper-t2", 4, 2, 1),
+    "paper-t3": _paper("paper-t3", 5, 2, 1),
+    "paper-t4": _paper("paper-t4", 5, 3, 2),
+    "paper-t5": _paper("paper-t5", 5, 3, 3),
+    "paper-t6": _paper("paper-t6", 5, 3, 4),
+    "paper-c2": _paper("paper-c2", 5, 2, 0),
+    "paper-c3": _paper("paper-c3", 5, 3, 0),
+    "paper-c4": _paper("paper-c4", 5, 4, 0),
+}
+DEFAULT_SCENARIO = "small"
+
+
+def scenario(name: str, **overrides: object) -> MissionConfig:
+    """The named scenario, with field overrides; a clear error for an unknown name."""
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
+    return SCENARIOS[name].replace(**overrides) if overrides else SCENARIOS[name]
+
+
+def episode_seed(name: str, episode: int) -> np.random.SeedSequence:
+    """The seed of episode ``episode`` of scenario ``name``: stable across runs and machines."""
+    return np.random.SeedSequence([zlib.crc32(name.encode()), int(episode)])

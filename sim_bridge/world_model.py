@@ -1,0 +1,92 @@
+"""Ground truth, sensing and collisions (SPEC §1 "Targets and obstacles", "Sensing").
+
+Placement, in this order, from one Generator: obstacles (axis-aligned rectangles, sides
+``obstacle_min..obstacle_max``, fully inside the area, overlaps allowed), then vehicle starts
+(free cells, pairwise at least ``R_d`` apart, random headings), then targets (distinct free
+cells that are not starts). Obstacles therefore never cover a target or a start.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from runtime.belief import SensorModel
+from runtime.grid import M
+from sim_bridge.scenarios import MissionConfig
+
+
+@dataclass
+class World:
+    """Ground truth of one episode."""
+
+    targets: np.ndarray
+    """(m, 2) target cells (x, y)."""
+    obstacles: np.ndarray
+    """(H, W) bool obstacle cells."""
+    starts: np.ndarray
+    """(N, 2) start cells."""
+    headings: np.ndarray
+    """(N,) start headings."""
+
+
+def sample_world(cfg: MissionConfig, rng: np.random.Generator) -> World:
+    """Draw one episode's ground truth."""
+    w, h = cfg.width, cfg.height
+    obstacles = np.zeros((h, w), dtype=bool)
+    for _ in range(cfg.n_obstacles):
+        sx, sy = rng.integers(cfg.obstacle_min, cfg.obstacle_max + 1, size=2)
+        sx, sy = min(sx, w), min(sy, h)
+        x0 = rng.integers(0, w - sx + 1)
+        y0 = rng.integers(0, h - sy + 1)
+        obstacles[y0 : y0 + sy, x0 : x0 + sx] = True
+
+    free = np.flatnonzero(~obstacles.ravel())
+    starts: list[int] = []
+    for _attempt in range(10_000):
+        if len(starts) == cfg.n_vehicles:
+            break
+        c = int(free[rng.integers(free.size)])
+        cx, cy = c % w, c // w
+        if all((cx - s % w) ** 2 + (cy - s // w) ** 2 >= cfg.obs.r_d**2 for s in starts):
+            starts.append(c)
+    else:
+        raise ValueError(f"{cfg.name}: cannot place {cfg.n_vehicles} vehicles {cfg.obs.r_d} cells apart")
+    candidates = np.setdiff1d(free, np.array(starts))
+    tcells = rng.choice(candidates, size=cfg.n_targets, replace=False)
+    s = np.array(starts)
+    return World(
+        targets=np.stack([tcells % w, tcells // w], axis=1).astype(np.int64),
+        obstacles=obstacles,
+        starts=np.stack([s % w, s // w], axis=1).astype(np.int64),
+        headings=rng.integers(0, M, size=cfg.n_vehicles).astype(np.int64),
+    )
+
+
+def sense(truth: np.ndarray, u: np.ndarray, sensor: SensorModel) -> np.ndarray:
+    """Sonar returns z given ground truth ``truth`` (bool) and uniform draws ``u`` in [0, 1):
+    ``z = 1`` with probability d on a target cell and f elsewhere, independently per draw."""
+    return u < np.where(truth, np.float32(sensor.d), np.float32(sensor.f))
+
+
+def collisions(prev: np.ndarray, new: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
+    """(..., N) bool: vehicle entered an obstacle, shares a cell, or swapped cells with another.
+
+    prev, new (..., N, 2) cells before and after the move; obstacles (..., H, W) or (H, W).
+    """
+    h, w = obstacles.shape[-2:]
+    x = np.clip(new[..., 0], 0, w - 1)
+    y = np.clip(new[..., 1], 0, h - 1)
+    if obstacles.ndim == 2:
+        hit = obstacles[y, x]
+    else:
+        bidx = np.arange(obstacles.shape[0]).reshape((-1,) + (1,) * (new.ndim - 2))
+        hit = obstacles[bidx, y, x]
+    # Cells as single integers (width + 2 keeps off-area cells distinct).
+    c_new = new[..., 1] * (w + 2) + new[..., 0]
+    c_old = prev[..., 1] * (w + 2) + prev[..., 0]
+    off = ~np.eye(new.shape[-2], dtype=bool)
+    same = (c_new[..., :, None] == c_new[..., None, :]) & off
+    swap = (c_new[..., :, None] == c_old[..., None, :]) & (c_old[..., :, None] == c_new[..., None, :]) & off
+    return hit | (same | swap).any(-1)

@@ -1,0 +1,82 @@
+import numpy as np
+
+from runtime.belief import SensorModel, scaled
+from runtime.observe import ObsSpec, block_uncertainty, observe, pad_map
+
+S = SensorModel()
+
+
+def one_vehicle(pos, others=(), heading=2, w=20, h=20, obstacles=None, spec=None):
+    spec = spec or ObsSpec()
+    rng = np.random.default_rng(0)
+    t = rng.normal(scale=3.0, size=(h, w)).astype(np.float32)
+    obst = np.zeros((h, w), dtype=bool) if obstacles is None else obstacles
+    rel = np.array([[np.subtract(o, pos) for o in others]]).reshape(1, -1, 2)
+    obs = observe(
+        pad_map(t[None], spec.pad, 0.0),
+        pad_map(np.ones((h, w), dtype=bool), spec.pad, False),
+        pad_map(obst, spec.pad, True),
+        np.array([pos]),
+        np.array([heading]),
+        rel,
+        np.ones(rel.shape[:2], dtype=bool),
+        spec,
+        S,
+        block_eta=block_uncertainty(t[None], S, spec.blocks) if spec.global_summary else None,
+        shape=(w, h),
+    )[0]
+    parts, i = {}, 0
+    for name, n in spec.parts.items():
+        parts[name] = obs[i : i + n]
+        i += n
+    return t, parts
+
+
+def test_layout_sizes():
+    spec = ObsSpec()
+    assert spec.parts == {"w": 169, "c": 289, "o": 25, "d": 81, "heading": 8}
+    assert spec.size == 572
+    assert ObsSpec(global_summary=True).size == 572 + 128
+
+
+def test_w_map_is_the_scaled_belief_around_the_vehicle_and_plus_one_outside():
+    t, p = one_vehicle((2, 3))
+    w = p["w"].reshape(13, 13)
+    for dy in range(-6, 7):
+        for dx in range(-6, 7):
+            x, y = 2 + dx, 3 + dy
+            want = scaled(t[y, x], S) if (0 <= x < 20 and 0 <= y < 20) else 1.0
+            assert np.isclose(w[dy + 6, dx + 6], want)
+
+
+def test_o_map_marks_obstacles_and_the_outside():
+    obst = np.zeros((20, 20), dtype=bool)
+    obst[4, 6] = True
+    _, p = one_vehicle((5, 5), obstacles=obst)
+    o = p["o"].reshape(5, 5)
+    assert o[1, 3] == 1.0 and o.sum() == 1.0  # (6, 4) is dx=+1, dy=-1
+    _, p = one_vehicle((0, 0))
+    o = p["o"].reshape(5, 5)
+    assert o[:2, :].all() and o[:, :2].all() and not o[2:, 2:].any()
+
+
+def test_d_and_c_maps_show_neighbours():
+    _, p = one_vehicle((10, 10), others=[(12, 9), (16, 10), (30, 30)])
+    d = p["d"].reshape(9, 9)
+    assert d[4 - 1, 4 + 2] == 1.0 and d.sum() == 1.0  # (16, 10) is 6 away: not within R_d
+    c = p["c"].reshape(17, 17)
+    assert c[8, 8 + 6] > c[8, 8 - 6]  # the Gaussian of the vehicle 6 cells east
+    _, p = one_vehicle((10, 10), others=[(13, 5)])
+    c = p["c"].reshape(17, 17)
+    assert np.unravel_index(np.argmax(c), c.shape) == (8 - 5, 8 + 3)
+    assert np.isclose(c.max(), 1.0)
+    _, p = one_vehicle((10, 10), others=[(19, 10)])  # 9 away: not within R_c
+    assert p["c"].sum() == 0.0
+
+
+def test_heading_one_hot_and_global_summary():
+    spec = ObsSpec(global_summary=True, blocks=4)
+    _, p = one_vehicle((17, 2), heading=5, spec=spec)
+    assert p["heading"].tolist() == [0, 0, 0, 0, 0, 1, 0, 0]
+    assert p["global_pos"].reshape(4, 4)[0, 3] == 1.0 and p["global_pos"].sum() == 1.0
+    assert ((p["global_eta"] > 0) & (p["global_eta"] <= 1)).all()

@@ -1,0 +1,162 @@
+import numpy as np
+import pytest
+
+from runtime.belief import uncertainty
+from runtime.policies import make_policy
+from sim_bridge.batch import BatchCore
+from sim_bridge.rollout import run_batch, run_episodes
+from sim_bridge.scenarios import episode_seed, scenario
+
+
+def random_steps(core, steps, seed=0):
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        a = np.argmax(rng.random(core.mask.shape) * core.mask, -1)
+        core.step(a)
+
+
+def decode(core, packed):
+    return (packed & 0xFFFF) * core.qh + (packed >> 16) * core.qm
+
+
+@pytest.mark.parametrize("fusion", ["evidence", "consensus"])
+def test_incremental_statistics_equal_full_recomputation(fusion):
+    cfg = scenario("small", fusion=fusion, n_vehicles=4, k_max=1000, protocol="field")
+    core = BatchCore(cfg, 6)
+    core.reset([episode_seed(cfg.name, e) for e in range(6)])
+    random_steps(core, 60)
+    inside = core.inside_p.ravel()
+    t = core.T[..., inside]
+    thr = cfg.sensor.threshold
+    assert np.array_equal(core.n_declared, (t <= -np.float32(thr)).sum(-1))
+    assert np.array_equal(core.n_unresolved, (np.abs(t) < np.float32(thr)).sum(-1))
+    assert np.allclose(core.eta_sum, uncertainty(t, cfg.sensor).sum(-1), rtol=1e-5)
+    assert not core.T[..., ~inside].any(), "cells outside the area must never change"
+    if fusion == "evidence":
+        assert np.array_equal(core.tot, core.cnt.sum(2))
+        assert np.allclose(core.T, decode(core, core.tot), atol=1e-5)
+        own = core.cnt[:, np.arange(4), np.arange(4)]  # (B, N, P)
+        for part in (lambda v: v & 0xFFFF, lambda v: v >> 16):
+            assert (part(core.cnt) <= part(own)[:, None, :, :]).all(), "a copy exceeds its source"
+
+
+def test_evidence_fusion_equals_centralised_posterior_once_all_have_met():
+    cfg = scenario("small", fusion="evidence", n_vehicles=3, k_max=1000, avoidance=False, protocol="field")
+    core = BatchCore(cfg, 1)
+    core.reset([episode_seed(cfg.name, 3)])
+    random_steps(core, 25)
+    # bring everyone together, heading north through open water, then one more step
+    core.obst[:] = False
+    core.obst_only[:] = False
+    core.pos[0] = [[10, 20], [14, 20], [18, 20]]
+    core.head[0] = 2
+    core._update_masks(np.array([0]))
+    core.step(np.full((1, 3), 2))
+    steps = int(core.t[0])
+    # observations per cell from the trajectories alone: every cell within R_s, every step
+    n_obs = np.zeros((cfg.height, cfg.width), dtype=np.int64)
+    yy, xx = np.mgrid[: cfg.height, : cfg.width]
+    for k in range(1, steps + 1):
+        for x, y in core.traj[0, k]:
+            n_obs += ((xx - x) ** 2 + (yy - y) ** 2) <= cfg.obs.r_s**2
+    p = core.pad
+    tot = core.tot[0].reshape(3, core.Hp, core.Wp)[:, p:-p, p:-p]
+    for i in range(3):
+        assert np.array_equal((tot[i] & 0xFFFF) + (tot[i] >> 16), n_obs)
+    central = decode(core, core.cnt[0, np.arange(3), np.arange(3)].sum(0))
+    for i in range(3):
+        assert np.allclose(core.T[0, i], central, atol=1e-5)
+
+
+def test_consensus_without_contact_keeps_maps_apart():
+    cfg = scenario("paper-c2", k_max=5)
+    core = BatchCore(cfg, 1)
+    core.reset([episode_seed(cfg.name, 0)])
+    core.pos[0] = [[5, 5], [30, 5], [60, 5], [5, 60], [60, 60]]
+    core._update_masks(np.array([0]))
+    random_steps(core, 3)
+    t = core.belief(0)
+    for i in range(5):
+        x, y = core.pos[0, i]
+        assert t[i, y, x] != 0.0
+        for j in range(5):
+            if j != i:
+                xj, yj = core.pos[0, j]
+                assert t[i, yj, xj] == 0.0
+
+
+def test_crossed_counts_new_declarations():
+    cfg = scenario("small", fusion="consensus", k_max=1000, protocol="field")
+    core = BatchCore(cfg, 4)
+    core.reset([episode_seed(cfg.name, e) for e in range(4)])
+    rng = np.random.default_rng(5)
+    thr = np.float32(cfg.sensor.threshold)
+    for _ in range(40):
+        before = core.T.copy()
+        core.step(np.argmax(rng.random(core.mask.shape) * core.mask, -1))
+        want = ((-thr >= core.T) & (before > -thr)).sum(-1)
+        assert np.array_equal(core.crossed[~core.done | (core.t > 0)], want[~core.done | (core.t > 0)])
+
+
+def test_same_seed_same_episode_whatever_the_batch():
+    cfg = scenario("small")
+    pol = make_policy("random")
+    a = run_episodes(cfg, pol, list(range(8)), batch=8)
+    b = run_episodes(cfg, pol, list(range(8)), batch=3)
+    for key in a:
+        assert np.array_equal(a[key], b[key]), key
+    single = BatchCore(cfg, 1)
+    batch = BatchCore(cfg, 8)
+    run_batch(single, pol, [5])
+    run_batch(batch, pol, list(range(8)))
+    assert np.array_equal(single.traj[0], batch.traj[5])
+    assert np.array_equal(single.T[0], batch.T[5])
+
+
+def test_found_means_every_target_declared_somewhere():
+    cfg = scenario("small")
+    core = BatchCore(cfg, 16)
+    res = run_batch(core, make_policy("random"), list(range(16)))
+    thr = cfg.sensor.threshold
+    for b in range(16):
+        declared_any = (core.belief(b) <= -thr).any(0)
+        tx, ty = core.targets[b].T
+        if res["found"][b]:
+            assert declared_any[ty, tx].all()
+            assert res["search_time"][b] == core.t[b]
+        else:
+            assert res["search_time"][b] == cfg.k_max
+        assert res["exact"][b] <= res["found"][b]
+
+
+def test_field_protocol_completion_is_belief_only():
+    cfg = scenario(
+        "small",
+        width=10,
+        height=10,
+        n_vehicles=2,
+        n_obstacles=0,
+        protocol="field",
+        fusion="evidence",
+        k_max=400,
+    )
+    core = BatchCore(cfg, 8)
+    res = run_batch(core, make_policy("random"), list(range(8)))
+    thr = cfg.sensor.threshold
+    assert res["complete"].any()
+    for b in np.flatnonzero(res["complete"]):
+        assert core.t[b] == res["field_time"][b]
+        t = core.belief(b)
+        full = (np.abs(t) >= thr).all(axis=(1, 2))
+        assert full.any()
+        i = int(np.argmax(full))
+        dec = set(zip(*np.nonzero((t[i] <= -thr).T), strict=True))
+        truth = {tuple(x) for x in core.targets[b]}
+        assert res["field_success"][b] == ((dec == truth) and not res["collided"][b])
+
+
+def test_avoidance_overrides_and_no_vehicle_collision_in_open_water():
+    cfg = scenario("paper-c2", k_max=150)
+    core = BatchCore(cfg, 16)
+    res = run_batch(core, make_policy("random"), list(range(16)))
+    assert not res["collided"].any()

@@ -1,0 +1,51 @@
+import numpy as np
+import pytest
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+from sim_bridge.env import parallel_env
+
+
+@pytest.mark.parametrize("fusion", ["consensus", "evidence"])
+def test_pettingzoo_parallel_api(fusion):
+    parallel_api_test(parallel_env("small", fusion=fusion), num_cycles=400)
+
+
+def test_pettingzoo_parallel_seed():
+    parallel_seed_test(lambda: parallel_env("small"), num_cycles=200)
+
+
+def test_observation_dict_and_mask():
+    env = parallel_env("small")
+    obs, _ = env.reset(seed=3)
+    assert env.agents == ["usv_0", "usv_1", "usv_2"]
+    for a in env.agents:
+        o = obs[a]
+        assert o["observation"].shape == (env.cfg.obs.size,) and o["observation"].dtype == np.float32
+        assert o["action_mask"].dtype == np.int8 and o["action_mask"].any()
+        assert env.observation_space(a).contains(o)
+
+
+def test_forbidden_action_is_replaced_and_reported():
+    env = parallel_env("small", avoidance=False)
+    obs, _ = env.reset(seed=1)
+    acts = {a: int(np.flatnonzero(obs[a]["action_mask"] == 0)[0]) for a in env.agents}
+    _, _, _, _, infos = env.step(acts)
+    for a, act in acts.items():
+        assert infos[a]["taken"] != act
+        assert obs[a]["action_mask"][infos[a]["taken"]] == 1
+
+
+def test_episode_runs_to_an_end_with_outcome():
+    env = parallel_env("small")
+    obs, _ = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    steps = 0
+    while env.agents:
+        acts = {a: int(rng.choice(np.flatnonzero(obs[a]["action_mask"]))) for a in env.agents}
+        obs, _, term, trunc, infos = env.step(acts)
+        steps += 1
+    outcome = next(iter(infos.values()))["outcome"]
+    assert outcome["steps"] == steps
+    assert any(term.values()) or any(trunc.values())
+    env.reset(seed=0, options={"episode": 4})
+    assert env.agents
