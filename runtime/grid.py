@@ -14,6 +14,8 @@ the simulator reports honestly.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 M = 8
@@ -81,15 +83,26 @@ def allowed_mask(
     heading = np.asarray(heading)
     inside = inside_mask(pos, width, height)
     free = inside if obstacles is None else inside & obstacle_free_mask(pos, obstacles)
-    # levels[..., k, a]: heading a is free and within turn limit ``turn_limit + k``
-    levels = free[..., None, :] & np.moveaxis(_WITHIN[turn_limit - 1 :][:, heading], 0, -2)
-    ok = levels.any(-1)
-    first = np.argmax(ok, axis=-1)
-    out = np.take_along_axis(levels, first[..., None, None], axis=-2)[..., 0, :]
+    bits = 1 << np.arange(M)
+    out = _mask_table(turn_limit)[heading, free @ bits]
     # Boxed in: no obstacle-free move exists at all, so fall back to any inside move.
-    stuck = ~ok.any(-1)
+    stuck = ~free.any(-1)
     out[stuck] = inside[stuck]
     return out
+
+
+@functools.lru_cache(maxsize=M)
+def _mask_table(turn_limit: int) -> np.ndarray:
+    """(8, 256, 8) allowed headings for each heading and each 8-bit pattern of free moves:
+    the free moves within the smallest turn limit >= ``turn_limit`` that admits one."""
+    free = ((np.arange(256)[:, None] >> np.arange(M)) & 1).astype(bool)  # (256, 8)
+    table = np.zeros((M, 256, M), dtype=bool)
+    for h in range(M):
+        for limit in range(M // 2, turn_limit - 1, -1):  # narrowest admitting limit wins
+            cand = free & (CIRC[h] <= limit)
+            ok = cand.any(-1)
+            table[h, ok] = cand[ok]
+    return table
 
 
 def nearest_allowed(requested: np.ndarray, mask: np.ndarray, heading: np.ndarray) -> np.ndarray:

@@ -170,29 +170,39 @@ class BatchCore:
 
     # ------------------------------------------------------------- bookkeeping
     def _apply(
-        self, veh: np.ndarray, cells: np.ndarray, new_t: np.ndarray, old: np.ndarray | None = None
+        self,
+        veh: np.ndarray,
+        cells: np.ndarray,
+        new_t: np.ndarray,
+        old: np.ndarray | None = None,
+        flat: np.ndarray | None = None,
     ) -> None:
         """Write beliefs ``new_t`` (K, S) at ``cells`` (K, S) of vehicles ``veh`` (K,) -- the
-        flat index ``b * N + i``, unique within the call -- keeping the statistics in step."""
-        flat = veh[:, None] * self.P + cells
+        flat index ``b * N + i``, unique within the call -- keeping the statistics in step.
+        ``old`` and ``flat`` (``veh * P + cells``) save work when the caller has them."""
+        if flat is None:
+            flat = veh[:, None] * self.P + cells
         tf = self.T.reshape(-1)
         if old is None:
             old = tf[flat]
         tf[flat] = new_t
         thr = self.thr
         od, nd = old <= -thr, new_t <= -thr
-        # Net upward crossings over the whole step: the sum of (nd - od) over a cell's touches
-        # telescopes to final - initial, counted only where the cell was not declared at start.
-        fresh = ~self.decl_start.reshape(-1)[flat]
-        self.crossed.reshape(-1)[veh] += (nd & fresh).sum(-1, dtype=np.int64) - (od & fresh).sum(
-            -1, dtype=np.int64
-        )
-        self._touched.append(flat.ravel())
-        self.n_declared.reshape(-1)[veh] += nd.sum(-1, dtype=np.int64) - od.sum(-1, dtype=np.int64)
+        flipped = nd != od
+        if flipped.any():  # rare: only threshold crossings need the per-cell bookkeeping
+            rows, cols = np.nonzero(flipped)
+            f, up = flat[rows, cols], nd[rows, cols]
+            # Net upward crossings over the whole step: a cell's flips telescope to
+            # final - initial, counted only where the cell was not declared at the start.
+            fresh = ~self.decl_start.reshape(-1)[f]
+            sign = np.where(up, 1, -1)
+            np.add.at(self.crossed.reshape(-1), veh[rows], sign * fresh)
+            np.add.at(self.n_declared.reshape(-1), veh[rows], sign)
+            self._touched.append(f)
         abs_new, abs_old = np.abs(new_t), np.abs(old)
-        self.n_unresolved.reshape(-1)[veh] += (abs_new < thr).sum(-1, dtype=np.int64) - (abs_old < thr).sum(
-            -1, dtype=np.int64
-        )
+        un, uo = abs_new < thr, abs_old < thr
+        if (un != uo).any():
+            self.n_unresolved.reshape(-1)[veh] += un.sum(-1, dtype=np.int64) - uo.sum(-1, dtype=np.int64)
         beta = np.float32(-self.cfg.sensor.beta_eta)
         abs_new *= beta
         abs_old *= beta
@@ -208,14 +218,17 @@ class BatchCore:
     def _belief_at(self, veh: np.ndarray, cells: np.ndarray) -> np.ndarray:
         return self._decode(self.tot.reshape(-1)[veh[:, None] * self.P + cells])
 
-    def _absorb(self, holder: np.ndarray, source: np.ndarray, cells: np.ndarray) -> None:
-        """Evidence fusion: holders (K,) take sources' (K,) latest counts at ``cells`` (K, S)."""
+    def _absorb(
+        self, holder: np.ndarray, source: np.ndarray, cells: np.ndarray, delta: np.ndarray | None = None
+    ) -> None:
+        """Evidence fusion: holders (K,) take sources' (K,) latest counts at ``cells`` (K, S).
+        ``delta``, when the caller knows it, is the packed difference of source and copy."""
         n, p = self.N, self.P
         cntf = self.cnt.reshape(-1)
         j = (source % n)[:, None]
-        src = (source[:, None] * n + j) * p + cells
         have = (holder[:, None] * n + j) * p + cells
-        delta = cntf[src] - cntf[have]
+        if delta is None:
+            delta = cntf[(source[:, None] * n + j) * p + cells] - cntf[have]
         cntf[have] += delta
         self.tot.reshape(-1)[holder[:, None] * p + cells] += delta
         self._apply(holder, cells, self._belief_at(holder, cells))
@@ -256,8 +269,8 @@ class BatchCore:
         self.crossed[e] = 0
         contact = neighbours(new, cfg.obs.r_c) & ~np.eye(n, dtype=bool)
         if cfg.fusion == "evidence":
-            self._own_evidence(veh, cells, z, valid)
-            self._fuse_evidence(e, cells.reshape(e.size, n, s), contact)
+            inc = self._own_evidence(veh, cells, z, valid)
+            self._fuse_evidence(e, cells.reshape(e.size, n, s), inc.reshape(e.size, n, s), contact)
         else:
             tf = self.T.reshape(-1)
             old = tf[veh[:, None] * self.P + cells]
@@ -273,9 +286,12 @@ class BatchCore:
         self._finish(e, new, hit, out)
         return out
 
-    def _own_evidence(self, veh: np.ndarray, cells: np.ndarray, z: np.ndarray, valid: np.ndarray) -> None:
+    def _own_evidence(
+        self, veh: np.ndarray, cells: np.ndarray, z: np.ndarray, valid: np.ndarray
+    ) -> np.ndarray:
+        """Add each vehicle's own observations; return the packed increments (K, S)."""
         n, p = self.N, self.P
-        inc = _PACKED_INC[z.astype(np.int8) + 2 * valid.astype(np.int8)]
+        inc = _PACKED_INC[z.view(np.int8) + 2 * valid.view(np.int8)]
         own = (veh * n + veh % n)[:, None] * p + cells
         cntf, totf = self.cnt.reshape(-1), self.tot.reshape(-1)
         cntf[own] += inc
@@ -283,15 +299,18 @@ class BatchCore:
         before = totf[tot_idx]
         after = before + inc
         totf[tot_idx] = after
-        self._apply(veh, cells, self._decode(after), old=self._decode(before))
+        self._apply(veh, cells, self._decode(after), old=self._decode(before), flat=tot_idx)
+        return inc
 
-    def _fuse_evidence(self, e: np.ndarray, cells: np.ndarray, contact: np.ndarray) -> None:
+    def _fuse_evidence(self, e: np.ndarray, cells: np.ndarray, inc: np.ndarray, contact: np.ndarray) -> None:
         n = self.N
         cont = contact & self.contact_prev[e]
         for j in range(n):  # one source at a time keeps each holder's cells unique per call
             ee, i = np.nonzero(cont[:, :, j])
             if ee.size:
-                self._absorb(e[ee] * n + i, e[ee] * n + j, cells[ee, j])
+                # heard last step too: the copy equalled the source, so the difference is the
+                # source's own increment of this step
+                self._absorb(e[ee] * n + i, e[ee] * n + j, cells[ee, j], delta=inc[ee, j])
         for ee, i, j in zip(*np.nonzero(contact & ~self.contact_prev[e]), strict=True):
             b = e[ee]
             changed = np.flatnonzero(self.cnt[b, j, j] != self.cnt[b, i, j])
