@@ -98,7 +98,7 @@ def sim(
     pol = make_policy(policy)
     core = BatchCore(cfg, 1)
     res = run_batch(core, pol, [episode])
-    outcome = {k: v[0].item() for k, v in res.items() if k != "eta_curve"}
+    outcome = {k: v[0].item() for k, v in res.items() if v.ndim == 1}
     outcome.update(scenario=cfg.name, policy=policy, fusion=cfg.fusion, protocol=cfg.protocol)
     outcome["final_uncertainty"] = float(res["eta_curve"][0, -1])
     click.echo(
@@ -113,6 +113,79 @@ def sim(
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(outcome, indent=2))
+
+
+@main.command(name="eval")
+@click.option("--scenario", "scenario_name", default="paper-c2", show_default=True, help="Named scenario.")
+@click.option("--policy", default="coverage", show_default=True, help="random, coverage or lawnmower.")
+@click.option("--episodes", default=100, show_default=True, type=click.IntRange(min=1))
+@click.option(
+    "--fusion", type=click.Choice(FUSION_MODES), default=None, help="Override the scenario's fusion mode."
+)
+@click.option(
+    "--protocol", type=click.Choice(["paper", "field"]), default=None, help="Override the protocol."
+)
+@click.option("--workers", default=2, show_default=True, type=click.IntRange(min=1), help="Processes.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path), default=None)
+@click.option(
+    "--plots", type=click.Path(file_okay=False, path_type=Path), default=None, help="Write PNGs here."
+)
+@_clean_errors
+def evaluate(
+    scenario_name: str,
+    policy: str,
+    episodes: int,
+    fusion: str | None,
+    protocol: str | None,
+    workers: int,
+    json_path: Path | None,
+    plots: Path | None,
+) -> None:
+    """Evaluate a policy on seeded episodes 0..K-1 of a scenario (SPEC §2 metrics)."""
+    from trainer.evaluate import format_summary, run, summarize
+
+    cfg = _mission(scenario_name, fusion, protocol)
+    res = run(cfg, policy, range(episodes), workers=workers)
+    summary = summarize(res, cfg, policy)
+    click.echo(format_summary(summary))
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(summary, indent=2))
+    if plots is not None:
+        from trainer.reproduce import plot_curves, plot_episode
+
+        plot_curves({(cfg.name, policy): res["eta_curve"].mean(0)}, plots / "uncertainty.png")
+        plot_episode(cfg, policy, 0, plots / "episode0.png")
+        click.echo(f"plots: {plots}/uncertainty.png, {plots}/episode0.png")
+
+
+@main.command()
+@click.option("--table", type=click.Choice(["1", "2"]), required=True, help="The paper's table.")
+@click.option("--episodes", default=500, show_default=True, type=click.IntRange(min=1))
+@click.option("--policies", default="random,coverage,lawnmower", show_default=True, help="Comma-separated.")
+@click.option("--fusion", type=click.Choice(FUSION_MODES), default="consensus", show_default=True)
+@click.option("--protocol", type=click.Choice(["paper", "field"]), default="paper", show_default=True)
+@click.option("--workers", default=2, show_default=True, type=click.IntRange(min=1))
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Default out/table<N>-<fusion>-<protocol>.",
+)
+@_clean_errors
+def reproduce(
+    table: str, episodes: int, policies: str, fusion: str, protocol: str, workers: int, out: Path | None
+) -> None:
+    """Reproduce the paper's Table 1 or 2 with Fig. 8 and 9, the paper's figures beside ours."""
+    from runtime.policies import make_policy
+    from trainer.reproduce import reproduce as run_table
+
+    names = [p.strip() for p in policies.split(",") if p.strip()]
+    for p in names:
+        make_policy(p)
+    out = out or Path(f"out/table{table}-{fusion}-{protocol}")
+    click.echo(run_table(int(table), names, episodes, fusion, protocol, workers, out))
+    click.echo(f"written: {out}/table.md, results.json, fig9_*.png, fig8_*.png")
 
 
 if __name__ == "__main__":  # pragma: no cover

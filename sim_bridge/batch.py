@@ -424,17 +424,22 @@ class BatchCore:
 
     def situation(self) -> Situation:
         """What the policies see, for all B x N vehicles (rows ``b * N + i``)."""
-        b, n = self.B, self.N
+        b, n, cfg = self.B, self.N, self.cfg
         return Situation(
             pos=self.pos.reshape(b * n, 2),
             heading=self.head.reshape(b * n),
             mask=self.mask.reshape(b * n, 8),
             vehicle=np.tile(np.arange(n), b),
-            n_vehicles=n,
-            shape=(self.cfg.width, self.cfg.height),
+            step=np.repeat(self.t, n),
+            swarm_pos=np.repeat(self.pos, n, axis=0),
+            swarm_known=np.ones((b * n, n), dtype=bool),
+            belief_p=self.T.reshape(b * n, self.Hp, self.Wp),
+            inside_p=self.inside_p,
+            shape=(cfg.width, cfg.height),
+            spec=cfg.obs,
+            sensor=cfg.sensor,
             rngs=[rng for rng in self.policy_rngs for _ in range(n)],
             observation=lambda: self.observe().reshape(b * n, -1),
-            extra={"core": self},
         )
 
     def belief(self, b: int) -> np.ndarray:

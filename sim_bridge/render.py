@@ -15,14 +15,16 @@ from sim_bridge.batch import BatchCore
 
 
 def episode_figure(core: BatchCore, b: int = 0, title: str | None = None) -> plt.Figure:
-    """Episode ``b`` of ``core``: the swarm's most confident belief per cell (max P over the
-    vehicles' maps), obstacles, true targets, declared cells and every vehicle's track."""
+    """Episode ``b`` of ``core``: per cell the P(target) of the vehicle most certain about it,
+    obstacles, true targets, cells declared in any map and every vehicle's track."""
     cfg = core.cfg
     belief = core.belief(b)
-    p_max = probability(belief).max(0)
+    # per cell, the belief of the vehicle most certain about it (largest |T|)
+    best = np.take_along_axis(belief, np.abs(belief).argmax(0)[None], axis=0)[0]
+    p_best = probability(best)
     fig, ax = plt.subplots(figsize=(6.4, 6.4 * cfg.height / cfg.width + 0.4), dpi=110)
-    ax.imshow(
-        p_max,
+    im = ax.imshow(
+        p_best,
         cmap="Blues",
         vmin=0,
         vmax=1,
@@ -45,7 +47,8 @@ def episode_figure(core: BatchCore, b: int = 0, title: str | None = None) -> plt
     ax.set_ylim(cfg.height - 0.5, -0.5)
     ax.set_xlabel("x (east)")
     ax.set_ylabel("y (south)")
-    ax.set_title(title or f"{cfg.name}: step {steps}, max P over vehicles")
+    ax.set_title(title or f"{cfg.name}: step {steps}")
+    fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="P(target), most certain vehicle")
     ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
     fig.tight_layout()
     return fig

@@ -34,6 +34,7 @@ def run_batch(
     idx = np.minimum(np.arange(cfg.k_max + 1)[None, :], steps[:, None])
     res["eta_curve"] = np.take_along_axis(curve, idx, axis=1)
     res["episode"] = np.asarray(episodes)
+    res["targets"] = core.targets[:k].copy()
     return res
 
 

@@ -4,6 +4,6 @@ The simulator, the evaluation, the trainer's comparisons and the on-board agent 
 ``policy.act(situation)``; the collision rule and the action masks are applied around it.
 """
 
-from runtime.policies.base import POLICIES, Policy, Situation, make_policy
+from runtime.policies.base import BASELINES, Policy, Situation, make_policy
 
-__all__ = ["POLICIES", "Policy", "Situation", "make_policy"]
+__all__ = ["BASELINES", "Policy", "Situation", "make_policy"]

@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
+from runtime.belief import SensorModel
+from runtime.observe import ObsSpec
+
 
 @dataclass
 class Situation:
-    """What a policy may know about V vehicles at one decision (arrays over V)."""
+    """What a policy may know about V vehicles at one decision (arrays over V rows)."""
 
     pos: np.ndarray
     """(V, 2) cells."""
@@ -21,16 +24,30 @@ class Situation:
     """(V, 8) allowed headings."""
     vehicle: np.ndarray
     """(V,) each vehicle's index in its swarm."""
-    n_vehicles: int
-    """Swarm size N."""
+    step: np.ndarray
+    """(V,) steps taken so far in the vehicle's episode (0 = a new mission: re-plan)."""
+    swarm_pos: np.ndarray
+    """(V, N, 2) the latest known cell of every vehicle of the swarm (own row included)."""
+    swarm_known: np.ndarray
+    """(V, N) which of those are known (heard recently); the own entry is always True."""
+    belief_p: np.ndarray
+    """(V, Hp, Wp) each vehicle's belief T, padded by ``spec.pad`` cells."""
+    inside_p: np.ndarray
+    """(Hp, Wp) True on cells of the area."""
     shape: tuple[int, int]
     """(W, H) of the area."""
+    spec: ObsSpec
+    """Radii and observation layout."""
+    sensor: SensorModel
+    """Sensor model (thresholds, beta_eta)."""
     rngs: Sequence[np.random.Generator]
-    """One Generator per vehicle row (rows of one episode may share one)."""
+    """One Generator per row (the rows of one simulated episode share its policy stream)."""
     observation: Callable[[], np.ndarray] | None = None
     """Builds the (V, obs_size) policy inputs on demand (learned policies need them)."""
-    extra: dict = field(default_factory=dict)
-    """Anything else a policy needs (beliefs, neighbours), by name."""
+
+    @property
+    def n_vehicles(self) -> int:
+        return self.swarm_pos.shape[1]
 
 
 class Policy(Protocol):
@@ -51,11 +68,19 @@ class RandomPolicy:
         return np.argmax(np.where(s.mask, u, -1.0), axis=-1)
 
 
-POLICIES: dict[str, Callable[..., Policy]] = {"random": RandomPolicy}
+def _registry() -> dict[str, Callable[..., Policy]]:
+    from runtime.policies.coverage import CoveragePolicy
+    from runtime.policies.lawnmower import LawnmowerPolicy
+
+    return {"random": RandomPolicy, "coverage": CoveragePolicy, "lawnmower": LawnmowerPolicy}
+
+
+BASELINES = ("random", "coverage", "lawnmower")
 
 
 def make_policy(name: str, **kwargs: object) -> Policy:
     """The policy called ``name``; a clear error for an unknown one."""
-    if name not in POLICIES:
-        raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(POLICIES)}")
-    return POLICIES[name](**kwargs)
+    reg = _registry()
+    if name not in reg:
+        raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(reg)}")
+    return reg[name](**kwargs)

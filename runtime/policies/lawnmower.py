@@ -1,0 +1,120 @@
+"""Lawnmower: strips plus boustrophedon sweeps (SPEC §2 baselines), the practitioner's planner.
+
+The area is split into ``N`` vertical strips of equal width; the vehicles take them in the order
+of their start ``x`` (ties: vehicle index), so nobody crosses the area first. Each strip is swept
+in north-south lanes ``lane_spacing`` apart (default ``R_s + R_s // 2``: a cell midway between
+lanes is still seen about ``2 sqrt(R_s^2 - (s/2)^2)`` times per pass, enough to decide it),
+ending each lane just close enough to the north and south edges that the strip's corners
+stay within ``R_s`` (the disc covers the rest),
+starting from the strip corner nearest the vehicle. When a pass is done the vehicle sweeps back
+on lanes shifted by half a spacing, and so on, for as long as the mission lasts.
+
+Steering respects the turn limit: each step the vehicle takes the allowed heading whose next cell
+is nearest the current waypoint (ties: smaller turn, then lower index). A waypoint counts as
+reached within one cell (Chebyshev); one not approached for ``stall`` steps (say, behind an
+obstacle) is skipped. The collision rule and the masks are applied by the caller as for every
+policy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from runtime.grid import CIRC, DX, DY, M
+from runtime.policies.base import Situation
+
+
+def strip_plan(
+    rank: int, n: int, start: np.ndarray, shape: tuple[int, int], spacing: int, r_s: int
+) -> np.ndarray:
+    """(K, 2) waypoints of strip ``rank`` of ``n``: one pass, then the shifted pass back."""
+    w, h = shape
+    x0, x1 = rank * w // n, (rank + 1) * w // n
+    width = max(x1 - x0, 1)
+    lanes_n = max(1, int(np.ceil(width / spacing)))
+    lanes = x0 + (np.arange(lanes_n) + 0.5) * width / lanes_n
+    shifted = np.clip(lanes + 0.5 * width / lanes_n, x0, x1 - 1)[::-1]
+    # lane ends close enough to the north and south edges that the strip's corners, half a lane
+    # off, stay within R_s even when a waypoint is reached a cell early
+    half_gap = width / lanes_n / 2
+    margin = int(np.sqrt(max((r_s - 1.5) ** 2 - half_gap**2, 0.0)))
+    margin = min(margin, (h - 1) // 2)
+    y_top, y_bot = margin, h - 1 - margin
+    # start at the corner nearest the vehicle
+    if abs(start[0] - lanes[-1]) < abs(start[0] - lanes[0]):
+        lanes, shifted = lanes[::-1], shifted[::-1]
+    top_first = abs(start[1] - y_top) <= abs(start[1] - y_bot)
+    points = []
+    down = top_first
+    for lane_set in (lanes, shifted):
+        for x in lane_set:
+            ends = (y_top, y_bot) if down else (y_bot, y_top)
+            points += [(x, ends[0]), (x, ends[1])]
+            down = not down
+    return np.rint(np.array(points)).astype(np.int64)
+
+
+class LawnmowerPolicy:
+    """Strip-and-sweep coverage with waypoint steering under the turn limit."""
+
+    name = "lawnmower"
+
+    def __init__(self, lane_spacing: int | None = None, stall: int = 25) -> None:
+        if lane_spacing is not None and lane_spacing < 1:
+            raise ValueError("lane_spacing must be >= 1")
+        self.lane_spacing, self.stall = lane_spacing, stall
+        self.plan = np.zeros((0, 1, 2), dtype=np.int64)
+        self.length = np.zeros(0, dtype=np.int64)
+        self.index = np.zeros(0, dtype=np.int64)
+        self.best = np.zeros(0)
+        self.since = np.zeros(0, dtype=np.int64)
+
+    def _replan(self, s: Situation, rows: np.ndarray) -> None:
+        spacing = self.lane_spacing or s.spec.r_s + s.spec.r_s // 2
+        plans = []
+        for v in rows:
+            xs = s.swarm_pos[v, :, 0]
+            order = np.lexsort((np.arange(len(xs)), xs))
+            rank = int(np.flatnonzero(order == s.vehicle[v])[0])
+            plans.append(strip_plan(rank, s.n_vehicles, s.pos[v], s.shape, spacing, s.spec.r_s))
+        width = max(max(len(p) for p in plans), self.plan.shape[1])
+        if width > self.plan.shape[1]:
+            grown = np.zeros((self.plan.shape[0], width, 2), dtype=np.int64)
+            grown[:, : self.plan.shape[1]] = self.plan
+            self.plan = grown
+        for v, p in zip(rows, plans, strict=True):
+            self.plan[v, : len(p)] = p
+            self.length[v] = len(p)
+            self.index[v] = 0
+            self.best[v] = np.inf
+            self.since[v] = 0
+
+    def act(self, s: Situation) -> np.ndarray:
+        nv = len(s.pos)
+        if self.plan.shape[0] != nv:
+            self.plan = np.zeros((nv, 1, 2), dtype=np.int64)
+            self.length = np.ones(nv, dtype=np.int64)
+            self.index = np.zeros(nv, dtype=np.int64)
+            self.best = np.full(nv, np.inf)
+            self.since = np.zeros(nv, dtype=np.int64)
+            self._replan(s, np.arange(nv))
+        else:
+            new = np.flatnonzero(s.step == 0)
+            if new.size:
+                self._replan(s, new)
+        rows = np.arange(nv)
+        for _ in range(2):  # advance past reached (or stalled) waypoints
+            wp = self.plan[rows, self.index]
+            dist = np.abs(wp - s.pos).max(-1)
+            improved = dist < self.best
+            self.since = np.where(improved, 0, self.since + 1)
+            self.best = np.where(improved, dist, self.best)
+            advance = (dist <= 1) | (self.since > self.stall)
+            self.index = np.where(advance, (self.index + 1) % self.length, self.index)
+            self.best = np.where(advance, np.inf, self.best)
+            self.since = np.where(advance, 0, self.since)
+        wp = self.plan[rows, self.index]
+        nxt = s.pos[:, None, :] + np.stack([DX, DY], axis=-1)[None]
+        d = np.sqrt(((nxt - wp[:, None, :]) ** 2).sum(-1))
+        key = np.where(s.mask, d + 1e-3 * CIRC[s.heading], np.inf)
+        return np.argmin(key, axis=-1).astype(np.int64) % M

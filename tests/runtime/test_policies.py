@@ -1,0 +1,122 @@
+import numpy as np
+import pytest
+
+from runtime.belief import SensorModel
+from runtime.grid import M, allowed_mask
+from runtime.observe import ObsSpec, pad_map
+from runtime.policies import make_policy
+from runtime.policies.base import Situation
+from runtime.policies.lawnmower import strip_plan
+from sim_bridge.batch import BatchCore
+from sim_bridge.rollout import run_batch
+from sim_bridge.scenarios import scenario
+
+
+def situation(pos, heading, belief, others=(), vehicle=0, step=1):
+    spec, sensor = ObsSpec(), SensorModel()
+    h, w = belief.shape
+    swarm = np.array([pos, *others])
+    pos = np.array([pos])
+    return Situation(
+        pos=pos,
+        heading=np.array([heading]),
+        mask=allowed_mask(pos, np.array([heading]), w, h),
+        vehicle=np.array([vehicle]),
+        step=np.array([step]),
+        swarm_pos=swarm[None],
+        swarm_known=np.ones((1, len(swarm)), dtype=bool),
+        belief_p=pad_map(belief[None].astype(np.float32), spec.pad, 0.0),
+        inside_p=pad_map(np.ones((h, w), dtype=bool), spec.pad, False),
+        shape=(w, h),
+        spec=spec,
+        sensor=sensor,
+        rngs=[np.random.default_rng(0)],
+    )
+
+
+def test_unknown_policy_is_refused():
+    with pytest.raises(ValueError, match="unknown policy"):
+        make_policy("teleport")
+
+
+def test_random_policy_only_picks_allowed_headings():
+    pol = make_policy("random")
+    belief = np.zeros((20, 20))
+    seen = set()
+    for k in range(50):
+        s = situation((10, 10), 4, belief)
+        s.rngs = [np.random.default_rng(k)]
+        a = pol.act(s)[0]
+        assert s.mask[0, a]
+        seen.add(int(a))
+    assert len(seen) > 1
+
+
+def test_coverage_moves_toward_uncertainty():
+    belief = np.full((40, 40), 50.0)  # certain everywhere ...
+    belief[:, 30:] = 0.0  # ... but for a band to the east
+    a = make_policy("coverage").act(situation((20, 20), 0, belief))[0]
+    assert a == 0  # straight on, east, into the unknown
+    belief = np.full((40, 40), 50.0)
+    belief[:, :12] = 0.0  # unknown to the west, heading north: turn NW, not NE
+    a = make_policy("coverage").act(situation((20, 20), 2, belief))[0]
+    assert a == 3
+    belief = -np.full((40, 40), 50.0)  # certain (of targets, even) everywhere: nothing to gain
+    a = make_policy("coverage").act(situation((20, 20), 2, belief))[0]
+    assert a == 2  # ties keep the course
+
+
+def test_coverage_leaves_the_neighbours_share_alone():
+    belief = np.zeros((40, 40))
+    # heading north, allowed NW / N / NE; a neighbour 6 cells east owns the eastern cells
+    pol = make_policy("coverage")
+    s = situation((20, 20), 2, belief, others=[(26, 20)])
+    score = pol.scores(s)[0]
+    assert score[3] > score[1]
+    assert pol.act(s)[0] == 3
+
+
+def test_strip_plan_stays_in_its_strip_with_the_lane_spacing():
+    plan = strip_plan(1, 4, np.array([30, 2]), (100, 60), 10, 7)
+    assert (plan[:, 0] >= 25).all() and (plan[:, 0] < 50).all()
+    assert (plan[:, 1] >= 0).all() and (plan[:, 1] < 60).all()
+    first_pass = np.unique(plan[: len(plan) // 2, 0])
+    assert len(first_pass) == 3 and np.all(np.diff(first_pass) >= 8)
+    assert tuple(plan[0]) == (first_pass.min(), 3)  # the corner nearest (30, 2)
+
+
+def test_lawnmower_covers_its_strip():
+    cfg = scenario(
+        "small", width=30, height=30, n_vehicles=2, n_targets=1, n_obstacles=0, protocol="field", k_max=400
+    )
+    core = BatchCore(cfg, 1)
+    run_batch(core, make_policy("lawnmower"), [0])
+    steps = int(core.t[0])
+    assert steps > 150, "field protocol should let the sweep run"
+    yy, xx = np.mgrid[:30, :30]
+    xs = core.traj[0, 1 : steps + 1, :, 0].astype(int)
+    order = np.argsort(core.traj[0, 0, :, 0], kind="stable")
+    for rank, i in enumerate(order):
+        x0, x1 = rank * 30 // 2, (rank + 1) * 30 // 2
+        covered = np.zeros((30, 30), dtype=bool)
+        for x, y in core.traj[0, 1 : steps + 1, i]:
+            covered |= (xx - x) ** 2 + (yy - y) ** 2 <= cfg.obs.r_s**2
+        assert covered[:, x0:x1].all(), f"vehicle {i} left part of strip {rank} unseen"
+        assert np.mean((xs[:, i] >= x0 - 2) & (xs[:, i] < x1 + 2)) > 0.8, "vehicle strays from its strip"
+
+
+def test_lawnmower_respects_turn_limit_through_the_core():
+    cfg = scenario("paper-c2", k_max=120, avoidance=False)
+    core = BatchCore(cfg, 2)
+    run_batch(core, make_policy("lawnmower"), [0, 1])
+    for b in range(2):
+        tr = core.traj[b, : core.t[b] + 1].astype(np.int64)
+        d = np.diff(tr, axis=0)  # (T, N, 2) one move per step
+        assert (np.abs(d).max(-1) == 1).all()
+        ang = np.rint(np.arctan2(-d[..., 1], d[..., 0]) / (np.pi / 4)).astype(np.int64) % M
+        # every move after the first is allowed from the previous heading: within 45 degrees,
+        # or wider only where the edge left nothing narrower
+        mask = allowed_mask(tr[1:-1], ang[:-1], cfg.width, cfg.height)
+        assert np.take_along_axis(mask, ang[1:, :, None], axis=-1).all()
+        turn = np.abs(ang[1:] - ang[:-1]) % M
+        assert (np.minimum(turn, M - turn) <= 1).mean() > 0.97

@@ -1,0 +1,109 @@
+"""Evaluation: the protocols' metrics (SPEC §2) over seeded episodes, on both cores.
+
+Every policy meets the same episodes: episode ``e`` of a scenario is seeded from its name and
+``e``. Search times of episodes that never succeed count as ``k_max`` (paper protocol: the step
+every target was first declared; field protocol: the step the swarm declared completion).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+import numpy as np
+
+from runtime.policies import make_policy
+from sim_bridge.bound import sweep_bound
+from sim_bridge.rollout import run_episodes
+from sim_bridge.scenarios import MissionConfig
+
+SUMMARY_KEYS = (
+    "scenario", "policy", "fusion", "protocol", "episodes", "search_time_mean", "search_time_median",
+    "search_time_p90", "accuracy", "exact_rate", "collision_rate", "sweep_bound_mean", "time_over_bound_mean",
+)  # fmt: skip
+
+
+def _chunk(args: tuple[MissionConfig, str, list[int], int]) -> dict[str, np.ndarray]:
+    cfg, policy, episodes, batch = args
+    res = run_episodes(cfg, make_policy(policy), episodes, batch=batch)
+    res["bound"] = np.array(
+        [
+            sweep_bound(res_t, cfg.width, cfg.height, cfg.n_vehicles, cfg.obs.r_s)
+            for res_t in res.pop("targets")
+        ]
+    )
+    return res
+
+
+def run(
+    cfg: MissionConfig,
+    policy: str,
+    episodes: Sequence[int],
+    workers: int = 1,
+    batch: int = 64,
+    progress: bool = True,
+) -> dict[str, np.ndarray]:
+    """Per-episode outcomes of ``policy`` on ``episodes`` of ``cfg``, in episode order."""
+    from tqdm import tqdm
+
+    make_policy(policy)  # a bad name fails here, before any process starts
+    episodes = list(episodes)
+    size = max(1, min(batch, math.ceil(len(episodes) / max(1, workers * 4))))
+    chunks = [(cfg, policy, episodes[i : i + size], batch) for i in range(0, len(episodes), size)]
+    bar = tqdm(
+        total=len(episodes),
+        desc=f"{cfg.name} {policy} {cfg.fusion}",
+        unit="ep",
+        disable=not progress,
+        leave=False,
+    )
+    parts = []
+    if workers <= 1:
+        for c in chunks:
+            parts.append(_chunk(c))
+            bar.update(len(c[2]))
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for part in pool.map(_chunk, chunks):
+                parts.append(part)
+                bar.update(len(part["episode"]))
+    bar.close()
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def summarize(res: dict[str, np.ndarray], cfg: MissionConfig, policy: str) -> dict[str, Any]:
+    """The summary metrics of per-episode outcomes ``res`` under ``cfg.protocol``."""
+    if cfg.protocol == "paper":
+        time, success = res["search_time"], res["success"]
+    else:
+        time, success = res["field_time"], res["field_success"]
+    time = np.asarray(time, dtype=np.float64)
+    bound = np.asarray(res["bound"], dtype=np.float64)
+    return {
+        "scenario": cfg.name,
+        "policy": policy,
+        "fusion": cfg.fusion,
+        "protocol": cfg.protocol,
+        "episodes": len(time),
+        "search_time_mean": float(time.mean()),
+        "search_time_median": float(np.median(time)),
+        "search_time_p90": float(np.percentile(time, 90)),
+        "accuracy": float(np.mean(success)),
+        "exact_rate": float(np.mean(res["exact"] if cfg.protocol == "paper" else res["field_success"])),
+        "collision_rate": float(np.mean(res["collided"])),
+        "sweep_bound_mean": float(bound.mean()),
+        "time_over_bound_mean": float(np.mean(time / np.maximum(bound, 1))),
+    }
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    return (
+        f"{s['scenario']} / {s['policy']} / {s['fusion']} / {s['protocol']}: {s['episodes']} episodes\n"
+        f"  search time  mean {s['search_time_mean']:.1f}  median {s['search_time_median']:.0f}  "
+        f"p90 {s['search_time_p90']:.0f}\n"
+        f"  accuracy {100 * s['accuracy']:.1f}%  exact {100 * s['exact_rate']:.1f}%  "
+        f"collisions {100 * s['collision_rate']:.1f}%\n"
+        f"  sweep bound mean {s['sweep_bound_mean']:.1f}  search time / bound {s['time_over_bound_mean']:.2f}"
+    )

@@ -1,0 +1,145 @@
+"""The paper's tables and figures, reproduced on the same episodes for every policy.
+
+Table 1 (paper-t1..t6) and Table 2 (paper-c2..c4) with the paper's own figures beside ours;
+Fig. 9 (uncertainty convergence of every policy) and Fig. 8 (one episode's map and tracks).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim_bridge.scenarios import MissionConfig, scenario
+from trainer.evaluate import run, summarize
+
+TABLES = {
+    1: ["paper-t1", "paper-t2", "paper-t3", "paper-t4", "paper-t5", "paper-t6"],
+    2: ["paper-c2", "paper-c3", "paper-c4"],
+}
+# The paper's figures: (search time, accuracy %) for Table 2; (time, accuracy %, collision %) for Table 1.
+PAPER_T2 = {
+    "paper-c2": {"CSBDRL": (131, 100.0), "coverage": (235, 98.3), "random": (410, 79.4)},
+    "paper-c3": {"CSBDRL": (144, 99.6), "coverage": (243, 96.3), "random": (456, 73.3)},
+    "paper-c4": {"CSBDRL": (161, 99.7), "coverage": (265, 94.0), "random": (790, 67.2)},
+}
+PAPER_T1 = {
+    "paper-t1": (198, 99.2, 0.0), "paper-t2": (180, 99.3, 0.0), "paper-t3": (142, 99.5, 0.0),
+    "paper-t4": (155, 99.5, 0.0), "paper-t5": (159, 99.4, 0.0), "paper-t6": (166, 99.5, 0.2),
+}  # fmt: skip
+
+
+def evaluate_table(
+    table: int, policies: list[str], episodes: int, fusion: str, protocol: str, workers: int
+) -> tuple[list[dict[str, Any]], dict[tuple[str, str], np.ndarray]]:
+    """Summaries for every (scenario, policy) of ``table`` and their mean uncertainty curves."""
+    rows, curves = [], {}
+    for name in TABLES[table]:
+        cfg = scenario(name, fusion=fusion, protocol=protocol)
+        for pol in policies:
+            res = run(cfg, pol, range(episodes), workers=workers)
+            rows.append(summarize(res, cfg, pol))
+            curves[(name, pol)] = res["eta_curve"].mean(0)
+    return rows, curves
+
+
+def _cell(s: dict[str, Any]) -> str:
+    return f"{s['search_time_mean']:.0f} ({100 * s['accuracy']:.1f}%)"
+
+
+def markdown(table: int, rows: list[dict[str, Any]], policies: list[str]) -> str:
+    """A Markdown table in the paper's layout, the paper's figures beside ours."""
+    by = {(r["scenario"], r["policy"]): r for r in rows}
+    fusion, protocol, episodes = rows[0]["fusion"], rows[0]["protocol"], rows[0]["episodes"]
+    head = f"*{episodes} episodes per cell, fusion {fusion}, {protocol} protocol; time = mean search time in steps (accuracy).*\n\n"
+    if table == 2:
+        lines = [
+            "| USVs | targets | obstacles | "
+            + " | ".join(f"ours: {p}" for p in policies)
+            + " | paper: CSBDRL | paper: coverage | paper: random |",
+            "|---|---|---|" + "---|" * (len(policies) + 3),
+        ]
+        for name in TABLES[2]:
+            cfg = scenario(name)
+            paper = PAPER_T2[name]
+            ours = " | ".join(_cell(by[(name, p)]) for p in policies)
+            theirs = " | ".join(
+                f"{t} ({a}%)" for t, a in (paper["CSBDRL"], paper["coverage"], paper["random"])
+            )
+            lines.append(f"| {cfg.n_vehicles} | {cfg.n_targets} | {cfg.n_obstacles} | {ours} | {theirs} |")
+    else:
+        lines = [
+            "| test | USVs | targets | obstacles | "
+            + " | ".join(f"ours: {p} time / acc % / coll %" for p in policies)
+            + " | paper: CSBDRL time / acc % / coll % |",
+            "|---|---|---|---|" + "---|" * (len(policies) + 1),
+        ]
+        for k, name in enumerate(TABLES[1], start=1):
+            cfg = scenario(name)
+            ours = " | ".join(
+                f"{by[(name, p)]['search_time_mean']:.0f} / {100 * by[(name, p)]['accuracy']:.1f} / "
+                f"{100 * by[(name, p)]['collision_rate']:.1f}"
+                for p in policies
+            )
+            t, a, c = PAPER_T1[name]
+            lines.append(
+                f"| {k} | {cfg.n_vehicles} | {cfg.n_targets} | {cfg.n_obstacles} | {ours} | {t} / {a} / {c} |"
+            )
+    return head + "\n".join(lines) + "\n"
+
+
+def plot_curves(curves: dict[tuple[str, str], np.ndarray], path: Path) -> Path:
+    """Fig. 9: mean global uncertainty against step, one panel per scenario, a line per policy."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = sorted({n for n, _ in curves}, key=lambda n: list(dict.fromkeys(n for n, _ in curves)).index(n))
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.6), dpi=110, squeeze=False)
+    for ax, name in zip(axes[0], names, strict=True):
+        for (n, pol), c in curves.items():
+            if n == name:
+                ax.plot(np.arange(len(c)), c, label=pol)
+        ax.set_title(name)
+        ax.set_xlabel("step")
+        ax.set_ylabel("mean uncertainty (eta)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_episode(cfg: MissionConfig, policy: str, episode: int, path: Path) -> Path:
+    """Fig. 8: one episode's map and trajectories."""
+    from runtime.policies import make_policy
+    from sim_bridge.batch import BatchCore
+    from sim_bridge.render import episode_figure, save
+    from sim_bridge.rollout import run_batch
+
+    core = BatchCore(cfg, 1)
+    run_batch(core, make_policy(policy), [episode])
+    return save(
+        episode_figure(core, 0, title=f"{cfg.name} / {policy} / {cfg.fusion}: episode {episode}"), path
+    )
+
+
+def reproduce(
+    table: int, policies: list[str], episodes: int, fusion: str, protocol: str, workers: int, out: Path
+) -> str:
+    """Run a table; write table.md, results.json and the figures under ``out``; return the table."""
+    rows, curves = evaluate_table(table, policies, episodes, fusion, protocol, workers)
+    md = markdown(table, rows, policies)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "table.md").write_text(md)
+    (out / "results.json").write_text(json.dumps(rows, indent=2))
+    plot_curves(curves, out / f"fig9_uncertainty_table{table}.png")
+    first = scenario(TABLES[table][0], fusion=fusion, protocol=protocol)
+    for pol in policies:
+        plot_episode(first, pol, 0, out / f"fig8_{first.name}_{pol}.png")
+    return md
