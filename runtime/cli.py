@@ -3,6 +3,7 @@ subcommand, so the boat's commands never load matplotlib, PettingZoo or torch.""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import sys
@@ -117,7 +118,7 @@ def sim(
 
 @main.command(name="eval")
 @click.option("--scenario", "scenario_name", default="paper-c2", show_default=True, help="Named scenario.")
-@click.option("--policy", default="coverage", show_default=True, help="random, coverage or lawnmower.")
+@click.option("--policy", default="coverage", show_default=True, help="random, coverage, lawnmower or ddqn.")
 @click.option("--episodes", default=100, show_default=True, type=click.IntRange(min=1))
 @click.option(
     "--fusion", type=click.Choice(FUSION_MODES), default=None, help="Override the scenario's fusion mode."
@@ -130,6 +131,7 @@ def sim(
 @click.option(
     "--plots", type=click.Path(file_okay=False, path_type=Path), default=None, help="Write PNGs here."
 )
+@click.option("--model", type=click.Path(dir_okay=False), default=None, help="ONNX model for --policy ddqn.")
 @_clean_errors
 def evaluate(
     scenario_name: str,
@@ -140,12 +142,13 @@ def evaluate(
     workers: int,
     json_path: Path | None,
     plots: Path | None,
+    model: str | None,
 ) -> None:
     """Evaluate a policy on seeded episodes 0..K-1 of a scenario (SPEC §2 metrics)."""
-    from trainer.evaluate import format_summary, run, summarize
+    from trainer.evaluate import for_policy, format_summary, run, summarize
 
-    cfg = _mission(scenario_name, fusion, protocol)
-    res = run(cfg, policy, range(episodes), workers=workers)
+    cfg, kwargs = for_policy(_mission(scenario_name, fusion, protocol), policy, model, fusion is not None)
+    res = run(cfg, policy, range(episodes), workers=workers, policy_kwargs=kwargs)
     summary = summarize(res, cfg, policy)
     click.echo(format_summary(summary))
     if json_path is not None:
@@ -155,7 +158,7 @@ def evaluate(
         from trainer.reproduce import plot_curves, plot_episode
 
         plot_curves({(cfg.name, policy): res["eta_curve"].mean(0)}, plots / "uncertainty.png")
-        plot_episode(cfg, policy, 0, plots / "episode0.png")
+        plot_episode(cfg, policy, 0, plots / "episode0.png", kwargs)
         click.echo(f"plots: {plots}/uncertainty.png, {plots}/episode0.png")
 
 
@@ -186,6 +189,84 @@ def reproduce(
     out = out or Path(f"out/table{table}-{fusion}-{protocol}")
     click.echo(run_table(int(table), names, episodes, fusion, protocol, workers, out))
     click.echo(f"written: {out}/table.md, results.json, fig9_*.png, fig8_*.png")
+
+
+@main.command()
+@click.option(
+    "--scenario",
+    "scenarios",
+    default="paper-t4",
+    show_default=True,
+    help="Comma-separated training scenarios.",
+)
+@click.option(
+    "--steps", default=2_000_000, show_default=True, type=click.IntRange(min=1), help="Vehicle transitions."
+)
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Run folder.")
+@click.option("--fusion", type=click.Choice(FUSION_MODES), default="consensus", show_default=True)
+@click.option(
+    "--global-summary/--no-global-summary",
+    default=False,
+    show_default=True,
+    help="Add the coarse map summary.",
+)
+@click.option("--per-vehicle", is_flag=True, help="One network per vehicle (paper Algorithm 1).")
+@click.option("--num-envs", default=16, show_default=True, type=click.IntRange(min=1))
+@click.option("--seed", default=1, show_default=True, type=int)
+@click.option("--eval-every", default=200_000, show_default=True, type=click.IntRange(min=0))
+@click.option("--resume", type=click.Path(dir_okay=False, exists=True, path_type=Path), default=None)
+@_clean_errors
+def train(
+    scenarios: str,
+    steps: int,
+    out: Path,
+    fusion: str,
+    global_summary: bool,
+    per_vehicle: bool,
+    num_envs: int,
+    seed: int,
+    eval_every: int,
+    resume: Path | None,
+) -> None:
+    """Train the Double-DQN policy on the batched simulator (needs the [train] extra)."""
+    try:
+        from trainer.ddqn import TrainConfig, load_checkpoint
+        from trainer.ddqn import train as run_training
+    except ModuleNotFoundError as exc:
+        raise click.UsageError(f"training needs torch: pip install -e '.[train]' ({exc})") from None
+
+    names = tuple(n.strip() for n in scenarios.split(",") if n.strip())
+    if resume is not None:
+        tc = dataclasses.replace(load_checkpoint(resume)[0], total_steps=steps)
+    else:
+        tc = TrainConfig(scenarios=names, total_steps=steps, fusion=fusion, global_summary=global_summary,
+                         shared=not per_vehicle, num_envs=num_envs, seed=seed, eval_every=eval_every)  # fmt: skip
+    for n in tc.scenarios:
+        tc.mission(n)  # unknown scenario names fail here
+    final = run_training(tc, out, resume=resume)
+    click.echo(f"checkpoint: {final}; log: {out / 'log.csv'}; curve: {out / 'training_curve.png'}")
+
+
+@main.command()
+@click.argument("ckpt", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("onnx_out", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--vehicle",
+    default=0,
+    show_default=True,
+    type=click.IntRange(min=0),
+    help="Network to export (per-vehicle runs).",
+)
+@_clean_errors
+def export(ckpt: Path, onnx_out: Path, vehicle: int) -> None:
+    """Export a checkpoint to ONNX, checking parity with torch."""
+    from trainer.export import export as run_export
+
+    meta = run_export(ckpt, onnx_out, vehicle=vehicle)
+    onnx_out.with_suffix(".json").write_text(json.dumps(meta, indent=2))
+    click.echo(
+        f"{onnx_out}: obs {meta['obs_size']}, fusion {meta['fusion']}, parity max |dQ| {meta['parity_max_abs_dq']}"
+    )
 
 
 if __name__ == "__main__":  # pragma: no cover

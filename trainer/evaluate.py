@@ -25,9 +25,9 @@ SUMMARY_KEYS = (
 )  # fmt: skip
 
 
-def _chunk(args: tuple[MissionConfig, str, list[int], int]) -> dict[str, np.ndarray]:
-    cfg, policy, episodes, batch = args
-    res = run_episodes(cfg, make_policy(policy), episodes, batch=batch)
+def _chunk(args: tuple[MissionConfig, str, dict, list[int], int]) -> dict[str, np.ndarray]:
+    cfg, policy, kwargs, episodes, batch = args
+    res = run_episodes(cfg, make_policy(policy, **kwargs), episodes, batch=batch)
     res["bound"] = np.array(
         [
             sweep_bound(res_t, cfg.width, cfg.height, cfg.n_vehicles, cfg.obs.r_s)
@@ -44,14 +44,16 @@ def run(
     workers: int = 1,
     batch: int = 64,
     progress: bool = True,
+    policy_kwargs: dict | None = None,
 ) -> dict[str, np.ndarray]:
     """Per-episode outcomes of ``policy`` on ``episodes`` of ``cfg``, in episode order."""
     from tqdm import tqdm
 
-    make_policy(policy)  # a bad name fails here, before any process starts
+    kwargs = policy_kwargs or {}
+    make_policy(policy, **kwargs)  # a bad name or model fails here, before any process starts
     episodes = list(episodes)
     size = max(1, min(batch, math.ceil(len(episodes) / max(1, workers * 4))))
-    chunks = [(cfg, policy, episodes[i : i + size], batch) for i in range(0, len(episodes), size)]
+    chunks = [(cfg, policy, kwargs, episodes[i : i + size], batch) for i in range(0, len(episodes), size)]
     bar = tqdm(
         total=len(episodes),
         desc=f"{cfg.name} {policy} {cfg.fusion}",
@@ -107,3 +109,41 @@ def format_summary(s: dict[str, Any]) -> str:
         f"collisions {100 * s['collision_rate']:.1f}%\n"
         f"  sweep bound mean {s['sweep_bound_mean']:.1f}  search time / bound {s['time_over_bound_mean']:.2f}"
     )
+
+
+def for_policy(
+    cfg: MissionConfig, policy: str, model: str | None, fusion_given: bool
+) -> tuple[MissionConfig, dict]:
+    """The mission and policy arguments for an evaluation: a ``ddqn`` model brings its own
+    observation flags, and its fusion mode unless the caller chose one (then they must agree)."""
+    if policy != "ddqn":
+        if model is not None:
+            raise ValueError("--model applies to --policy ddqn only")
+        return cfg, {}
+    import dataclasses
+    import json
+
+    import onnxruntime as ort
+
+    from runtime.policies.onnx import DEFAULT_MODEL
+
+    path = model or str(DEFAULT_MODEL)
+    try:
+        meta = (
+            ort.InferenceSession(path, providers=["CPUExecutionProvider"]).get_modelmeta().custom_metadata_map
+        )
+    except Exception:
+        from runtime.policies.onnx import OnnxPolicy
+
+        OnnxPolicy(path)  # raises the clear message
+        raise
+    flags = json.loads(meta.get("obs_spec", "{}") or "{}")
+    obs = dataclasses.replace(
+        cfg.obs,
+        global_summary=bool(flags.get("global_summary", False)),
+        blocks=flags.get("blocks", cfg.obs.blocks),
+    )
+    cfg = cfg.replace(obs=obs)
+    if not fusion_given and meta.get("fusion"):
+        cfg = cfg.replace(fusion=meta["fusion"])
+    return cfg, {"model": path, "spec": cfg.obs, "sensor": cfg.sensor, "fusion": cfg.fusion}

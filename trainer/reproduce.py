@@ -115,7 +115,9 @@ def plot_curves(curves: dict[tuple[str, str], np.ndarray], path: Path) -> Path:
     return path
 
 
-def plot_episode(cfg: MissionConfig, policy: str, episode: int, path: Path) -> Path:
+def plot_episode(
+    cfg: MissionConfig, policy: str, episode: int, path: Path, kwargs: dict | None = None
+) -> Path:
     """Fig. 8: one episode's map and trajectories."""
     from runtime.policies import make_policy
     from sim_bridge.batch import BatchCore
@@ -123,7 +125,7 @@ def plot_episode(cfg: MissionConfig, policy: str, episode: int, path: Path) -> P
     from sim_bridge.rollout import run_batch
 
     core = BatchCore(cfg, 1)
-    run_batch(core, make_policy(policy), [episode])
+    run_batch(core, make_policy(policy, **(kwargs or {})), [episode])
     return save(
         episode_figure(core, 0, title=f"{cfg.name} / {policy} / {cfg.fusion}: episode {episode}"), path
     )

@@ -1,0 +1,98 @@
+"""The exported DDQN policy under onnxruntime: no torch on the boat.
+
+A model carries its observation contract in its metadata (spec version, window radii, sigma,
+summary flag, heading order, sensor model, fusion mode). :class:`OnnxPolicy` refuses, with one
+clear message, a model whose contract differs from the configuration it is asked to serve.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from runtime.belief import SensorModel
+from runtime.grid import HEADING_NAMES
+from runtime.observe import OBS_SPEC_VERSION, ObsSpec
+from runtime.policies.base import Situation
+
+DEFAULT_MODEL = Path(
+    os.environ.get("USV_SWARM_MODEL", Path(__file__).resolve().parents[2] / "models" / "ddqn.onnx")
+)
+
+
+def check_contract(
+    meta: dict[str, str], spec: ObsSpec, sensor: SensorModel | None, fusion: str | None
+) -> None:
+    """Raise ValueError naming every difference between a model's metadata and the agent's."""
+    problems = []
+    if meta.get("usv_swarm_obs_spec_version") != str(OBS_SPEC_VERSION):
+        problems.append(
+            f"observation spec version {meta.get('usv_swarm_obs_spec_version')!r} != {OBS_SPEC_VERSION}"
+        )
+    try:
+        model_spec = json.loads(meta.get("obs_spec", "{}"))
+    except json.JSONDecodeError:
+        model_spec = {}
+    for k, v in dataclasses.asdict(spec).items():
+        if model_spec.get(k) != v:
+            problems.append(f"{k} = {model_spec.get(k)!r} in the model, {v!r} here")
+    if meta.get("heading_order") != ",".join(HEADING_NAMES):
+        problems.append(f"heading order {meta.get('heading_order')!r}")
+    if sensor is not None:
+        model_sensor = json.loads(meta.get("sensor", "{}") or "{}")
+        for k, v in dataclasses.asdict(sensor).items():
+            if model_sensor.get(k) != v:
+                problems.append(f"sensor {k} = {model_sensor.get(k)!r} in the model, {v!r} here")
+    if fusion is not None and meta.get("fusion") != fusion:
+        problems.append(f"fusion {meta.get('fusion')!r} in the model, {fusion!r} here")
+    if problems:
+        raise ValueError("model does not match this configuration: " + "; ".join(problems))
+
+
+class OnnxPolicy:
+    """Greedy masked DDQN policy from an exported ONNX file."""
+
+    name = "ddqn"
+
+    def __init__(
+        self,
+        model: str | Path | None = None,
+        spec: ObsSpec | None = None,
+        sensor: SensorModel | None = None,
+        fusion: str | None = None,
+    ) -> None:
+        import onnxruntime as ort
+
+        self.path = Path(model) if model is not None else DEFAULT_MODEL
+        if not self.path.is_file():
+            raise FileNotFoundError(f"model file not found: {self.path}")
+        try:
+            opts = ort.SessionOptions()
+            opts.intra_op_num_threads = 1
+            self.session = ort.InferenceSession(str(self.path), opts, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own exception types for bad files
+            raise ValueError(f"{self.path}: not a loadable ONNX model ({exc.__class__.__name__})") from None
+        self.meta = dict(self.session.get_modelmeta().custom_metadata_map)
+        names = {i.name for i in self.session.get_inputs()}
+        if names != {"obs", "action_mask"}:
+            raise ValueError(f"{self.path}: expected inputs obs and action_mask, found {sorted(names)}")
+        self.spec = spec or ObsSpec(**json.loads(self.meta.get("obs_spec", "{}") or "{}"))
+        check_contract(self.meta, self.spec, sensor, fusion)
+        self._checked: tuple | None = None
+
+    def act(self, s: Situation) -> np.ndarray:
+        key = (s.spec, s.sensor)
+        if self._checked != key:  # the situation's configuration must match the model too
+            check_contract(self.meta, s.spec, s.sensor, None)
+            self._checked = key
+        if s.observation is None:
+            raise ValueError("the ddqn policy needs observations")
+        obs = np.ascontiguousarray(s.observation(), dtype=np.float32)
+        (action,) = self.session.run(
+            ["action"], {"obs": obs, "action_mask": np.ascontiguousarray(s.mask, dtype=bool)}
+        )
+        return action.astype(np.int64)

@@ -1,0 +1,128 @@
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from runtime.observe import ObsSpec
+from runtime.policies.onnx import OnnxPolicy, check_contract
+from sim_bridge.rollout import run_episodes
+from trainer.ddqn import QPolicy, TrainConfig, VehicleQ, ddqn_target, load_checkpoint, masked_argmax, train
+from trainer.export import export
+
+
+def test_double_dqn_target_by_hand():
+    # two transitions, 3 actions shown (the rest masked out)
+    q_online_next = torch.tensor([[1.0, 5.0, 2.0] + [0.0] * 5, [4.0, 1.0, 3.0] + [0.0] * 5])
+    q_target_next = torch.tensor([[10.0, 20.0, 30.0] + [0.0] * 5, [7.0, 8.0, 9.0] + [0.0] * 5])
+    mask = torch.zeros(2, 8, dtype=torch.bool)
+    mask[:, :3] = True
+    reward = torch.tensor([1.0, -1.0])
+    done = torch.tensor([0.0, 1.0])
+    y = ddqn_target(q_online_next, q_target_next, mask, reward, done, gamma=0.5)
+    # row 0: online picks action 1, target values it at 20 -> 1 + 0.5 * 20 (not max 30: double DQN)
+    # row 1: terminal -> just the reward
+    assert torch.allclose(y, torch.tensor([11.0, -1.0]))
+
+
+def test_masks_respected_in_choice_and_target():
+    q = torch.tensor([[9.0, 1.0, 2.0, 0, 0, 0, 0, 0]])
+    mask = torch.tensor([[False, True, True, False, False, False, False, False]])
+    assert masked_argmax(q, mask).item() == 2
+    y = ddqn_target(q, torch.arange(8.0)[None] * 10, mask, torch.zeros(1), torch.zeros(1), gamma=1.0)
+    assert y.item() == 20.0  # the masked best (action 0) is never the target's argmax
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("train")
+    tc = TrainConfig(
+        scenarios=("small",), total_steps=24_000, num_envs=8, learning_starts=2_000, eval_every=0,
+        exploration_fraction=0.5, checkpoint_every=10_000, threads=1, seed=3, buffer_size=50_000,
+        extra={"k_max": 200, "width": 40, "height": 40, "n_vehicles": 2},
+    )  # fmt: skip
+    return tc, train(tc, out, progress=False), out
+
+
+def _greedy(q, tc):
+    cfg = tc.mission("small")
+    res = run_episodes(cfg, QPolicy(q), list(range(900_000, 900_024)), batch=24)
+    return res["search_time"].mean(), res["success"].mean()
+
+
+def test_training_smoke_improves_over_untrained(trained):
+    tc, final, out = trained
+    _, q, _ = load_checkpoint(final)
+    torch.manual_seed(tc.seed)
+    untrained = VehicleQ(tc.mission("small").obs.size, tc.hidden, 1)
+    (t0, acc0), (t1, acc1) = _greedy(untrained, tc), _greedy(q, tc)
+    # held-out seeds, greedy: faster and more often successful than the same net untrained
+    assert t1 < t0 and acc1 > acc0, ((t0, acc0), (t1, acc1))
+    assert (out / "log.csv").read_text().count("\n") >= 2
+    assert (out / "training_curve.png").stat().st_size > 1000
+    assert (out / "ckpt_10000.pt").exists() or any(out.glob("ckpt_*.pt"))
+
+
+def test_resume_continues_the_step_count(trained, tmp_path):
+    tc, final, _ = trained
+    more = dataclasses.replace(tc, total_steps=tc.total_steps + 2_000)
+    ck = torch.load(train(more, tmp_path, resume=final, progress=False), weights_only=False)
+    assert ck["state"]["step"] >= tc.total_steps + 2_000
+
+
+def test_export_parity_metadata_and_contract(trained, tmp_path):
+    tc, final, _ = trained
+    path = tmp_path / "m.onnx"
+    meta = export(final, path)
+    assert float(meta["parity_max_abs_dq"]) <= 1e-5
+    pol = OnnxPolicy(path, spec=ObsSpec(), fusion="consensus")
+    assert pol.meta["heading_order"] == "E,NE,N,NW,W,SW,S,SE"
+    with pytest.raises(ValueError, match="r_s"):
+        OnnxPolicy(path, spec=ObsSpec(r_s=6))
+    with pytest.raises(ValueError, match="global_summary"):
+        OnnxPolicy(path, spec=ObsSpec(global_summary=True))
+    with pytest.raises(ValueError, match="fusion"):
+        OnnxPolicy(path, fusion="evidence")
+    with pytest.raises(ValueError, match="version"):
+        check_contract({**pol.meta, "usv_swarm_obs_spec_version": "99"}, ObsSpec(), None, None)
+    # the ONNX policy plays the same moves as the torch network it came from
+    _, q, _ = load_checkpoint(final)
+    cfg = tc.mission("small")
+    a = run_episodes(cfg, QPolicy(q), [900_001, 900_002], batch=2)
+    b = run_episodes(cfg, pol, [900_001, 900_002], batch=2)
+    assert np.array_equal(a["search_time"], b["search_time"])
+
+
+def test_runtime_loads_the_model_without_torch(trained, tmp_path):
+    _, final, _ = trained
+    path = tmp_path / "m.onnx"
+    export(final, path)
+    code = f"""
+import sys, numpy as np
+from runtime.policies.onnx import OnnxPolicy
+pol = OnnxPolicy({str(path)!r})
+obs = np.zeros((3, pol.spec.size), dtype=np.float32)
+mask = np.zeros((3, 8), dtype=bool); mask[:, 5] = True
+a = pol.session.run(["action"], {{"obs": obs, "action_mask": mask}})[0]
+assert (a == 5).all(), a
+assert "torch" not in sys.modules, "torch was imported"
+print("ok")
+"""
+    r = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=Path(__file__).parents[2],
+    )
+    assert r.returncode == 0 and "ok" in r.stdout, r.stderr
+
+
+def test_bad_checkpoint_is_a_clear_error(tmp_path):
+    bad = tmp_path / "x.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a usv-swarm training checkpoint"):
+        load_checkpoint(bad)

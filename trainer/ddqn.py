@@ -1,0 +1,397 @@
+"""Double DQN for the USV swarm, shaped like CleanRL's ``dqn.py``: a config, a network, one loop.
+
+Rollouts run on the batched core (``sim_bridge.batch``): ``num_envs`` episodes of every training
+scenario step together and each vehicle's step is one transition. Parameters are shared by all
+vehicles (``shared=True``, the default) or each vehicle has its own network (the paper's
+Algorithm 1). Actions are masked everywhere: in epsilon-greedy choice (random actions are
+uniform over the allowed headings) and in the Double-DQN target's argmax. Steps the collision
+rule took over are not stored: the policy did not choose them. Time-limit ends bootstrap
+(truncation is not termination); success and collision ends do not.
+
+Resume restores networks, optimiser, step counter and random state; the replay buffer is not
+checkpointed (it refills within ``learning_starts`` steps).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from sim_bridge.batch import BatchCore
+from sim_bridge.scenarios import MissionConfig, episode_seed, scenario
+
+TRAIN_EPISODES_FROM = 1_000_000  # training episodes never overlap evaluation's 0..K-1
+HELD_OUT_FROM = 900_000  # held-out episodes for the evaluations during training
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run depends on; saved in every checkpoint."""
+
+    scenarios: tuple[str, ...] = ("paper-t4",)
+    """Training scenarios, stepped in turn (a mix generalises across N, m and obstacles)."""
+    fusion: str = "consensus"
+    """Fusion mode of the training missions."""
+    global_summary: bool = False
+    """Add the coarse whole-map summary to the observation (off = paper-faithful input)."""
+    total_steps: int = 2_000_000
+    """Vehicle transitions to collect."""
+    num_envs: int = 16
+    """Episodes per scenario stepped at once on the batched core."""
+    learning_rate: float = 3e-4
+    """Adam learning rate."""
+    buffer_size: int = 300_000
+    """Replay buffer capacity (transitions)."""
+    gamma: float = 0.98
+    """Discount factor."""
+    tau: float = 1.0
+    """Target network update rate (1 = hard copy)."""
+    target_network_frequency: int = 1_000
+    """Gradient steps between target network updates."""
+    batch_size: int = 256
+    """Transitions per gradient step."""
+    gradient_steps: int = 2
+    """Gradient steps per batched environment step."""
+    start_e: float = 1.0
+    """Initial exploration rate."""
+    end_e: float = 0.05
+    """Final exploration rate."""
+    exploration_fraction: float = 0.4
+    """Fraction of total_steps over which epsilon decays linearly."""
+    learning_starts: int = 20_000
+    """Transitions collected before learning starts."""
+    hidden: int = 256
+    """Width of the two hidden layers."""
+    shared: bool = True
+    """One network for all vehicles; False gives each vehicle its own (paper Algorithm 1)."""
+    eval_every: int = 200_000
+    """Transitions between held-out evaluations (0 = never)."""
+    eval_episodes: int = 32
+    """Held-out episodes per evaluation, on the first training scenario."""
+    checkpoint_every: int = 500_000
+    """Transitions between checkpoints (one is always written at the end)."""
+    seed: int = 1
+    """Seeds torch, the exploration and the training episodes."""
+    threads: int = 2
+    """torch CPU threads."""
+    extra: dict = field(default_factory=dict)
+    """MissionConfig overrides for the training missions (e.g. {"k_max": 300})."""
+
+    def __post_init__(self) -> None:
+        if self.total_steps < 1 or self.num_envs < 1 or self.batch_size < 1:
+            raise ValueError("total_steps, num_envs and batch_size must be >= 1")
+        if not 0 <= self.end_e <= self.start_e <= 1:
+            raise ValueError("need 0 <= end_e <= start_e <= 1")
+        if not self.scenarios:
+            raise ValueError("at least one training scenario")
+
+    def mission(self, name: str) -> MissionConfig:
+        base = scenario(name, fusion=self.fusion, **self.extra)
+        return base.replace(obs=dataclasses.replace(base.obs, global_summary=self.global_summary))
+
+
+class QNetwork(nn.Module):
+    """Observation -> Q value of each of the 8 headings."""
+
+    def __init__(self, obs_dim: int, hidden: int = 256, n_actions: int = 8) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(obs_dim, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, n_actions),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class VehicleQ(nn.Module):
+    """One QNetwork shared by all vehicles, or one per vehicle, behind one call."""
+
+    def __init__(self, obs_dim: int, hidden: int, n_nets: int) -> None:
+        super().__init__()
+        self.nets = nn.ModuleList(QNetwork(obs_dim, hidden) for _ in range(n_nets))
+
+    def forward(self, x: torch.Tensor, vehicle: torch.Tensor | None = None) -> torch.Tensor:
+        if len(self.nets) == 1:
+            return self.nets[0](x)
+        out = torch.empty(x.shape[0], 8, dtype=x.dtype)
+        for i, net in enumerate(self.nets):
+            sel = vehicle == i
+            if sel.any():
+                out[sel] = net(x[sel])
+        return out
+
+
+def masked_argmax(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The best allowed action of each row: a masked heading is never chosen."""
+    return q.masked_fill(~mask, -torch.inf).argmax(dim=1)
+
+
+def ddqn_target(
+    q_online_next: torch.Tensor,
+    q_target_next: torch.Tensor,
+    next_mask: torch.Tensor,
+    reward: torch.Tensor,
+    done: torch.Tensor,
+    gamma: float,
+) -> torch.Tensor:
+    """Double DQN: the online network picks the next action, the target network values it."""
+    return (
+        reward
+        + gamma
+        * (1.0 - done)
+        * q_target_next.gather(1, masked_argmax(q_online_next, next_mask)[:, None])[:, 0]
+    )
+
+
+class ReplayBuffer:
+    """A ring of transitions (obs, action, reward, next_obs, next_mask, done, vehicle)."""
+
+    def __init__(self, capacity: int, obs_dim: int) -> None:
+        self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self.action = np.zeros(capacity, dtype=np.int64)
+        self.reward = np.zeros(capacity, dtype=np.float32)
+        self.next_mask = np.zeros((capacity, 8), dtype=bool)
+        self.done = np.zeros(capacity, dtype=np.float32)
+        self.vehicle = np.zeros(capacity, dtype=np.int64)
+        self.capacity, self.size, self.pos = capacity, 0, 0
+
+    def add(self, obs, action, reward, next_obs, next_mask, done, vehicle) -> None:
+        n = len(action)
+        idx = (self.pos + np.arange(n)) % self.capacity
+        for name, val in zip(
+            ("obs", "action", "reward", "next_obs", "next_mask", "done", "vehicle"),
+            (obs, action, reward, next_obs, next_mask, done, vehicle),
+            strict=True,
+        ):
+            getattr(self, name)[idx] = val
+        self.pos = (self.pos + n) % self.capacity
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, batch: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        i = rng.integers(0, self.size, size=batch)
+        return {
+            k: torch.from_numpy(getattr(self, k)[i])
+            for k in ("obs", "action", "reward", "next_obs", "next_mask", "done", "vehicle")
+        }
+
+
+def linear_schedule(start_e: float, end_e: float, duration: float, t: int) -> float:
+    return max(end_e, start_e + (end_e - start_e) * t / max(duration, 1.0))
+
+
+class QPolicy:
+    """A torch Q-network as a policy (greedy, masked), for evaluations during training."""
+
+    name = "ddqn-torch"
+
+    def __init__(self, q: VehicleQ) -> None:
+        self.q = q
+
+    def act(self, s) -> np.ndarray:
+        with torch.no_grad():
+            qv = self.q(torch.from_numpy(s.observation()), torch.from_numpy(s.vehicle))
+        return masked_argmax(qv, torch.from_numpy(s.mask)).numpy()
+
+
+def _save(
+    path: Path, tc: TrainConfig, q: VehicleQ, target: VehicleQ, opt: torch.optim.Optimizer, state: dict
+) -> None:
+    torch.save(
+        {"config": dataclasses.asdict(tc), "q": q.state_dict(), "target": target.state_dict(),
+         "optimizer": opt.state_dict(), "state": state},
+        path,
+    )  # fmt: skip
+
+
+def load_checkpoint(path: Path) -> tuple[TrainConfig, VehicleQ, dict]:
+    """(config, online network, raw checkpoint) of a checkpoint; a clear error if it is not one."""
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+        tc = TrainConfig(**{**ck["config"], "scenarios": tuple(ck["config"]["scenarios"])})
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # torch raises many kinds for a file that is not a checkpoint
+        raise ValueError(f"{path}: not a usv-swarm training checkpoint ({exc.__class__.__name__})") from None
+    cfg = tc.mission(tc.scenarios[0])
+    n_nets = 1 if tc.shared else max(tc.mission(n).n_vehicles for n in tc.scenarios)
+    q = VehicleQ(cfg.obs.size, tc.hidden, n_nets)
+    q.load_state_dict(ck["q"])
+    return tc, q, ck
+
+
+def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool = True) -> Path:
+    """Train; write checkpoints, ``log.csv`` and ``training_curve.png`` under ``out``; return
+    the final checkpoint's path."""
+    from tqdm import tqdm
+
+    from sim_bridge.rollout import run_episodes
+
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(tc.threads)
+    torch.manual_seed(tc.seed)
+    rng = np.random.default_rng(tc.seed)
+    cfgs = [tc.mission(n) for n in tc.scenarios]
+    obs_dim = cfgs[0].obs.size
+    q = VehicleQ(obs_dim, tc.hidden, 1 if tc.shared else max(c.n_vehicles for c in cfgs))
+    target = VehicleQ(obs_dim, tc.hidden, len(q.nets))
+    target.load_state_dict(q.state_dict())
+    opt = torch.optim.Adam(q.parameters(), lr=tc.learning_rate)
+    state = {"step": 0, "grad_steps": 0, "episode": TRAIN_EPISODES_FROM + 10_000_000 * tc.seed}
+    if resume is not None:
+        _, _, ck = load_checkpoint(resume)
+        q.load_state_dict(ck["q"])
+        target.load_state_dict(ck["target"])
+        opt.load_state_dict(ck["optimizer"])
+        state = ck["state"]
+        rng = np.random.default_rng([tc.seed, state["step"]])
+
+    def new_episodes(k: int) -> list[np.random.SeedSequence]:
+        first = state["episode"]
+        state["episode"] += k
+        return [episode_seed("train", e) for e in range(first, first + k)]
+
+    cores = [BatchCore(c, tc.num_envs) for c in cfgs]
+    for core in cores:
+        core.reset(new_episodes(core.B))
+    returns = [np.zeros((core.B, core.N)) for core in cores]
+    finished: list[float] = []
+    rb = ReplayBuffer(tc.buffer_size, obs_dim)
+    log_path = out / "log.csv"
+    new_log = resume is None or not log_path.exists()
+    log = log_path.open("w" if new_log else "a", newline="")
+    writer = csv.writer(log)
+    if new_log:
+        writer.writerow(
+            ["step", "episodes", "epsilon", "return_mean", "loss", "sps", "eval_search_time", "eval_accuracy"]
+        )
+    bar = tqdm(total=tc.total_steps, initial=state["step"], unit="step", disable=not progress, smoothing=0.05)
+    t0, s0, loss_v = time.perf_counter(), state["step"], float("nan")
+    next_eval = (state["step"] // tc.eval_every + 1) * tc.eval_every if tc.eval_every else None
+    next_ckpt = (state["step"] // tc.checkpoint_every + 1) * tc.checkpoint_every
+    while state["step"] < tc.total_steps:
+        for c, core in enumerate(cores):
+            eps = linear_schedule(
+                tc.start_e, tc.end_e, tc.exploration_fraction * tc.total_steps, state["step"]
+            )
+            obs = core.observe().reshape(-1, obs_dim)
+            mask = core.mask.reshape(-1, 8)
+            vid = np.tile(np.arange(core.N), core.B)
+            with torch.no_grad():
+                greedy = masked_argmax(
+                    q(torch.from_numpy(obs), torch.from_numpy(vid)), torch.from_numpy(mask)
+                ).numpy()
+            explore = rng.random(len(obs)) < eps
+            rand = np.argmax(rng.random(mask.shape) * mask, axis=1)
+            step_out = core.step(np.where(explore, rand, greedy).reshape(core.B, core.N))
+            next_obs = core.observe().reshape(-1, obs_dim)
+            stepped = np.repeat(step_out.stepped, core.N)
+            truncated = step_out.ended & (core.t >= core.cfg.k_max) & (core.found_step < 0) & ~core.collided
+            terminal = np.repeat(step_out.ended & ~truncated, core.N).astype(np.float32)
+            keep = stepped & ~step_out.overridden.ravel()
+            rb.add(obs[keep], step_out.taken.ravel()[keep], step_out.reward.ravel()[keep], next_obs[keep],
+                   core.mask.reshape(-1, 8)[keep], terminal[keep], vid[keep])  # fmt: skip
+            returns[c] += step_out.reward
+            ended = np.flatnonzero(step_out.ended)
+            finished += returns[c][ended].mean(1).tolist()
+            returns[c][ended] = 0.0
+            if ended.size:
+                core.reset(new_episodes(ended.size), index=ended)
+            n_new = int(stepped.sum())
+            state["step"] += n_new
+            bar.update(n_new)
+            if rb.size >= tc.learning_starts:
+                for _ in range(tc.gradient_steps):
+                    b = rb.sample(tc.batch_size, rng)
+                    with torch.no_grad():
+                        y = ddqn_target(q(b["next_obs"], b["vehicle"]), target(b["next_obs"], b["vehicle"]),
+                                        b["next_mask"], b["reward"], b["done"], tc.gamma)  # fmt: skip
+                    q_taken = q(b["obs"], b["vehicle"]).gather(1, b["action"][:, None])[:, 0]
+                    loss = F.smooth_l1_loss(q_taken, y)
+                    opt.zero_grad()
+                    loss.backward()
+                    nn.utils.clip_grad_norm_(q.parameters(), 10.0)
+                    opt.step()
+                    loss_v = loss.item()
+                    state["grad_steps"] += 1
+                    if state["grad_steps"] % tc.target_network_frequency == 0:
+                        for tp, p in zip(target.parameters(), q.parameters(), strict=True):
+                            tp.data.copy_(tc.tau * p.data + (1.0 - tc.tau) * tp.data)
+        sps = (state["step"] - s0) / max(time.perf_counter() - t0, 1e-9)
+        ret = float(np.mean(finished[-200:])) if finished else float("nan")
+        bar.set_postfix(
+            eps=f"{eps:.2f}", ret=f"{ret:.2f}", loss=f"{loss_v:.3f}", sps=f"{sps:.0f}", refresh=False
+        )
+        ev_time = ev_acc = ""
+        if next_eval is not None and state["step"] >= next_eval:
+            next_eval += tc.eval_every
+            res = run_episodes(
+                cfgs[0], QPolicy(q), list(range(HELD_OUT_FROM, HELD_OUT_FROM + tc.eval_episodes))
+            )
+            ev_time, ev_acc = float(res["search_time"].mean()), float(res["success"].mean())
+            bar.write(
+                f"step {state['step']}: held-out {cfgs[0].name} search time {ev_time:.1f}, accuracy {100 * ev_acc:.1f}%"
+            )
+        if ev_time != "" or state["step"] >= tc.total_steps or len(finished) % 50 == 0:
+            writer.writerow(
+                [
+                    state["step"],
+                    len(finished),
+                    f"{eps:.4f}",
+                    f"{ret:.4f}",
+                    f"{loss_v:.5f}",
+                    f"{sps:.0f}",
+                    ev_time,
+                    ev_acc,
+                ]
+            )
+            log.flush()
+        if state["step"] >= next_ckpt:
+            next_ckpt += tc.checkpoint_every
+            _save(out / f"ckpt_{state['step']}.pt", tc, q, target, opt, state)
+    bar.close()
+    log.close()
+    final = out / "final.pt"
+    _save(final, tc, q, target, opt, state)
+    plot_training_curve(log_path, out / "training_curve.png")
+    return final
+
+
+def plot_training_curve(log_path: Path, png: Path) -> Path:
+    """Paper Fig. 7: mean episode return (and held-out search time) against training steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(log_path.open()))
+    step = np.array([float(r["step"]) for r in rows])
+    ret = np.array([float(r["return_mean"]) for r in rows])
+    fig, ax = plt.subplots(figsize=(7, 3.8), dpi=110)
+    ax.plot(step, ret, lw=1, label="mean episode return (last 200)")
+    ax.set_xlabel("vehicle steps")
+    ax.set_ylabel("return per vehicle")
+    ev = [(float(r["step"]), float(r["eval_search_time"])) for r in rows if r["eval_search_time"]]
+    if ev:
+        ax2 = ax.twinx()
+        ax2.plot(*zip(*ev, strict=True), "o-", color="tab:red", label="held-out search time")
+        ax2.set_ylabel("held-out search time (steps)", color="tab:red")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png)
+    plt.close(fig)
+    return png

@@ -1,0 +1,92 @@
+"""ONNX export of a trained Q-network, with the observation contract in the model's metadata.
+
+The exported graph takes ``obs`` (batch, obs_size) float32 and ``action_mask`` (batch, 8) bool
+and returns ``q`` (batch, 8) and ``action`` (batch,) int64 -- the best *allowed* heading, so a
+boat cannot pick a masked move even if its caller forgets the mask. The batch is dynamic.
+Export fails loudly (and leaves no file) unless onnxruntime reproduces torch's Q values within
+``tolerance`` on random inputs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from runtime.grid import HEADING_NAMES
+from runtime.observe import OBS_SPEC_VERSION
+from trainer.ddqn import QNetwork, load_checkpoint
+
+
+class _Exported(nn.Module):
+    def __init__(self, net: QNetwork) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, obs: torch.Tensor, action_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        q = self.net(obs)
+        masked = torch.where(action_mask, q, torch.full_like(q, -1e30))
+        return q, torch.argmax(masked, dim=1)
+
+
+def metadata(tc_dict: dict, spec: object, sensor: object, fusion: str) -> dict[str, str]:
+    """The contract a runtime checks before it trusts the model."""
+    return {
+        "usv_swarm_obs_spec_version": str(OBS_SPEC_VERSION),
+        "obs_spec": json.dumps(dataclasses.asdict(spec), sort_keys=True),
+        "obs_size": str(spec.size),
+        "heading_order": ",".join(HEADING_NAMES),
+        "sensor": json.dumps(dataclasses.asdict(sensor), sort_keys=True),
+        "fusion": fusion,
+        "scenarios": ",".join(tc_dict["scenarios"]),
+        "train_config": json.dumps(tc_dict, sort_keys=True, default=str),
+    }
+
+
+def export(
+    ckpt: Path, out: Path, vehicle: int = 0, tolerance: float = 1e-5, samples: int = 512
+) -> dict[str, str]:
+    """Export ``ckpt`` (the network of ``vehicle`` when each vehicle has its own) to ``out``."""
+    import onnx
+    import onnxruntime as ort
+
+    tc, q, _ = load_checkpoint(ckpt)
+    if not 0 <= vehicle < len(q.nets):
+        raise ValueError(f"vehicle {vehicle} out of range: the checkpoint has {len(q.nets)} network(s)")
+    cfg = tc.mission(tc.scenarios[0])
+    model = _Exported(q.nets[vehicle]).eval()
+    dim = cfg.obs.size
+    ex_obs, ex_mask = torch.zeros(2, dim), torch.ones(2, 8, dtype=torch.bool)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    batch = torch.export.Dim("batch")
+    program = torch.onnx.export(
+        model, (ex_obs, ex_mask), input_names=["obs", "action_mask"], output_names=["q", "action"],
+        dynamic_shapes=({0: batch}, {0: batch}), dynamo=True, verbose=False,
+    )  # fmt: skip
+    program.save(str(out), external_data=False)
+    proto = onnx.load(str(out))
+    meta = metadata(dataclasses.asdict(tc), cfg.obs, cfg.sensor, tc.fusion)
+    for k, v in meta.items():
+        proto.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
+    onnx.save(proto, str(out))
+
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-1, 1, size=(samples, dim)).astype(np.float32)
+    mask = rng.random((samples, 8)) < 0.5
+    mask[np.arange(samples), rng.integers(0, 8, samples)] = True
+    with torch.no_grad():
+        q_t, a_t = model(torch.from_numpy(obs), torch.from_numpy(mask))
+    sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    q_o, a_o = sess.run(["q", "action"], {"obs": obs, "action_mask": mask})
+    err = float(np.abs(q_o - q_t.numpy()).max())
+    if err > tolerance or not np.array_equal(a_o, a_t.numpy()):
+        out.unlink(missing_ok=True)
+        raise ValueError(
+            f"ONNX parity check failed: max |dQ| = {err:.3g} > {tolerance:g} (or actions differ); no model written"
+        )
+    meta["parity_max_abs_dq"] = f"{err:.3g}"
+    return meta
