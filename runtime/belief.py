@@ -58,7 +58,10 @@ def increment(z: np.ndarray, sensor: SensorModel) -> np.ndarray:
 
 def from_counts(pos: np.ndarray, neg: np.ndarray, sensor: SensorModel) -> np.ndarray:
     """Belief of a cell seen ``pos`` times with z=1 and ``neg`` times with z=0."""
-    return (pos * np.float32(sensor.q_hit) + neg * np.float32(sensor.q_miss)).astype(np.float32)
+    # float32 arithmetic throughout, so every component computes bit-identical beliefs
+    pos = np.asarray(pos).astype(np.float32)
+    neg = np.asarray(neg).astype(np.float32)
+    return pos * np.float32(sensor.q_hit) + neg * np.float32(sensor.q_miss)
 
 
 def probability(t: np.ndarray) -> np.ndarray:

@@ -3,6 +3,7 @@ subcommand, so the boat's commands never load matplotlib, PettingZoo or torch.""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
@@ -267,6 +268,107 @@ def export(ckpt: Path, onnx_out: Path, vehicle: int) -> None:
     click.echo(
         f"{onnx_out}: obs {meta['obs_size']}, fusion {meta['fusion']}, parity max |dQ| {meta['parity_max_abs_dq']}"
     )
+
+
+def _load_config(path: Path) -> Any:
+    from runtime.swarm_config import load
+
+    cfg = load(path)
+    cfg.mission_config()  # scenario and overrides are checked here, before any network
+    return cfg
+
+
+@main.command()
+@click.option("--vehicle", required=True, type=click.IntRange(min=0), help="This vehicle's index.")
+@click.option("--config", "config", required=True, type=click.Path(dir_okay=False, path_type=Path))
+@_clean_errors
+def agent(vehicle: int, config: Path) -> None:
+    """One vehicle's agent process (numpy, eclipse-zenoh, onnxruntime; never torch)."""
+    from runtime.agent import Agent
+
+    sys.exit(Agent(_load_config(config), vehicle).run())
+
+
+@main.command()
+@click.option("--config", "config", required=True, type=click.Path(dir_okay=False, path_type=Path))
+@_clean_errors
+def world(config: Path) -> None:
+    """The simulated world (ground truth and sensors) served over Zenoh."""
+    from sim_bridge.world import World
+
+    sys.exit(World(_load_config(config)).run())
+
+
+@main.command()
+@click.option(
+    "--listen", default="tcp/127.0.0.1:7447", show_default=True, help="Zenoh endpoint to listen on."
+)
+def router(listen: str) -> None:
+    """A Zenoh router (a Python process in router mode: no zenohd needed). Ctrl-C stops it."""
+    import signal
+    import threading
+
+    from runtime.net import session
+    from runtime.swarm_config import NetConfig
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with session(NetConfig(mode="router", listen=[listen])):
+        click.echo(f"router listening on {listen}")
+        with contextlib.suppress(KeyboardInterrupt):
+            stop.wait()
+
+
+@main.command()
+@click.option(
+    "--vehicles", default=None, type=click.IntRange(min=1), help="Swarm size (default: the scenario's)."
+)
+@click.option("--scenario", "scenario_name", default="small", show_default=True)
+@click.option("--policy", default="lawnmower", show_default=True, help="ddqn, coverage, lawnmower or random.")
+@click.option("--model", type=click.Path(dir_okay=False), default=None, help="ONNX model for ddqn.")
+@click.option(
+    "--seed", "episode", default=0, show_default=True, type=click.IntRange(min=0), help="Episode index."
+)
+@click.option("--fusion", type=click.Choice(FUSION_MODES), default="evidence", show_default=True)
+@click.option("--protocol", type=click.Choice(["paper", "field"]), default="paper", show_default=True)
+@click.option("--router", "use_router", is_flag=True, help="Start a separate Zenoh router process.")
+@click.option(
+    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/swarm"), show_default=True
+)
+@click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path), default=None)
+@_clean_errors
+def swarm(
+    vehicles: int | None,
+    scenario_name: str,
+    policy: str,
+    model: str | None,
+    episode: int,
+    fusion: str,
+    protocol: str,
+    use_router: bool,
+    out: Path,
+    json_path: Path | None,
+) -> None:
+    """World + N agents (+ router) as separate processes on loopback; prints the outcome."""
+    from runtime.swarm_config import SwarmConfig
+    from sim_bridge.swarm import launch
+
+    cfg = SwarmConfig(mission=f"m{episode}", scenario=scenario_name, vehicles=vehicles, policy=policy, model=model,
+                      episode=episode, overrides={"fusion": fusion, "protocol": protocol})  # fmt: skip
+    cfg.mission_config()
+    res = launch(cfg, use_router, out)
+    click.echo(
+        f"{res['scenario']} / {res['policy']} / {res['fusion']} swarm of {len(res['agent_exit_codes'])}: "
+        f"{'FOUND' if res['found'] else 'not found'} in {res['search_time']} steps"
+        f"{' (collision)' if res['collided'] else ''}; success={res['success']} exact={res['exact']}; "
+        f"messages dropped by the world: {res['dropped'] or 'none'}"
+    )
+    click.echo(f"episode log: {out / 'episode.json'}; picture: {out / 'episode.png'}")
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(res, indent=2))
+    if not res["success"]:
+        sys.exit(3)
 
 
 if __name__ == "__main__":  # pragma: no cover

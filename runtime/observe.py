@@ -91,12 +91,19 @@ def window_offsets(r: int, wp: int) -> np.ndarray:
     return (k[:, None] * wp + k[None, :]).ravel()
 
 
-def disc_offsets(r: float, wp: int) -> np.ndarray:
-    """Flat offsets of the cells whose centres lie within Euclidean distance ``r`` (sensing)."""
+def disc_cells(r: float) -> tuple[np.ndarray, np.ndarray]:
+    """(dy, dx) of the cells whose centres lie within Euclidean distance ``r``, row-major: the
+    sensing disc, in the order scans carry their returns."""
     k = np.arange(-int(r), int(r) + 1)
     dy, dx = np.meshgrid(k, k, indexing="ij")
     keep = dx**2 + dy**2 <= r * r
-    return (dy[keep] * wp + dx[keep]).astype(np.int64)
+    return dy[keep].astype(np.int64), dx[keep].astype(np.int64)
+
+
+def disc_offsets(r: float, wp: int) -> np.ndarray:
+    """Flat offsets of the sensing disc in a padded plane of width ``wp``."""
+    dy, dx = disc_cells(r)
+    return dy * wp + dx
 
 
 def pad_map(a: np.ndarray, pad: int, value: float | bool) -> np.ndarray:

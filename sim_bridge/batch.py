@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from runtime.avoid import avoid
+from runtime.belief import from_counts
 from runtime.fusion import consensus_fuse, consensus_weights, neighbours
 from runtime.grid import allowed_mask, move, nearest_allowed
 from runtime.observe import block_index, centre_index, disc_offsets, observe, pad_map, window_offsets
@@ -213,7 +214,7 @@ class BatchCore:
             np.add.at(self.eta_blocks.reshape(-1), bins.ravel(), deta.ravel().astype(np.float64))
 
     def _decode(self, packed: np.ndarray) -> np.ndarray:
-        return (packed & 0xFFFF).astype(np.float32) * self.qh + (packed >> 16).astype(np.float32) * self.qm
+        return from_counts(packed & 0xFFFF, packed >> 16, self.cfg.sensor)
 
     def _belief_at(self, veh: np.ndarray, cells: np.ndarray) -> np.ndarray:
         return self._decode(self.tot.reshape(-1)[veh[:, None] * self.P + cells])

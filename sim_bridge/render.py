@@ -10,48 +10,66 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from runtime.belief import declared, probability
+from runtime.belief import SensorModel, declared, probability
 from sim_bridge.batch import BatchCore
 
 
-def episode_figure(core: BatchCore, b: int = 0, title: str | None = None) -> plt.Figure:
-    """Episode ``b`` of ``core``: per cell the P(target) of the vehicle most certain about it,
-    obstacles, true targets, cells declared in any map and every vehicle's track."""
-    cfg = core.cfg
-    belief = core.belief(b)
-    # per cell, the belief of the vehicle most certain about it (largest |T|)
-    best = np.take_along_axis(belief, np.abs(belief).argmax(0)[None], axis=0)[0]
-    p_best = probability(best)
-    fig, ax = plt.subplots(figsize=(6.4, 6.4 * cfg.height / cfg.width + 0.4), dpi=110)
-    im = ax.imshow(
-        p_best,
-        cmap="Blues",
-        vmin=0,
-        vmax=1,
-        origin="upper",
-        extent=(-0.5, cfg.width - 0.5, cfg.height - 0.5, -0.5),
-    )
-    oy, ox = np.nonzero(core.obst[b])
+def figure(
+    width: int, height: int, obstacles: np.ndarray, targets: np.ndarray, traj: np.ndarray,
+    belief: np.ndarray | None, sensor: SensorModel, title: str,
+) -> plt.Figure:  # fmt: skip
+    """Tracks ``traj`` (T, N, 2) over the area; with ``belief`` (N, H, W), per cell the P(target)
+    of the vehicle most certain about it and the cells declared in any map."""
+    fig, ax = plt.subplots(figsize=(6.4, 6.4 * height / width + 0.4), dpi=110)
+    extent = (-0.5, width - 0.5, height - 0.5, -0.5)
+    if belief is not None:
+        best = np.take_along_axis(belief, np.abs(belief).argmax(0)[None], axis=0)[0]
+        im = ax.imshow(probability(best), cmap="Blues", vmin=0, vmax=1, origin="upper", extent=extent)
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="P(target), most certain vehicle")
+        dy, dx = np.nonzero(declared(belief, sensor).any(0))
+        ax.scatter(dx, dy, marker="s", s=40, facecolors="none", edgecolors="black", label="declared")
+    oy, ox = np.nonzero(obstacles)
     ax.scatter(ox, oy, marker="s", s=12, c="tab:red", label="obstacle")
-    dy, dx = np.nonzero(declared(belief, cfg.sensor).any(0))
-    ax.scatter(dx, dy, marker="s", s=40, facecolors="none", edgecolors="black", label="declared")
-    tx, ty = core.targets[b].T
-    ax.scatter(tx, ty, marker="x", s=50, c="black", label="target")
-    steps = int(core.t[b])
-    colors = plt.cm.tab10(np.arange(core.N) % 10)
-    for i in range(core.N):
-        tr = core.traj[b, : steps + 1, i]
-        ax.plot(tr[:, 0], tr[:, 1], "-", lw=1.0, color=colors[i])
-        ax.plot(tr[-1, 0], tr[-1, 1], "^", ms=8, color=colors[i])
-    ax.set_xlim(-0.5, cfg.width - 0.5)
-    ax.set_ylim(cfg.height - 0.5, -0.5)
+    ax.scatter(targets[:, 0], targets[:, 1], marker="x", s=50, c="black", label="target")
+    colors = plt.cm.tab10(np.arange(traj.shape[1]) % 10)
+    for i in range(traj.shape[1]):
+        ax.plot(traj[:, i, 0], traj[:, i, 1], "-", lw=1.0, color=colors[i])
+        ax.plot(traj[-1, i, 0], traj[-1, i, 1], "^", ms=8, color=colors[i])
+    ax.set_xlim(-0.5, width - 0.5)
+    ax.set_ylim(height - 0.5, -0.5)
     ax.set_xlabel("x (east)")
     ax.set_ylabel("y (south)")
-    ax.set_title(title or f"{cfg.name}: step {steps}")
-    fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="P(target), most certain vehicle")
+    ax.set_title(title)
     ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
     fig.tight_layout()
     return fig
+
+
+def episode_figure(core: BatchCore, b: int = 0, title: str | None = None) -> plt.Figure:
+    """Episode ``b`` of a batched core, with the vehicles' beliefs."""
+    cfg, steps = core.cfg, int(core.t[b])
+    return figure(cfg.width, cfg.height, core.obst[b], core.targets[b], core.traj[b, : steps + 1],
+                  core.belief(b), cfg.sensor, title or f"{cfg.name}: step {steps}")  # fmt: skip
+
+
+def log_figure(log: dict) -> plt.Figure:
+    """An episode log written by the Zenoh world (tracks and ground truth, no beliefs)."""
+    w, h = log["width"], log["height"]
+    obst = np.zeros((h, w), dtype=bool)
+    for y, x in log["obstacles"]:
+        obst[y, x] = True
+    o = log["outcome"]
+    title = f"{o['scenario']} / {o['policy']} (swarm): {'found' if o['found'] else 'not found'} at step {o['steps']}"
+    return figure(
+        w,
+        h,
+        obst,
+        np.array(log["targets"]).reshape(-1, 2),
+        np.array(log["trajectories"]),
+        None,
+        SensorModel(),
+        title,
+    )
 
 
 def figure_to_rgb(fig: plt.Figure) -> np.ndarray:

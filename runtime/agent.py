@@ -1,0 +1,403 @@
+"""``usv-swarm agent``: one vehicle's process. numpy, eclipse-zenoh and onnxruntime only.
+
+Each step ``k`` it takes its own scan of step ``k`` (world or MAVLink bridge), adds it to its
+map, publishes its map (keyframe every ``keyframe_every`` steps, compressed deltas between),
+fuses the maps of the neighbours whose step-``k`` pose is within ``R_c`` (in lock-step it waits
+up to ``map_wait`` for their step-``k`` maps), builds the observation, lets the collision rule
+or the policy choose a heading, and publishes its command for step ``k + 1`` with its declared
+cells. It answers late joiners' queries with its latest keyframe and its copies of the others'
+evidence, holds a liveliness token, and drops (and counts) every message it cannot trust.
+"""
+
+from __future__ import annotations
+
+import queue
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+from runtime import codec, keys
+from runtime.avoid import avoid
+from runtime.codec import DecodeError, MapKind, MsgType
+from runtime.grid import allowed_mask, nearest_allowed
+from runtime.mapstate import VehicleMap
+from runtime.net import session
+from runtime.observe import block_uncertainty, observe, pad_map
+from runtime.policies import Situation, make_policy
+from runtime.swarm_config import SwarmConfig
+
+
+@dataclass
+class Peer:
+    """What this agent knows of another vehicle."""
+
+    pose: tuple[int, int, int] | None = None
+    pose_step: int = -1
+    heard: float = 0.0
+    counts: np.ndarray | None = None  # evidence: its own counts as reconstructed
+    t: np.ndarray | None = None  # consensus: its map
+    map_step: int = -1
+    alive: bool = False
+
+
+@dataclass
+class Counters:
+    received: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+
+    def drop(self, reason: str) -> None:
+        self.dropped[reason] = self.dropped.get(reason, 0) + 1
+
+
+class Agent:
+    """The vehicle's state machine; ``run`` drives it from Zenoh messages."""
+
+    def __init__(self, cfg: SwarmConfig, vehicle: int) -> None:
+        self.cfg, self.me = cfg, vehicle
+        self.mc = cfg.mission_config()
+        if not 0 <= vehicle < self.mc.n_vehicles:
+            raise ValueError(f"vehicle {vehicle} out of range for a swarm of {self.mc.n_vehicles}")
+        self.mid = codec.mission_id(cfg.mission)
+        self.shape = (self.mc.height, self.mc.width)
+        self.map = VehicleMap(vehicle, self.mc.n_vehicles, self.mc.width, self.mc.height, self.mc.fusion,
+                              self.mc.sensor, self.mc.obs.r_s)  # fmt: skip
+        kwargs = {}
+        if cfg.policy == "ddqn":
+            kwargs = {
+                "model": cfg.model,
+                "spec": self.mc.obs,
+                "sensor": self.mc.sensor,
+                "fusion": self.mc.fusion,
+            }
+        self.policy = make_policy(cfg.policy, **kwargs)
+        self.peers = [Peer() for _ in range(self.mc.n_vehicles)]
+        self.counters = Counters()
+        self.inbox: queue.Queue = queue.Queue()
+        self.scans: dict[int, dict] = {}
+        self.step, self.seq, self.heading = -1, 0, 0
+        self.pos: tuple[int, int] | None = None
+        self.published_own = np.zeros_like(self.map.own)
+        self.published_t = np.zeros(self.shape, dtype=np.float32)
+        self.last_key = -1
+        self.done = False
+        self.world_heard = time.monotonic()
+        self.rng = np.random.default_rng([cfg.episode, vehicle])
+
+    # ------------------------------------------------------------ messages
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        """Zenoh callback: decode off the network thread's hands, queue for the main loop."""
+        self.inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def on_alive(self, sample: zenoh.Sample) -> None:
+        v = keys.parse_vehicle(str(sample.key_expr))
+        if v is not None and 0 <= v < len(self.peers):
+            self.peers[v].alive = sample.kind == zenoh.SampleKind.PUT
+
+    def handle(self, key: str, data: bytes) -> None:
+        self.counters.received += 1
+        try:
+            msg = codec.decode(data, mission=self.mid, shape=self.shape, n_vehicles=self.mc.n_vehicles)
+        except DecodeError as exc:
+            self.counters.drop(exc.reason)
+            return
+        src = keys.parse_vehicle(key)
+        if msg.type == MsgType.STATUS:
+            if key.endswith("world/status"):
+                self.world_heard = time.monotonic()
+                self.done = self.done or msg.body.get("state") == "done"
+            return
+        if src is None or src != msg.vehicle:
+            self.counters.drop("vehicle")
+            return
+        peer = self.peers[src]
+        if msg.type == MsgType.POSE:
+            self.world_heard = time.monotonic()
+            if msg.step < peer.pose_step:
+                self.counters.drop("sequence")
+                return
+            b = msg.body
+            if not (0 <= b["x"] < self.mc.width and 0 <= b["y"] < self.mc.height):
+                self.counters.drop("payload")
+                return
+            peer.pose, peer.pose_step, peer.heard = (b["x"], b["y"], b["heading"]), msg.step, time.monotonic()
+        elif msg.type == MsgType.SCAN and src == self.me:
+            if msg.body["r_s"] != self.mc.obs.r_s or len(msg.body["z"]) != len(self.map.disc_dx):
+                self.counters.drop("shape")
+                return
+            self.scans[msg.step] = msg.body
+        elif msg.type in (MsgType.MAP_KEY, MsgType.MAP_DELTA) and src != self.me:
+            self._absorb_map(peer, msg)
+
+    def _absorb_map(self, peer: Peer, msg: codec.Message) -> None:
+        b = msg.body
+        want = MapKind.COUNTS if self.mc.fusion == "evidence" else None
+        if (want is not None and b["kind"] != want) or (want is None and b["kind"] == MapKind.COUNTS):
+            self.counters.drop("payload")
+            return
+        if msg.step < peer.map_step:
+            self.counters.drop("sequence")
+            return
+        if msg.type == MsgType.MAP_KEY:
+            v = b["values"]
+            if self.mc.fusion == "evidence":
+                if peer.counts is not None and (v < peer.counts).any():
+                    self.counters.drop("sequence")  # counts never shrink: an impossible keyframe
+                    return
+                peer.counts = v
+            else:
+                peer.t = v.astype(np.float32)
+        else:
+            if peer.map_step < 0 or b["base"] != peer.map_step:
+                self.counters.drop("gap")  # a delta on a map we do not hold: wait for a keyframe
+                return
+            ys, xs = np.divmod(b["cells"], self.mc.width)
+            if self.mc.fusion == "evidence":
+                if (b["values"] < peer.counts[:, ys, xs]).any():
+                    self.counters.drop("sequence")
+                    return
+                peer.counts = peer.counts.copy()
+                peer.counts[:, ys, xs] = b["values"]
+            else:
+                peer.t = peer.t.copy()
+                peer.t[ys, xs] = b["values"]
+        peer.map_step = msg.step
+
+    # ------------------------------------------------------------- a step
+    def _fresh_neighbours(self, step: int) -> list[int]:
+        """Vehicles whose pose of ``step`` is known and strictly within R_c (the range filter)."""
+        x, y = self.pos
+        out = []
+        for j, p in enumerate(self.peers):
+            if j == self.me or p.pose is None or p.pose_step != step:
+                continue
+            if (p.pose[0] - x) ** 2 + (p.pose[1] - y) ** 2 < self.mc.obs.r_c**2:
+                out.append(j)
+        return out
+
+    def publish_map(self, pub_key: zenoh.Publisher, pub_delta: zenoh.Publisher, step: int) -> None:
+        evidence = self.mc.fusion == "evidence"
+        kind = MapKind.COUNTS if evidence else MapKind.LOGODDS_F32
+        if self.last_key < 0 or step - self.last_key >= self.cfg.keyframe_every:
+            values = self.map.own if evidence else self.map.t
+            pub_key.put(codec.encode_map(self.mid, self.me, self._seq(), step, kind, values))
+            self.last_key = step
+        else:
+            if evidence:
+                changed = np.flatnonzero((self.map.own != self.published_own).any(0))
+                vals = self.map.own.reshape(2, -1)[:, changed]
+            else:
+                changed = np.flatnonzero(self.map.t != self.published_t)
+                vals = self.map.t.ravel()[changed]
+            pub_delta.put(codec.encode_delta(self.mid, self.me, self._seq(), step, kind, self.shape,
+                                             self.published_step, changed, vals))  # fmt: skip
+        self.published_own = self.map.own.copy()
+        self.published_t = self.map.t.copy()
+        self.published_step = step
+
+    def _seq(self) -> int:
+        self.seq += 1
+        return self.seq
+
+    def decide(self, step: int) -> int:
+        """Fused map -> observation -> collision rule or policy -> heading for step + 1."""
+        mc = self.mc
+        pos = np.array([self.pos])
+        head = np.array([self.heading])
+        mask = allowed_mask(
+            pos, head, mc.width, mc.height, mc.turn_limit, self.map.obstacles if mc.safety_filter else None
+        )
+        swarm = np.array([self.peers[j].pose[:2] if self.peers[j].pose is not None else (-10**6, -10**6)
+                          for j in range(mc.n_vehicles)])  # fmt: skip
+        swarm[self.me] = self.pos
+        known = np.array([j == self.me or self.peers[j].pose_step == step for j in range(mc.n_vehicles)])
+        pad = mc.obs.pad
+        belief_p = pad_map(self.map.t[None], pad, 0.0)
+        inside_p = pad_map(np.ones(self.shape, dtype=bool), pad, False)
+
+        def observation() -> np.ndarray:
+            rel = (swarm - pos[0])[None]
+            block = (
+                block_uncertainty(self.map.t[None], mc.sensor, mc.obs.blocks)
+                if mc.obs.global_summary
+                else None
+            )
+            return observe(belief_p, inside_p, pad_map(self.map.obstacles, pad, True), pos, head, rel,
+                           (known & (np.arange(mc.n_vehicles) != self.me))[None], mc.obs, mc.sensor,
+                           block_eta=block, shape=(mc.width, mc.height))  # fmt: skip
+
+        s = Situation(pos=pos, heading=head, mask=mask, vehicle=np.array([self.me]), step=np.array([step]),
+                      swarm_pos=swarm[None], swarm_known=known[None], belief_p=belief_p, inside_p=inside_p,
+                      shape=(mc.width, mc.height), spec=mc.obs, sensor=mc.sensor, rngs=[self.rng],
+                      observation=observation)  # fmt: skip
+        a = nearest_allowed(self.policy.act(s), mask, head)
+        if mc.avoidance:
+            # the rule sees the vehicles whose poses of this step are known (all, in lock-step)
+            rows = np.flatnonzero(known)
+            sub = swarm[rows][None]
+            heads = np.zeros((1, rows.size), dtype=np.int64)
+            heads[0, rows == self.me] = self.heading
+            masks = np.ones((1, rows.size, 8), dtype=bool)
+            masks[0, rows == self.me] = mask[0]
+            esc, active = avoid(sub, heads, masks, mc.obs.r_d)
+            i = int(np.flatnonzero(rows == self.me)[0])
+            if active[0, i]:
+                a = esc[:, i]
+        return int(a[0])
+
+    def status(self) -> dict:
+        return {"vehicle": self.me, "step": self.step, "received": self.counters.received,
+                "dropped": dict(self.counters.dropped), "policy": self.cfg.policy}  # fmt: skip
+
+    # --------------------------------------------------------------- loop
+    def try_step(self, pubs: dict[str, zenoh.Publisher], now: float) -> None:
+        own = self.peers[self.me]
+        if getattr(self, "pending", None) is None:
+            k = own.pose_step
+            if own.pose is None or k <= self.step:
+                return
+            missing = [s for s in range(max(self.step + 1, 1), k + 1) if s not in self.scans]
+            if missing:
+                return  # the scan of this step is still on its way
+            for s in range(max(self.step + 1, 1), k + 1):  # apply every scan, none lost
+                sc = self.scans.pop(s)
+                self.map.sense(sc["x"], sc["y"], sc["z"], sc["r_o"], sc["obstacles"])
+            self.pos, self.heading = own.pose[:2], own.pose[2]
+            if k >= 1:
+                self.publish_map(pubs["map"], pubs["delta"], k)
+            self.pending = (k, now + self.cfg.map_wait)
+        k, deadline = self.pending
+        nbrs = self._fresh_neighbours(k)
+        if self.cfg.lockstep and k >= 1 and now < deadline and any(self.peers[j].map_step < k for j in nbrs):
+            return  # wait for the neighbours' maps of this very step
+        if self.mc.fusion == "evidence":
+            self.map.fuse_evidence(
+                {j: self.peers[j].counts for j in nbrs if self.peers[j].counts is not None}
+            )
+        else:
+            self.map.fuse_consensus({j: self.peers[j].t for j in nbrs if self.peers[j].map_step == k})
+        heading = self.decide(k)
+        pubs["cmd"].put(codec.encode_cmd(self.mid, self.me, self._seq(), k + 1, heading, self.map.complete(),
+                                         self.map.declared_cells()))  # fmt: skip
+        self.step, self.pending = k, None
+        if k % 10 == 0:
+            pubs["status"].put(codec.encode_status(self.mid, self.me, self._seq(), k, self.status()))
+
+    def keyframe(self) -> bytes:
+        kind, values = (
+            (MapKind.COUNTS, self.map.own)
+            if self.mc.fusion == "evidence"
+            else (MapKind.LOGODDS_F32, self.map.t)
+        )
+        return codec.encode_map(self.mid, self.me, self._seq(), max(self.step, 0), kind, values)
+
+    def on_query(self, query: zenoh.Query) -> None:
+        key = str(query.key_expr)
+        try:
+            if key.endswith("/map/latest"):
+                query.reply(keys.vehicle_key(self.cfg.mission, self.me, "map/latest"), self.keyframe())
+            elif "/copy/" in key and self.mc.fusion == "evidence":
+                u = int(key.rsplit("/", 1)[1])
+                if 0 <= u < self.mc.n_vehicles and u != self.me:
+                    blob = codec.encode_map(
+                        self.mid, u, self._seq(), max(self.step, 0), MapKind.COUNTS, self.map.copies[u]
+                    )
+                    query.reply(keys.vehicle_key(self.cfg.mission, self.me, f"copy/{u}"), blob)
+        except (ValueError, zenoh.ZError):
+            self.counters.drop("query")
+
+    def recover(self, s: zenoh.Session) -> int:
+        """A (re)started agent asks the others for their maps and for their copies of its own
+        evidence; returns how many replies it used."""
+        used = 0
+        m = self.cfg.mission
+        mine: list[np.ndarray] = []
+        for sel, copy in (
+            (keys.vehicle_key(m, "*", f"copy/{self.me}"), True),
+            (keys.vehicle_key(m, "*", "map/latest"), False),
+        ):
+            for reply in s.get(sel, timeout=1.0):
+                if reply.ok is None:
+                    continue
+                try:
+                    msg = codec.decode(reply.ok.payload.to_bytes(), self.mid, self.shape, self.mc.n_vehicles)
+                except DecodeError as exc:
+                    self.counters.drop(exc.reason)
+                    continue
+                if msg.type != MsgType.MAP_KEY:
+                    continue
+                if copy and msg.vehicle == self.me and msg.body["kind"] == MapKind.COUNTS:
+                    mine.append(msg.body["values"])
+                    used += 1
+                elif not copy and msg.vehicle != self.me:
+                    self._absorb_map(self.peers[msg.vehicle], msg)
+                    used += 1
+        if mine:
+            self.map.recover_own(mine)
+        if self.mc.fusion == "evidence":
+            self.map.fuse_evidence({j: p.counts for j, p in enumerate(self.peers) if p.counts is not None})
+        else:
+            maps = [p.t for j, p in enumerate(self.peers) if p.t is not None and j != self.me]
+            if maps:
+                self.map.t = np.mean(maps, axis=0).astype(np.float32)
+        return used
+
+    def run(self) -> int:
+        cfg, m, me = self.cfg, self.cfg.mission, self.me
+        block = zenoh.CongestionControl.BLOCK
+        with session(cfg.net) as s:
+            subs = [
+                s.declare_subscriber(keys.vehicle_key(m, "*", t), self.on_sample)
+                for t in ("pose", "map", "map/delta")
+            ]
+            subs += [s.declare_subscriber(keys.vehicle_key(m, me, "scan"), self.on_sample),
+                     s.declare_subscriber(keys.world_status(m), self.on_sample)]  # fmt: skip
+            live = s.liveliness().declare_subscriber(keys.alive(m), history=True, handler=self.on_alive)
+            qs = [
+                s.declare_queryable(keys.vehicle_key(m, me, t), self.on_query)
+                for t in ("map/latest", "copy/*")
+            ]
+            pubs = {
+                "cmd": s.declare_publisher(keys.vehicle_key(m, me, "cmd"), congestion_control=block),
+                "map": s.declare_publisher(keys.vehicle_key(m, me, "map"), congestion_control=block),
+                "delta": s.declare_publisher(keys.vehicle_key(m, me, "map/delta"), congestion_control=block),
+                "status": s.declare_publisher(keys.vehicle_key(m, me, "status")),
+            }
+            used = self.recover(s)
+            token = s.liveliness().declare_token(keys.alive(m, me))
+            print(
+                f"agent {me}: up ({cfg.policy}, {self.mc.fusion}); recovered {used} map(s) from the swarm",
+                flush=True,
+            )
+            code = 0
+            self.world_heard = time.monotonic()
+            while not self.done:
+                try:
+                    key, data = self.inbox.get(timeout=0.02)
+                    self.handle(key, data)
+                    while True:
+                        key, data = self.inbox.get_nowait()
+                        self.handle(key, data)
+                except queue.Empty:
+                    pass
+                now = time.monotonic()
+                self.try_step(pubs, now)
+                if now - self.world_heard > cfg.world_timeout:
+                    print(f"agent {me}: no word from the world for {cfg.world_timeout:.0f} s; holding and exiting",
+                          file=sys.stderr, flush=True)  # fmt: skip
+                    code = 3
+                    break
+            pubs["status"].put(
+                codec.encode_status(self.mid, me, self._seq(), max(self.step, 0), self.status())
+            )
+            print(f"agent {me}: {'mission over' if self.done else 'stopped'} at step {self.step}; "
+                  f"dropped {self.counters.dropped or 'nothing'}", flush=True)  # fmt: skip
+            del subs, live, qs, token
+            return code
+
+
+def main(cfg: SwarmConfig, vehicle: int) -> int:
+    """Run vehicle ``vehicle``'s agent until the mission ends; the process exit status."""
+    return Agent(cfg, vehicle).run()

@@ -1,0 +1,283 @@
+"""The wire format, version 1: every message the world, the agents, the bridge and outside tools
+exchange (byte layout in docs/protocol.md). Little-endian throughout.
+
+Every message starts with a 24-byte header ``<4sBBHIIII``: magic ``b"USVM"``, version, type,
+flags (reserved, 0), mission id (CRC-32 of the mission name), vehicle id, sequence number, step.
+:func:`decode` checks all of it and raises :class:`DecodeError` (with a short ``reason`` used as
+a counter name) and nothing else, whatever the bytes.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import zlib
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+import zstandard
+
+MAGIC = b"USVM"
+VERSION = 1
+HEADER = struct.Struct("<4sBBHIIII")
+MAX_CELLS = 4096 * 4096
+_ZC = zstandard.ZstdCompressor(level=3)
+_MAX_RAW = 64 * 1024 * 1024
+
+
+class MsgType(IntEnum):
+    POSE = 1
+    SCAN = 2
+    CMD = 3
+    MAP_KEY = 4
+    MAP_DELTA = 5
+    STATUS = 6
+
+
+class MapKind(IntEnum):
+    COUNTS = 0
+    """Own observation counts, uint16 (z=1, z=0) per cell: evidence fusion, lossless."""
+    LOGODDS_Q = 1
+    """Log-odds quantised to int16 in steps of 1/256: consensus fusion, compact."""
+    LOGODDS_F32 = 2
+    """Log-odds as float32: consensus fusion, lossless."""
+
+
+class DecodeError(ValueError):
+    """A message that must be dropped; ``reason`` names the counter it goes to."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+def mission_id(name: str) -> int:
+    return zlib.crc32(name.encode())
+
+
+@dataclass
+class Message:
+    """A decoded message: the header fields and the type's payload fields in ``body``."""
+
+    type: MsgType
+    mission: int
+    vehicle: int
+    seq: int
+    step: int
+    body: dict = field(default_factory=dict)
+
+
+def _header(t: MsgType, mission: int, vehicle: int, seq: int, step: int) -> bytes:
+    return HEADER.pack(MAGIC, VERSION, int(t), 0, mission, vehicle, seq & 0xFFFFFFFF, step)
+
+
+def _bits(a: np.ndarray) -> bytes:
+    return np.packbits(np.asarray(a, dtype=bool).ravel(), bitorder="little").tobytes()
+
+
+def encode_pose(
+    mission: int, vehicle: int, seq: int, step: int, x: int, y: int, heading: int, collided: bool
+) -> bytes:
+    return _header(MsgType.POSE, mission, vehicle, seq, step) + struct.pack(
+        "<iiBB", x, y, heading, int(collided)
+    )
+
+
+def encode_scan(
+    mission: int,
+    vehicle: int,
+    seq: int,
+    step: int,
+    x: int,
+    y: int,
+    r_s: int,
+    r_o: int,
+    z: np.ndarray,
+    obstacles: np.ndarray,
+) -> bytes:
+    """z: bools over the disc offsets of radius r_s (runtime.observe.disc_offsets order);
+    obstacles: bools over the (2 r_o - 1)^2 window, row-major."""
+    head = struct.pack("<iiBBHH", x, y, r_s, r_o, len(z), len(obstacles))
+    return _header(MsgType.SCAN, mission, vehicle, seq, step) + head + _bits(z) + _bits(obstacles)
+
+
+def encode_cmd(
+    mission: int, vehicle: int, seq: int, step: int, heading: int, complete: bool, declared: np.ndarray
+) -> bytes:
+    """The heading for step ``step``, the map-complete flag and the declared cells (flat y*W+x)."""
+    d = np.asarray(declared, dtype=np.uint32)
+    return (
+        _header(MsgType.CMD, mission, vehicle, seq, step)
+        + struct.pack("<BBI", heading, int(complete), d.size)
+        + d.tobytes()
+    )
+
+
+def _map_values(kind: MapKind, values: np.ndarray) -> bytes:
+    if kind == MapKind.COUNTS:
+        return np.asarray(values, dtype=np.uint16).tobytes()
+    if kind == MapKind.LOGODDS_Q:
+        return np.clip(np.rint(np.asarray(values) * 256.0), -32767, 32767).astype(np.int16).tobytes()
+    return np.asarray(values, dtype=np.float32).tobytes()
+
+
+def encode_map(mission: int, vehicle: int, seq: int, step: int, kind: MapKind, values: np.ndarray) -> bytes:
+    """A keyframe: counts (2, H, W) or log-odds (H, W)."""
+    h, w = values.shape[-2:]
+    raw = _map_values(kind, values)
+    return (
+        _header(MsgType.MAP_KEY, mission, vehicle, seq, step)
+        + struct.pack("<BHHI", kind, h, w, len(raw))
+        + _ZC.compress(raw)
+    )
+
+
+def encode_delta(
+    mission: int, vehicle: int, seq: int, step: int, kind: MapKind, shape: tuple[int, int], base: int,
+    cells: np.ndarray, values: np.ndarray,
+) -> bytes:  # fmt: skip
+    """A delta on top of the map as of step ``base``: new values at flat cells (sorted, unique).
+    values: (2, n) counts or (n,) log-odds."""
+    cells = np.asarray(cells, dtype=np.int64)
+    gaps = np.diff(cells, prepend=0).astype(np.uint32)  # delta-coded indices compress well
+    raw = gaps.tobytes() + _map_values(kind, values)
+    head = struct.pack("<BHHIII", kind, shape[0], shape[1], base, cells.size, len(raw))
+    return _header(MsgType.MAP_DELTA, mission, vehicle, seq, step) + head + _ZC.compress(raw)
+
+
+def encode_status(mission: int, vehicle: int, seq: int, step: int, status: dict) -> bytes:
+    return _header(MsgType.STATUS, mission, vehicle, seq, step) + json.dumps(status, allow_nan=False).encode()
+
+
+def _decompress(blob: bytes, size: int) -> bytes:
+    if size > _MAX_RAW:
+        raise DecodeError("payload", "declared size too large")
+    try:
+        raw = zstandard.ZstdDecompressor().decompress(blob, max_output_size=size)
+    except zstandard.ZstdError as exc:
+        raise DecodeError("payload", f"zstd: {exc}") from None
+    if len(raw) != size:
+        raise DecodeError("payload", "size mismatch")
+    return raw
+
+
+def _values(kind: int, raw: bytes, n: int) -> np.ndarray:
+    if kind == MapKind.COUNTS:
+        if len(raw) != 4 * n:
+            raise DecodeError("shape", "counts length")
+        return np.frombuffer(raw, dtype=np.uint16).reshape(2, n).astype(np.int64)
+    if kind == MapKind.LOGODDS_Q:
+        if len(raw) != 2 * n:
+            raise DecodeError("shape", "log-odds length")
+        return np.frombuffer(raw, dtype=np.int16).astype(np.float32) / 256.0
+    if kind == MapKind.LOGODDS_F32:
+        if len(raw) != 4 * n:
+            raise DecodeError("shape", "log-odds length")
+        v = np.frombuffer(raw, dtype=np.float32).copy()
+        if not np.isfinite(v).all():
+            raise DecodeError("nonfinite")
+        return v
+    raise DecodeError("payload", f"map kind {kind}")
+
+
+def decode(
+    data: bytes,
+    mission: int | None = None,
+    shape: tuple[int, int] | None = None,
+    n_vehicles: int | None = None,
+) -> Message:
+    """Parse and check one message; with ``mission``, ``shape`` (H, W) and ``n_vehicles`` given,
+    messages of another mission, another map shape or an unknown vehicle are refused too."""
+    try:
+        return _decode(bytes(data), mission, shape, n_vehicles)
+    except DecodeError:
+        raise
+    except (struct.error, ValueError, OverflowError, UnicodeDecodeError, IndexError, TypeError) as exc:
+        raise DecodeError("payload", exc.__class__.__name__) from None
+
+
+def _decode(
+    data: bytes, mission: int | None, shape: tuple[int, int] | None, n_vehicles: int | None
+) -> Message:
+    if len(data) < HEADER.size:
+        raise DecodeError("short")
+    magic, version, t, _flags, mis, veh, seq, step = HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise DecodeError("magic")
+    if version != VERSION:
+        raise DecodeError("version", str(version))
+    try:
+        mtype = MsgType(t)
+    except ValueError:
+        raise DecodeError("type", str(t)) from None
+    if mission is not None and mis != mission:
+        raise DecodeError("mission")
+    if n_vehicles is not None and mtype != MsgType.STATUS and veh >= n_vehicles:
+        raise DecodeError("vehicle", str(veh))
+    p = data[HEADER.size :]
+    msg = Message(mtype, mis, veh, seq, step)
+    if mtype == MsgType.POSE:
+        if len(p) != 10:
+            raise DecodeError("payload", "pose length")
+        x, y, h, flags = struct.unpack("<iiBB", p)
+        if h >= 8:
+            raise DecodeError("payload", "heading")
+        msg.body = {"x": x, "y": y, "heading": h, "collided": bool(flags & 1)}
+    elif mtype == MsgType.SCAN:
+        x, y, r_s, r_o, nz, no = struct.unpack_from("<iiBBHH", p)
+        bz, bo = (nz + 7) // 8, (no + 7) // 8
+        if len(p) != 14 + bz + bo:
+            raise DecodeError("payload", "scan length")
+        z = np.unpackbits(np.frombuffer(p[14 : 14 + bz], dtype=np.uint8), bitorder="little")[:nz].astype(bool)
+        o = np.unpackbits(np.frombuffer(p[14 + bz :], dtype=np.uint8), bitorder="little")[:no].astype(bool)
+        msg.body = {"x": x, "y": y, "r_s": r_s, "r_o": r_o, "z": z, "obstacles": o}
+    elif mtype == MsgType.CMD:
+        h, complete, n = struct.unpack_from("<BBI", p)
+        if h >= 8 or len(p) != 6 + 4 * n:
+            raise DecodeError("payload", "cmd")
+        declared = np.frombuffer(p[6:], dtype=np.uint32).astype(np.int64)
+        if shape is not None and (declared >= shape[0] * shape[1]).any():
+            raise DecodeError("shape", "declared cell outside the area")
+        msg.body = {"heading": h, "complete": bool(complete), "declared": declared}
+    elif mtype in (MsgType.MAP_KEY, MsgType.MAP_DELTA):
+        msg.body = _decode_map(mtype, p, shape)
+    else:
+        status = json.loads(p.decode())
+        if not isinstance(status, dict):
+            raise DecodeError("payload", "status is not an object")
+        msg.body = status
+    return msg
+
+
+def _decode_map(mtype: MsgType, p: bytes, shape: tuple[int, int] | None) -> dict:
+    if mtype == MsgType.MAP_KEY:
+        kind, h, w, size = struct.unpack_from("<BHHI", p)
+        blob, base, n = p[9:], None, h * w
+    else:
+        kind, h, w, base, n, size = struct.unpack_from("<BHHIII", p)
+        blob = p[17:]
+    if shape is not None and (h, w) != tuple(shape):
+        raise DecodeError("shape", f"{h}x{w}")
+    if h * w == 0 or h * w > MAX_CELLS or n > h * w:
+        raise DecodeError("shape", "cells")
+    raw = _decompress(blob, size)
+    if mtype == MsgType.MAP_KEY:
+        v = _values(kind, raw, n)
+        return {
+            "kind": MapKind(kind),
+            "shape": (h, w),
+            "values": v.reshape((2, h, w) if kind == MapKind.COUNTS else (h, w)),
+        }
+    if len(raw) < 4 * n:
+        raise DecodeError("payload", "delta length")
+    cells = np.cumsum(np.frombuffer(raw[: 4 * n], dtype=np.uint32).astype(np.int64))
+    if n and (cells[-1] >= h * w or (np.diff(cells) <= 0).any()):
+        raise DecodeError("payload", "delta cells")
+    return {
+        "kind": MapKind(kind),
+        "shape": (h, w),
+        "base": base,
+        "cells": cells,
+        "values": _values(kind, raw[4 * n :], n),
+    }

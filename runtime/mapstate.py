@@ -1,0 +1,97 @@
+"""One vehicle's map, as the agent keeps it: own evidence, what it heard, and the belief.
+
+The arithmetic is the simulator's (``runtime.belief``, ``runtime.fusion``), so an agent in
+lock-step with the world holds bit for bit the map the batched core computes for that vehicle
+under evidence fusion.
+
+* evidence: ``own`` (2, H, W) counts of the vehicle's own observations; ``copies[j]`` the latest
+  counts of vehicle ``j`` fused (taken only while ``j`` is fresh and in range);
+  ``T = from_counts(own + sum copies)``.
+* consensus: ``T`` itself; fusion is ``T_i <- sum_j w_ij T_j`` over the neighbours' maps of the
+  same step (their maps after sensing, before fusing).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from runtime.belief import SensorModel, declared, from_counts, increment, resolved
+from runtime.observe import disc_cells
+
+
+class VehicleMap:
+    """The map state of vehicle ``me`` of ``n`` in a ``width x height`` area."""
+
+    def __init__(
+        self, me: int, n: int, width: int, height: int, fusion: str, sensor: SensorModel, r_s: int
+    ) -> None:
+        self.me, self.n, self.w, self.h = me, n, width, height
+        self.fusion, self.sensor, self.r_s = fusion, sensor, r_s
+        self.own = np.zeros((2, height, width), dtype=np.int64)
+        self.copies = np.zeros((n, 2, height, width), dtype=np.int64)
+        self.t = np.zeros((height, width), dtype=np.float32)
+        self.obstacles = np.zeros((height, width), dtype=bool)
+        self.disc_dy, self.disc_dx = disc_cells(r_s)
+
+    # ----------------------------------------------------------------- sensing
+    def disc(self, x: int, y: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cells (xs, ys) of the sensing disc around (x, y), and which lie inside the area."""
+        xs, ys = x + self.disc_dx, y + self.disc_dy
+        return xs, ys, (xs >= 0) & (xs < self.w) & (ys >= 0) & (ys < self.h)
+
+    def sense(self, x: int, y: int, z: np.ndarray, r_o: int, obstacles: np.ndarray) -> np.ndarray:
+        """Add one scan (z over the disc, obstacle bits over the R_o window); return the flat
+        cells whose own counts changed."""
+        xs, ys, inside = self.disc(x, y)
+        xs, ys, zz = xs[inside], ys[inside], np.asarray(z, dtype=bool)[inside]
+        if self.fusion == "evidence":
+            self.own[0, ys, xs] += zz
+            self.own[1, ys, xs] += ~zz
+        else:
+            self.t[ys, xs] = self.t[ys, xs] + increment(zz, self.sensor)
+        k = np.arange(-(r_o - 1), r_o)
+        oy, ox = np.meshgrid(y + k, x + k, indexing="ij")
+        ok = (ox >= 0) & (ox < self.w) & (oy >= 0) & (oy < self.h)
+        self.obstacles[oy[ok], ox[ok]] |= np.asarray(obstacles, dtype=bool).reshape(oy.shape)[ok]
+        if self.fusion == "evidence":
+            self._refresh()
+        return ys * self.w + xs
+
+    # ------------------------------------------------------------------ fusion
+    def fuse_evidence(self, sources: dict[int, np.ndarray]) -> None:
+        """Take the latest own counts (2, H, W) of each in-range source vehicle."""
+        for j, counts in sources.items():
+            if j != self.me:
+                # counts only grow: a copy older than the one held must never roll it back
+                self.copies[j] = np.maximum(self.copies[j], counts)
+        self._refresh()
+
+    def fuse_consensus(self, maps: dict[int, np.ndarray]) -> None:
+        """``T_i <- sum_j w_ij T_j`` over ``maps`` (the neighbours' maps of this step)."""
+        others = [j for j in maps if j != self.me]
+        if not others:
+            return
+        w_other = np.float32(1.0 / self.n)
+        w_self = np.float32(1.0 - len(others) / self.n)
+        fused = w_self * self.t
+        for j in sorted(others):
+            fused = fused + w_other * maps[j].astype(np.float32)
+        self.t = fused.astype(np.float32)
+
+    def _refresh(self) -> None:
+        total = self.own + self.copies.sum(0)  # copies[me] stays zero
+        self.t = from_counts(total[0], total[1], self.sensor)
+
+    def recover_own(self, copies_of_me: list[np.ndarray]) -> None:
+        """After a restart: the freshest copy of this vehicle's own evidence held by others."""
+        for c in copies_of_me:
+            self.own = np.maximum(self.own, c)
+        self._refresh()
+
+    # ------------------------------------------------------------------ views
+    def declared_cells(self) -> np.ndarray:
+        return np.flatnonzero(declared(self.t, self.sensor))
+
+    def complete(self) -> bool:
+        """Every cell resolved (the field protocol's belief-only completion)."""
+        return bool(resolved(self.t, self.sensor).all())

@@ -1,0 +1,119 @@
+"""The swarm's configuration file (JSON), read by the world, every agent and the bridges.
+
+Validated at the entry point: an unknown key, a wrong type or a bad value is one clear error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+@dataclass
+class NetConfig:
+    """How a process joins the Zenoh network."""
+
+    mode: str = "peer"
+    """Zenoh mode of agents and bridges: 'peer' or 'client' (the world may be 'router')."""
+    connect: list[str] = field(default_factory=list)
+    """Endpoints to connect to, e.g. ['tcp/127.0.0.1:7447']."""
+    listen: list[str] = field(default_factory=list)
+    """Endpoints to listen on."""
+    multicast_scouting: bool = False
+    """Zenoh multicast scouting (off: explicit endpoints only)."""
+    shared_memory: bool = False
+    """Zenoh shared-memory transport between local processes (off when measuring)."""
+    lease_ms: int = 3000
+    """Transport lease: a silent peer is dropped, and its liveliness token vanishes, after this."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("peer", "client", "router"):
+            raise ValueError(f"net.mode must be peer, client or router, got {self.mode!r}")
+        if self.lease_ms < 100:
+            raise ValueError("net.lease_ms must be >= 100")
+
+
+@dataclass
+class SwarmConfig:
+    """One mission of the swarm."""
+
+    mission: str = "demo"
+    """Mission name: the key-expression namespace and the mission id in every message."""
+    scenario: str = "small"
+    """Named scenario of the simulated world."""
+    overrides: dict[str, Any] = field(default_factory=dict)
+    """MissionConfig field overrides, e.g. {"fusion": "evidence", "k_max": 200}."""
+    episode: int = 0
+    """Episode index: seeds the world exactly as the simulator seeds that episode."""
+    vehicles: int | None = None
+    """Swarm size; None = the scenario's."""
+    policy: str = "lawnmower"
+    """Agent policy: ddqn, coverage, lawnmower or random."""
+    model: str | None = None
+    """ONNX model for the ddqn policy (default: the shipped models/ddqn.onnx)."""
+    lockstep: bool = True
+    """Agents wait for the maps of in-range neighbours of the same step before fusing."""
+    step_timeout: float = 2.0
+    """World: seconds to wait for the commands of a step; a silent vehicle holds position."""
+    start_timeout: float = 30.0
+    """World: seconds to wait for all agents before starting with those alive."""
+    map_wait: float = 1.0
+    """Agent: seconds to wait for neighbours' maps within a step."""
+    keyframe_every: int = 25
+    """Agent: steps between map keyframes (deltas in between)."""
+    world_timeout: float = 10.0
+    """Agent: exit with a message after this long without hearing the world."""
+    out: str = "out/swarm"
+    """World: folder for the episode log and results."""
+    net: NetConfig = field(default_factory=NetConfig)
+    """Zenoh settings."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.net, dict):
+            self.net = _build(NetConfig, self.net, "net")
+        for name in ("step_timeout", "start_timeout", "map_wait", "world_timeout"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive")
+        if self.keyframe_every < 1:
+            raise ValueError("keyframe_every must be >= 1")
+        if self.vehicles is not None and self.vehicles < 1:
+            raise ValueError("vehicles must be >= 1")
+
+    def mission_config(self) -> Any:
+        from sim_bridge.scenarios import scenario
+
+        over = dict(self.overrides)
+        if self.vehicles is not None:
+            over["n_vehicles"] = self.vehicles
+        return scenario(self.scenario, **over)
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=2)
+
+
+def _build(cls: type, data: dict, where: str) -> Any:
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected an object")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {', '.join(unknown)}")
+    try:
+        return cls(**data)
+    except TypeError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+
+
+def load(path: str | Path) -> SwarmConfig:
+    """Read and validate a swarm config file."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"config file not found: {p}") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{p}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    return _build(SwarmConfig, data, str(p))
