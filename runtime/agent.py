@@ -258,10 +258,11 @@ class Agent:
             k = own.pose_step
             if own.pose is None or k <= self.step:
                 return
-            missing = [s for s in range(max(self.step + 1, 1), k + 1) if s not in self.scans]
-            if missing:
+            # a (re)started agent begins at the current step; a running one applies every scan
+            first = k if self.step < 0 else self.step + 1
+            if any(s not in self.scans for s in range(max(first, 1), k + 1)):
                 return  # the scan of this step is still on its way
-            for s in range(max(self.step + 1, 1), k + 1):  # apply every scan, none lost
+            for s in range(max(first, 1), k + 1):
                 sc = self.scans.pop(s)
                 self.map.sense(sc["x"], sc["y"], sc["z"], sc["r_o"], sc["obstacles"])
             self.pos, self.heading = own.pose[:2], own.pose[2]
@@ -269,9 +270,13 @@ class Agent:
                 self.publish_map(pubs["map"], pubs["delta"], k)
             self.pending = (k, now + self.cfg.map_wait)
         k, deadline = self.pending
+        if self.cfg.lockstep and now < deadline:
+            # wait for every live vehicle's pose of this step, then the in-range neighbours' maps
+            if any(p.alive and p.pose_step < k for j, p in enumerate(self.peers) if j != self.me):
+                return
+            if k >= 1 and any(self.peers[j].map_step < k for j in self._fresh_neighbours(k)):
+                return
         nbrs = self._fresh_neighbours(k)
-        if self.cfg.lockstep and k >= 1 and now < deadline and any(self.peers[j].map_step < k for j in nbrs):
-            return  # wait for the neighbours' maps of this very step
         if self.mc.fusion == "evidence":
             self.map.fuse_evidence(
                 {j: self.peers[j].counts for j in nbrs if self.peers[j].counts is not None}
@@ -301,9 +306,11 @@ class Agent:
             elif "/copy/" in key and self.mc.fusion == "evidence":
                 u = int(key.rsplit("/", 1)[1])
                 if 0 <= u < self.mc.n_vehicles and u != self.me:
-                    blob = codec.encode_map(
-                        self.mid, u, self._seq(), max(self.step, 0), MapKind.COUNTS, self.map.copies[u]
-                    )
+                    # the freshest evidence of u held here: fused, or received and not yet fused
+                    held = self.map.copies[u]
+                    if self.peers[u].counts is not None:
+                        held = np.maximum(held, self.peers[u].counts)
+                    blob = codec.encode_map(self.mid, u, self._seq(), max(self.step, 0), MapKind.COUNTS, held)
                     query.reply(keys.vehicle_key(self.cfg.mission, self.me, f"copy/{u}"), blob)
         except (ValueError, zenoh.ZError):
             self.counters.drop("query")
@@ -367,10 +374,9 @@ class Agent:
             }
             used = self.recover(s)
             token = s.liveliness().declare_token(keys.alive(m, me))
-            print(
-                f"agent {me}: up ({cfg.policy}, {self.mc.fusion}); recovered {used} map(s) from the swarm",
-                flush=True,
-            )
+            seen = int((self.map.own.sum(0) > 0).sum())
+            print(f"agent {me}: up ({cfg.policy}, {self.mc.fusion}); recovered {used} map(s) from the swarm, "
+                  f"own evidence on {seen} cells", flush=True)  # fmt: skip
             code = 0
             self.world_heard = time.monotonic()
             while not self.done:

@@ -58,6 +58,8 @@ class SwarmConfig:
     """Agents wait for the maps of in-range neighbours of the same step before fusing."""
     step_timeout: float = 2.0
     """World: seconds to wait for the commands of a step; a silent vehicle holds position."""
+    step_period: float = 0.0
+    """World: at least this many seconds per step (0 = as fast as the agents answer; 0.5 = 2 Hz)."""
     start_timeout: float = 30.0
     """World: seconds to wait for all agents before starting with those alive."""
     map_wait: float = 1.0

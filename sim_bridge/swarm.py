@@ -42,60 +42,94 @@ def stop(procs: list[subprocess.Popen], grace: float = 3.0) -> None:
             p.wait()
 
 
+class LocalSwarm:
+    """The world, N agents and optionally a router as child processes; a context manager that
+    stops them all on exit."""
+
+    def __init__(self, cfg: SwarmConfig, out: Path, router: bool = False) -> None:
+        out.mkdir(parents=True, exist_ok=True)
+        self.cfg, self.out, self.n = cfg, out, cfg.mission_config().n_vehicles
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        base = dataclasses.replace(cfg, out=str(out))
+        peer = NetConfig(
+            mode="peer", connect=[self.endpoint], listen=["tcp/127.0.0.1:0"], lease_ms=cfg.net.lease_ms
+        )
+        world_net = (
+            peer if router else NetConfig(mode="router", listen=[self.endpoint], lease_ms=cfg.net.lease_ms)
+        )
+        self.world_cfg, self.agent_cfg = out / "world.json", out / "agents.json"
+        self.world_cfg.write_text(dataclasses.replace(base, net=world_net).to_json())
+        self.agent_cfg.write_text(dataclasses.replace(base, net=peer).to_json())
+        self.router = router
+        self.procs: list[subprocess.Popen] = []
+        self.agents: list[subprocess.Popen | None] = [None] * self.n
+        self.logs: list = []
+
+    def __enter__(self) -> LocalSwarm:
+        try:
+            if self.router:
+                self.procs.append(subprocess.Popen(_cmd("router", "--listen", self.endpoint),
+                                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))  # fmt: skip
+                time.sleep(0.5)
+            self.world = subprocess.Popen(_cmd("world", "--config", str(self.world_cfg)), stdout=subprocess.PIPE,
+                                          stderr=subprocess.STDOUT, text=True, bufsize=1)  # fmt: skip
+            self.procs.append(self.world)
+            time.sleep(0.3)
+            for i in range(self.n):
+                self.start_agent(i)
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    def start_agent(self, i: int, tag: str = "") -> subprocess.Popen:
+        log = (self.out / f"agent{i}{tag}.log").open("w")
+        self.logs.append(log)
+        p = subprocess.Popen(_cmd("agent", "--vehicle", str(i), "--config", str(self.agent_cfg)),
+                             stdout=log, stderr=subprocess.STDOUT)  # fmt: skip
+        self.procs.append(p)
+        self.agents[i] = p
+        return p
+
+    def follow(self, on_step=None) -> dict:
+        """Read the world's output to its end; return its result (agents given 5 s to finish)."""
+        with (self.out / "world.log").open("w") as wlog:
+            for line in self.world.stdout:
+                wlog.write(line)
+                wlog.flush()
+                if line.startswith("world: step ") and on_step is not None:
+                    on_step(int(line.split()[2].rstrip(",")))
+        self.world.wait()
+        result_file = self.out / "result.json"
+        if not result_file.exists():
+            raise RuntimeError(
+                f"the world exited ({self.world.returncode}) without a result; see {self.out / 'world.log'}"
+            )
+        result = json.loads(result_file.read_text())
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and any(p is not None and p.poll() is None for p in self.agents):
+            time.sleep(0.1)
+        result["agent_exit_codes"] = [p.poll() if p is not None else None for p in self.agents]
+        return result
+
+    def __exit__(self, *exc: object) -> None:
+        stop(self.procs)
+        for log in self.logs:
+            log.close()
+
+
 def launch(cfg: SwarmConfig, router: bool, out: Path, progress: bool = True) -> dict:
     """Run the swarm to the end of its mission; return the world's result."""
     from tqdm import tqdm
 
-    out.mkdir(parents=True, exist_ok=True)
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    base = dataclasses.replace(cfg, out=str(out))
-    peer = NetConfig(mode="peer", connect=[endpoint], listen=["tcp/127.0.0.1:0"], lease_ms=cfg.net.lease_ms)
-    world_net = peer if router else NetConfig(mode="router", listen=[endpoint], lease_ms=cfg.net.lease_ms)
-    (out / "world.json").write_text(dataclasses.replace(base, net=world_net).to_json())
-    (out / "agents.json").write_text(dataclasses.replace(base, net=peer).to_json())
-    n = cfg.mission_config().n_vehicles
-    procs: list[subprocess.Popen] = []
-    logs = []
-    try:
-        if router:
-            procs.append(
-                subprocess.Popen(
-                    _cmd("router", "--listen", endpoint), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-                )
-            )
-            time.sleep(0.5)
-        world = subprocess.Popen(_cmd("world", "--config", str(out / "world.json")), stdout=subprocess.PIPE,
-                                 stderr=subprocess.STDOUT, text=True, bufsize=1)  # fmt: skip
-        procs.append(world)
-        time.sleep(0.3)
-        for i in range(n):
-            log = (out / f"agent{i}.log").open("w")
-            logs.append(log)
-            procs.append(subprocess.Popen(_cmd("agent", "--vehicle", str(i), "--config", str(out / "agents.json")),
-                                          stdout=log, stderr=subprocess.STDOUT))  # fmt: skip
-        k_max = cfg.mission_config().k_max
-        bar = tqdm(total=k_max, desc=f"swarm of {n}", unit="step", disable=not progress, leave=False)
-        with (out / "world.log").open("w") as wlog:
-            for line in world.stdout:
-                wlog.write(line)
-                if line.startswith("world: step "):
-                    step = int(line.split()[2].rstrip(","))
-                    bar.update(step - bar.n)
-        world.wait()
+    with LocalSwarm(cfg, out, router) as sw:
+        bar = tqdm(
+            total=cfg.mission_config().k_max,
+            desc=f"swarm of {sw.n}",
+            unit="step",
+            disable=not progress,
+            leave=False,
+        )
+        result = sw.follow(lambda k: bar.update(k - bar.n))
         bar.close()
-        result_file = out / "result.json"
-        if not result_file.exists():
-            raise RuntimeError(
-                f"the world exited ({world.returncode}) without a result; see {out / 'world.log'}"
-            )
-        result = json.loads(result_file.read_text())
-        deadline = time.monotonic() + 5
-        while time.monotonic() < deadline and any(p.poll() is None for p in procs[-n:]):
-            time.sleep(0.1)
-        result["agent_exit_codes"] = [p.poll() for p in procs[-n:]]
         return result
-    finally:
-        stop(procs)
-        for log in logs:
-            log.close()

@@ -162,7 +162,8 @@ class World:
             while True:
                 self._publish(pubs, hit)
                 self.cmds = {}
-                deadline = time.monotonic() + cfg.step_timeout
+                started = time.monotonic()
+                deadline = started + cfg.step_timeout
                 while time.monotonic() < deadline and not all(
                     v in self.cmds for v in np.flatnonzero(self.alive)
                 ):
@@ -176,6 +177,7 @@ class World:
                 )
                 if self._check(hit):
                     break
+                time.sleep(max(0.0, cfg.step_period - (time.monotonic() - started)))
                 hit = self._move()
                 self.step += 1
             out = self.outcome()

@@ -1,0 +1,191 @@
+"""End-to-end: real processes, real Zenoh sessions on loopback."""
+
+import dataclasses
+import json
+import os
+import re
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from runtime import codec, keys
+from runtime.codec import MapKind
+from runtime.net import session
+from runtime.policies import make_policy
+from runtime.swarm_config import NetConfig, SwarmConfig
+from sim_bridge.batch import BatchCore
+from sim_bridge.rollout import run_batch
+from sim_bridge.swarm import LocalSwarm, launch
+
+
+def simulate(cfg: SwarmConfig):
+    core = BatchCore(cfg.mission_config(), 1)
+    res = run_batch(core, make_policy(cfg.policy), [cfg.episode])
+    return res, core.traj[0, : core.t[0] + 1]
+
+
+def swarm_traj(out):
+    return np.array(json.loads((out / "episode.json").read_text())["trajectories"])
+
+
+@pytest.mark.parametrize("policy,episode", [("lawnmower", 1), ("coverage", 2)])
+def test_lockstep_swarm_reproduces_the_simulator_exactly(tmp_path, policy, episode):
+    cfg = SwarmConfig(
+        mission=f"t{episode}",
+        scenario="small",
+        policy=policy,
+        episode=episode,
+        overrides={"fusion": "evidence"},
+    )
+    result = launch(cfg, router=False, out=tmp_path, progress=False)
+    sim, traj = simulate(cfg)
+    assert result["steps"] == int(sim["steps"][0])
+    assert result["search_time"] == int(sim["search_time"][0])
+    assert result["found"] == bool(sim["found"][0]) and result["exact"] == bool(sim["exact"][0])
+    assert np.array_equal(swarm_traj(tmp_path), traj)
+    assert result["agent_exit_codes"] == [0, 0, 0]
+    assert (tmp_path / "episode.png").stat().st_size > 1000
+
+
+def test_swarm_with_a_separate_router_completes(tmp_path):
+    cfg = SwarmConfig(
+        mission="r1",
+        scenario="small",
+        vehicles=4,
+        policy="lawnmower",
+        episode=3,
+        overrides={"fusion": "evidence"},
+    )
+    result = launch(cfg, router=True, out=tmp_path, progress=False)
+    assert result["success"]
+    sim, _ = simulate(cfg)
+    assert result["search_time"] == int(sim["search_time"][0])
+
+
+def test_kill_minus_nine_and_restart(tmp_path):
+    cfg = SwarmConfig(mission="k1", scenario="paper-c2", policy="lawnmower", episode=0, step_period=0.03,
+                      overrides={"fusion": "evidence"}, net=NetConfig(lease_ms=1000))  # fmt: skip
+    events = {}
+    with LocalSwarm(cfg, tmp_path) as sw:
+
+        def on_step(k):
+            if k >= 40 and "killed" not in events:
+                os.kill(sw.agents[2].pid, signal.SIGKILL)
+                events["killed"] = k
+            if k >= 80 and "restarted" not in events:
+                sw.start_agent(2, tag="-restart")
+                events["restarted"] = k
+
+        result = sw.follow(on_step)
+    assert events["killed"] and events["restarted"]
+    assert result["found"] and not result["collided"], result
+    log = (tmp_path / "agent2-restart.log").read_text()
+    m = re.search(r"recovered (\d+) map\(s\) from the swarm, own evidence on (\d+) cells", log)
+    assert m and int(m.group(1)) >= 1, log
+    # its own observations before the kill came back from the others' copies
+    assert int(m.group(2)) > 100, log
+    codes = result["agent_exit_codes"]
+    assert codes[2] == 0 and all(c == 0 for i, c in enumerate(codes) if i != 2)
+    traj = swarm_traj(tmp_path)
+    k0, k1 = events["killed"], events["restarted"]
+    # the killed vehicle held its position while its agent was gone
+    assert (traj[k0 + 5 : k1 - 5, 2] == traj[k0 + 5, 2]).all()
+
+
+def _garbage(endpoint, mission, stop):
+    rng = np.random.default_rng(0)
+    mid = codec.mission_id(mission)
+    other = codec.mission_id("someone-else")
+    counts = np.zeros((2, 32, 32), dtype=np.int64)
+    bad = [
+        codec.encode_map(other, 1, 1, 5, MapKind.COUNTS, counts + 50),  # another mission
+        b"USVM" + bytes([7]) + codec.encode_map(mid, 1, 1, 5, MapKind.COUNTS, counts)[5:],  # bad version
+        codec.encode_map(mid, 1, 1, 5, MapKind.COUNTS, np.zeros((2, 16, 32))),  # wrong shape
+        codec.encode_map(mid, 1, 1, 5, MapKind.LOGODDS_F32, np.full((32, 32), np.inf)),  # non-finite
+        codec.encode_map(mid, 1, 1, 5, MapKind.COUNTS, counts + 9)[:-7],  # truncated
+        codec.encode_pose(mid, 9, 1, 5, 3, 3, 0, False),  # no such vehicle
+    ]
+    with session(NetConfig(mode="peer", connect=[endpoint])) as s:
+        pubs = [
+            s.declare_publisher(keys.vehicle_key(mission, v, t))
+            for v in (0, 1)
+            for t in ("map", "map/delta", "pose")
+        ]
+        while not stop.is_set():
+            for p in pubs:
+                p.put(bytes(rng.integers(0, 256, size=int(rng.integers(0, 200)), dtype=np.uint8)))
+                p.put(bad[int(rng.integers(len(bad)))])
+            time.sleep(0.01)
+
+
+def test_garbage_publisher_is_dropped_counted_and_never_fused(tmp_path):
+    cfg = SwarmConfig(mission="g1", scenario="small", policy="lawnmower", episode=4, step_period=0.02,
+                      overrides={"fusion": "evidence"})  # fmt: skip
+    stop = threading.Event()
+    with LocalSwarm(cfg, tmp_path) as sw:
+        t = threading.Thread(target=_garbage, args=(sw.endpoint, cfg.mission, stop), daemon=True)
+        t.start()
+        try:
+            result = sw.follow()
+        finally:
+            stop.set()
+            t.join(timeout=10)
+    sim, traj = simulate(cfg)
+    assert result["search_time"] == int(sim["search_time"][0])  # nothing of it was fused
+    assert np.array_equal(swarm_traj(tmp_path), traj)
+    dropped = {}
+    for i in range(3):
+        m = re.search(r"dropped (\{.*\})", (tmp_path / f"agent{i}.log").read_text())
+        assert m, f"agent {i} reported no drops"
+        for k, v in eval(m.group(1)).items():
+            dropped[k] = dropped.get(k, 0) + v
+    for reason in ("mission", "version", "shape", "payload"):
+        assert dropped.get(reason, 0) > 0, dropped
+    assert result["agent_exit_codes"] == [0, 0, 0]
+
+
+def test_agents_hold_and_exit_when_the_world_disappears(tmp_path):
+    cfg = SwarmConfig(mission="w1", scenario="paper-c2", policy="lawnmower", step_period=0.03, world_timeout=2.0,
+                      overrides={"fusion": "evidence"}, net=NetConfig(lease_ms=1000))  # fmt: skip
+    with LocalSwarm(cfg, tmp_path) as sw:
+        for line in sw.world.stdout:
+            if line.startswith("world: step 20"):
+                break
+        sw.world.kill()
+        t0 = time.monotonic()
+        codes = [p.wait(timeout=20) for p in sw.agents]
+        waited = time.monotonic() - t0
+    assert codes == [3] * 5
+    assert 1.5 < waited < 15
+    assert "no word from the world" in (tmp_path / "agent0.log").read_text()
+
+
+def test_bad_config_is_one_clear_error(tmp_path):
+    import subprocess
+    import sys
+
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"mission": "x", "speed_of_light": 3}))
+    r = subprocess.run([sys.executable, "-m", "runtime.cli", "agent", "--vehicle", "0", "--config", str(bad)],
+                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert r.returncode == 2 and "unknown key(s) speed_of_light" in r.stderr and "Traceback" not in r.stderr
+    bad.write_text("{not json")
+    r = subprocess.run(
+        [sys.executable, "-m", "runtime.cli", "world", "--config", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "not valid JSON" in r.stderr
+    ok = tmp_path / "ok.json"
+    ok.write_text(dataclasses.replace(SwarmConfig(), scenario="atlantis").to_json())
+    r = subprocess.run(
+        [sys.executable, "-m", "runtime.cli", "agent", "--vehicle", "0", "--config", str(ok)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "unknown scenario" in r.stderr
