@@ -11,6 +11,7 @@ evidence, holds a liveliness token, and drops (and counts) every message it cann
 
 from __future__ import annotations
 
+import json
 import queue
 import sys
 import time
@@ -85,6 +86,7 @@ class Agent:
         self.done = False
         self.world_heard = time.monotonic()
         self.rng = np.random.default_rng([cfg.episode, vehicle])
+        self.fused_step = np.full(self.mc.n_vehicles, -1, dtype=np.int64)
 
     # ------------------------------------------------------------ messages
     def on_sample(self, sample: zenoh.Sample) -> None:
@@ -167,11 +169,12 @@ class Agent:
 
     # ------------------------------------------------------------- a step
     def _fresh_neighbours(self, step: int) -> list[int]:
-        """Vehicles whose pose of ``step`` is known and strictly within R_c (the range filter)."""
+        """The range filter: vehicles alive (liveliness token held), whose pose of ``step`` is known
+        and strictly within R_c."""
         x, y = self.pos
         out = []
         for j, p in enumerate(self.peers):
-            if j == self.me or p.pose is None or p.pose_step != step:
+            if j == self.me or not p.alive or p.pose is None or p.pose_step != step:
                 continue
             if (p.pose[0] - x) ** 2 + (p.pose[1] - y) ** 2 < self.mc.obs.r_c**2:
                 out.append(j)
@@ -248,8 +251,11 @@ class Agent:
         return int(a[0])
 
     def status(self) -> dict:
+        peers = {j: {"alive": p.alive, "map_step": p.map_step, "pose_step": p.pose_step}
+                 for j, p in enumerate(self.peers) if j != self.me}  # fmt: skip
         return {"vehicle": self.me, "step": self.step, "received": self.counters.received,
-                "dropped": dict(self.counters.dropped), "policy": self.cfg.policy}  # fmt: skip
+                "dropped": dict(self.counters.dropped), "policy": self.cfg.policy, "peers": peers,
+                "fused": {j: int(self.fused_step[j]) for j in peers}}  # fmt: skip
 
     # --------------------------------------------------------------- loop
     def try_step(self, pubs: dict[str, zenoh.Publisher], now: float) -> None:
@@ -277,6 +283,9 @@ class Agent:
             if k >= 1 and any(self.peers[j].map_step < k for j in self._fresh_neighbours(k)):
                 return
         nbrs = self._fresh_neighbours(k)
+        for j in nbrs:
+            if self.peers[j].map_step >= 0:
+                self.fused_step[j] = k
         if self.mc.fusion == "evidence":
             self.map.fuse_evidence(
                 {j: self.peers[j].counts for j in nbrs if self.peers[j].counts is not None}
@@ -398,6 +407,7 @@ class Agent:
             pubs["status"].put(
                 codec.encode_status(self.mid, me, self._seq(), max(self.step, 0), self.status())
             )
+            print(f"agent {me}: status {json.dumps(self.status())}", flush=True)
             print(f"agent {me}: {'mission over' if self.done else 'stopped'} at step {self.step}; "
                   f"dropped {self.counters.dropped or 'nothing'}", flush=True)  # fmt: skip
             del subs, live, qs, token
