@@ -293,7 +293,7 @@ class Agent:
         else:
             self.map.fuse_consensus({j: self.peers[j].t for j in nbrs if self.peers[j].map_step == k})
         heading = self.decide(k)
-        pubs["cmd"].put(codec.encode_cmd(self.mid, self.me, self._seq(), k + 1, heading, self.map.complete(),
+        pubs["cmd"].put(codec.encode_cmd(self.mid, self.me, self._seq(), k + 1, heading, self.map.complete(int(self.mc.field_tolerance * self.mc.cells)),
                                          self.map.declared_cells()))  # fmt: skip
         self.step, self.pending = k, None
         if k % 10 == 0:

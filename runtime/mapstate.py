@@ -92,6 +92,6 @@ class VehicleMap:
     def declared_cells(self) -> np.ndarray:
         return np.flatnonzero(declared(self.t, self.sensor))
 
-    def complete(self) -> bool:
-        """Every cell resolved (the field protocol's belief-only completion)."""
-        return bool(resolved(self.t, self.sensor).all())
+    def complete(self, slack: int = 0) -> bool:
+        """At most ``slack`` cells unresolved (the field protocol's belief-only completion)."""
+        return int((~resolved(self.t, self.sensor)).sum()) <= slack

@@ -37,6 +37,7 @@ from runtime.observe import block_index, centre_index, disc_offsets, observe, pa
 from runtime.policies.base import Situation
 from sim_bridge.rewards import guide_reward, obstacle_reward, target_reward, terminal_reward
 from sim_bridge.scenarios import MissionConfig
+from sim_bridge.station import PACKED_INC, Station
 from sim_bridge.world_model import collisions, sample_world, sense
 
 
@@ -54,10 +55,6 @@ class StepOut:
     """(B, N) headings actually taken."""
     overridden: np.ndarray
     """(B, N) the collision rule chose the heading, not the policy."""
-
-
-# Packed evidence increment by (z + 2 * valid): nothing outside the area, z=0 -> 1 << 16, z=1 -> 1.
-_PACKED_INC = np.array([0, 0, 1 << 16, 1], dtype=np.int32)
 
 
 def _as_seedseq(seed: int | np.random.SeedSequence) -> np.random.SeedSequence:
@@ -114,6 +111,8 @@ class BatchCore:
         self.target_idx = np.zeros((B, cfg.n_targets), dtype=np.int64)
         self.targets = np.zeros((B, cfg.n_targets, 2), dtype=np.int64)
         self.mask = np.ones((B, N, 8), dtype=bool)
+        self.station = Station(B, self.inside_p, sensor) if cfg.field_rule == "station" else None
+        self.field_slack = int(cfg.field_tolerance * cfg.cells)
         self.t = np.zeros(B, dtype=np.int64)
         self.done = np.ones(B, dtype=bool)
         self.collided = np.zeros(B, dtype=bool)
@@ -153,6 +152,8 @@ class BatchCore:
         self.target_flat[b, self.target_idx[b]] = True
         self.T[b] = 0.0
         self.decl_start[b] = False
+        if self.station is not None:
+            self.station.reset(b)
         if cfg.fusion == "evidence":
             self.cnt[b] = 0
             self.tot[b] = 0
@@ -267,6 +268,10 @@ class BatchCore:
         s = self.disc.size
         u = np.concatenate([self.rngs[b].random(n * s, dtype=np.float32) for b in e]).reshape(veh.size, s)
         z = sense(truth, u, cfg.sensor)
+        if self.station is not None and cfg.protocol == "field":
+            zz, vv, cc = (a.reshape(e.size, n, s) for a in (z, valid, cells))
+            for i in range(n):  # one vehicle per call keeps each episode's cells unique
+                self.station.add(e, cc[:, i], zz[:, i], vv[:, i])
         self.crossed[e] = 0
         contact = neighbours(new, cfg.obs.r_c) & ~np.eye(n, dtype=bool)
         if cfg.fusion == "evidence":
@@ -292,7 +297,7 @@ class BatchCore:
     ) -> np.ndarray:
         """Add each vehicle's own observations; return the packed increments (K, S)."""
         n, p = self.N, self.P
-        inc = _PACKED_INC[z.view(np.int8) + 2 * valid.view(np.int8)]
+        inc = PACKED_INC[z.view(np.int8) + 2 * valid.view(np.int8)]
         own = (veh * n + veh % n)[:, None] * p + cells
         cntf, totf = self.cnt.reshape(-1), self.tot.reshape(-1)
         cntf[own] += inc
@@ -370,17 +375,25 @@ class BatchCore:
         if cfg.protocol == "paper":
             ended = found | collided | (t >= cfg.k_max)
         else:
-            done_map = self.n_unresolved[e] == 0
-            if cfg.field_rule == "count":
-                done_map &= self.n_declared[e] == cfg.n_targets
-            complete = done_map.any(-1)
-            for ee in np.flatnonzero(complete):
+            if self.station is not None:
+                complete = self.station.unresolved[e] <= self.field_slack
+                decided = [self.station.declared(b) for b in e[complete]]
+            else:
+                done_map = self.n_unresolved[e] <= self.field_slack
+                if cfg.field_rule == "count":
+                    done_map &= self.n_declared[e] == cfg.n_targets
+                complete = done_map.any(-1)
+                decided = [
+                    np.flatnonzero(
+                        (self.T[e[ee], int(np.argmax(done_map[ee]))] <= -self.thr) & self.inside_p.ravel()
+                    )
+                    for ee in np.flatnonzero(complete)
+                ]
+            for ee, cells_declared in zip(np.flatnonzero(complete), decided, strict=True):
                 b = e[ee]
-                i = int(np.argmax(done_map[ee]))
                 self.complete_step[b] = t[ee]
-                self.field_success[b] = (
-                    self._declared_equals_truth(b, self.T[b, i][None]) and not collided[ee]
-                )
+                truth = np.sort(self.target_idx[b])
+                self.field_success[b] = np.array_equal(np.sort(cells_declared), truth) and not collided[ee]
             ended = complete | collided | (t >= cfg.k_max)
         reward += terminal_reward(ended, found, t, cfg.k_max, cfg.rewards)[:, None]
         out.reward[e] = reward

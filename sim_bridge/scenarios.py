@@ -19,7 +19,7 @@ from runtime.observe import ObsSpec
 from sim_bridge.rewards import RewardConfig
 
 PROTOCOLS = ("paper", "field")
-FIELD_RULES = ("resolved", "count")
+FIELD_RULES = ("station", "resolved", "count")
 
 
 @dataclass(frozen=True)
@@ -50,9 +50,14 @@ class MissionConfig:
     """Map fusion: 'consensus' (paper eq. 7) or 'evidence' (exact, no double counting)."""
     protocol: str = "paper"
     """Termination: 'paper' (ground truth: all targets declared) or 'field' (belief only)."""
-    field_rule: str = "resolved"
-    """Field completion: 'resolved' = every cell resolved in one vehicle's map; 'count' = in
-    one map exactly n_targets cells declared and every other cell resolved."""
+    field_rule: str = "station"
+    """Field completion: 'station' = every cell resolved in the ground station's map (all the
+    vehicles' own observations summed, see sim_bridge/station.py); 'resolved' = every cell
+    resolved in one vehicle's map; 'count' = that, with exactly n_targets cells declared."""
+    field_tolerance: float = 0.005
+    """Field completion tolerates this fraction of the area's cells still unresolved (50 of
+    100 x 100): with d = 0.9, f = 0.3 a few cells stay ambiguous for hundreds of steps; 0 = every
+    cell decided."""
     avoidance: bool = True
     """Apply the collision-avoidance rule over the policy when vehicles are within R_d."""
     safety_filter: bool = True
@@ -76,6 +81,10 @@ class MissionConfig:
             (1 <= self.obstacle_min <= self.obstacle_max, "need 1 <= obstacle_min <= obstacle_max"),
             (1 <= self.turn_limit <= 4, f"turn_limit must be 1..4, got {self.turn_limit}"),
             (self.k_max >= 1, f"k_max must be >= 1, got {self.k_max}"),
+            (
+                0.0 <= self.field_tolerance < 1.0,
+                f"field_tolerance must lie in [0, 1), got {self.field_tolerance}",
+            ),
             (self.fusion in FUSION_MODES, f"fusion must be one of {FUSION_MODES}, got {self.fusion!r}"),
             (self.protocol in PROTOCOLS, f"protocol must be one of {PROTOCOLS}, got {self.protocol!r}"),
             (

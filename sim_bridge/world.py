@@ -28,6 +28,7 @@ from runtime.net import session
 from runtime.observe import disc_cells
 from runtime.swarm_config import SwarmConfig
 from sim_bridge.scenarios import episode_seed
+from sim_bridge.station import Station
 from sim_bridge.world_model import collisions, sample_world, sense
 
 
@@ -50,6 +51,9 @@ class World:
         self.found_step, self.complete_step, self.exact, self.collided = -1, -1, False, False
         self.field_success = False
         self.seq = 0
+        # the ground station hears every scan: the field protocol's default completion test
+        self.station = Station(1, np.ones(self.mc.cells, dtype=bool), self.mc.sensor)
+        self.slack = int(self.mc.field_tolerance * self.mc.cells)
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         self.inbox.put(sample.payload.to_bytes())
@@ -99,6 +103,8 @@ class World:
             tset = {(int(a), int(b)) for a, b in self.truth.targets}
             truth[inside] = [(int(a), int(b)) in tset for a, b in zip(xs[inside], ys[inside], strict=True)]
             z = sense(truth, u[i], mc.sensor)
+            flat = np.where(inside, ys * mc.width + xs, 0)
+            self.station.add(np.array([0]), flat[None], z[None], inside[None])
             oy, ox = np.meshgrid(y + ko, x + ko, indexing="ij")
             ok = (ox >= 0) & (ox < mc.width) & (oy >= 0) & (oy < mc.height)
             obst = np.zeros(ok.shape, dtype=bool)
@@ -119,6 +125,11 @@ class World:
         self.collided |= bool(hit.any())
         if mc.protocol == "paper":
             ended = self.found_step >= 0
+        elif mc.field_rule == "station":
+            ended = bool(self.station.unresolved[0] <= self.slack)
+            if ended and self.complete_step < 0:
+                self.complete_step = k
+                self.field_success = set(self.station.declared(0).tolist()) == truth and not self.collided
         else:
             done = [v for v, c in self.cmds.items() if c["complete"]
                     and (mc.field_rule == "resolved" or len(c["declared"]) == mc.n_targets)]  # fmt: skip

@@ -31,20 +31,25 @@ def swarm_traj(out):
     return np.array(json.loads((out / "episode.json").read_text())["trajectories"])
 
 
-@pytest.mark.parametrize("policy,episode", [("lawnmower", 1), ("coverage", 2)])
-def test_lockstep_swarm_reproduces_the_simulator_exactly(tmp_path, policy, episode):
+@pytest.mark.parametrize(
+    "policy,episode,protocol",
+    [("lawnmower", 1, "paper"), ("coverage", 2, "paper"), ("lawnmower", 5, "field")],
+)
+def test_lockstep_swarm_reproduces_the_simulator_exactly(tmp_path, policy, episode, protocol):
     cfg = SwarmConfig(
         mission=f"t{episode}",
         scenario="small",
         policy=policy,
         episode=episode,
-        overrides={"fusion": "evidence"},
+        overrides={"fusion": "evidence", "protocol": protocol},
     )
     result = launch(cfg, router=False, out=tmp_path, progress=False)
     sim, traj = simulate(cfg)
     assert result["steps"] == int(sim["steps"][0])
     assert result["search_time"] == int(sim["search_time"][0])
     assert result["found"] == bool(sim["found"][0]) and result["exact"] == bool(sim["exact"][0])
+    assert result["field_time"] == int(sim["field_time"][0])
+    assert result["field_success"] == bool(sim["field_success"][0])
     assert np.array_equal(swarm_traj(tmp_path), traj)
     assert result["agent_exit_codes"] == [0, 0, 0]
     assert (tmp_path / "episode.png").stat().st_size > 1000

@@ -129,29 +129,29 @@ def test_found_means_every_target_declared_somewhere():
         assert res["exact"][b] <= res["found"][b]
 
 
-def test_field_protocol_completion_is_belief_only():
-    cfg = scenario(
-        "small",
-        width=10,
-        height=10,
-        n_vehicles=2,
-        n_obstacles=0,
-        protocol="field",
-        fusion="evidence",
-        k_max=400,
-    )
+@pytest.mark.parametrize("rule", ["station", "resolved"])
+def test_field_protocol_completion_is_belief_only(rule):
+    cfg = scenario("small", width=10, height=10, n_vehicles=2, n_obstacles=0, protocol="field", fusion="evidence",
+                   k_max=400, field_rule=rule, field_tolerance=0.0)  # fmt: skip
     core = BatchCore(cfg, 8)
     res = run_batch(core, make_policy("random"), list(range(8)))
     thr = cfg.sensor.threshold
     assert res["complete"].any()
     for b in np.flatnonzero(res["complete"]):
         assert core.t[b] == res["field_time"][b]
-        t = core.belief(b)
-        full = (np.abs(t) >= thr).all(axis=(1, 2))
-        assert full.any()
-        i = int(np.argmax(full))
-        dec = set(zip(*np.nonzero((t[i] <= -thr).T), strict=True))
         truth = {tuple(x) for x in core.targets[b]}
+        if rule == "station":
+            # the station map: every vehicle's own evidence summed
+            own = core.cnt[b, np.arange(2), np.arange(2)].sum(0)
+            t = decode(core, own).reshape(core.Hp, core.Wp)[core.pad : -core.pad, core.pad : -core.pad]
+            assert (np.abs(t) >= thr).all()
+            assert core.station.unresolved[b] == 0
+        else:
+            maps = core.belief(b)
+            full = (np.abs(maps) >= thr).all(axis=(1, 2))
+            assert full.any()
+            t = maps[int(np.argmax(full))]
+        dec = set(zip(*np.nonzero((t <= -thr).T), strict=True))
         assert res["field_success"][b] == ((dec == truth) and not res["collided"][b])
 
 
