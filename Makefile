@@ -3,6 +3,8 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# the shipped model when there is one, else the strongest baseline
+DEMO_POLICY ?= $(if $(wildcard models/ddqn.onnx),ddqn,lawnmower)
 
 .PHONY: demo test lint format bench clean
 
@@ -13,7 +15,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/usv-swarm sim --scenario small --policy random --episode 0 --png out/demo.png
+	$(BIN)/usv-swarm swarm --vehicles 5 --scenario paper-c2 --policy $(DEMO_POLICY) --out out/demo
 
 test: $(STAMP)
 	$(BIN)/ruff check .
@@ -30,6 +32,7 @@ format: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/env_throughput.py
+	$(BIN)/python bench/runtime_bench.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -176,9 +176,17 @@ def evaluate(
     default=None,
     help="Default out/table<N>-<fusion>-<protocol>.",
 )
+@click.option("--model", type=click.Path(dir_okay=False), default=None, help="ONNX model for ddqn.")
 @_clean_errors
 def reproduce(
-    table: str, episodes: int, policies: str, fusion: str, protocol: str, workers: int, out: Path | None
+    table: str,
+    episodes: int,
+    policies: str,
+    fusion: str,
+    protocol: str,
+    workers: int,
+    out: Path | None,
+    model: str | None = None,
 ) -> None:
     """Reproduce the paper's Table 1 or 2 with Fig. 8 and 9, the paper's figures beside ours."""
     from runtime.policies import make_policy
@@ -186,9 +194,10 @@ def reproduce(
 
     names = [p.strip() for p in policies.split(",") if p.strip()]
     for p in names:
-        make_policy(p)
+        if p != "ddqn":  # ddqn's model is checked where it is loaded
+            make_policy(p)
     out = out or Path(f"out/table{table}-{fusion}-{protocol}")
-    click.echo(run_table(int(table), names, episodes, fusion, protocol, workers, out))
+    click.echo(run_table(int(table), names, episodes, fusion, protocol, workers, out, model))
     click.echo(f"written: {out}/table.md, results.json, fig9_*.png, fig8_*.png")
 
 

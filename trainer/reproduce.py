@@ -32,14 +32,25 @@ PAPER_T1 = {
 
 
 def evaluate_table(
-    table: int, policies: list[str], episodes: int, fusion: str, protocol: str, workers: int
+    table: int,
+    policies: list[str],
+    episodes: int,
+    fusion: str,
+    protocol: str,
+    workers: int,
+    model: str | None = None,
 ) -> tuple[list[dict[str, Any]], dict[tuple[str, str], np.ndarray]]:
-    """Summaries for every (scenario, policy) of ``table`` and their mean uncertainty curves."""
+    """Summaries for every (scenario, policy) of ``table`` and their mean uncertainty curves.
+    ``ddqn`` runs the ONNX ``model`` (default: the shipped one) under the model's own fusion."""
+    from trainer.evaluate import for_policy
+
     rows, curves = [], {}
     for name in TABLES[table]:
-        cfg = scenario(name, fusion=fusion, protocol=protocol)
         for pol in policies:
-            res = run(cfg, pol, range(episodes), workers=workers)
+            cfg, kwargs = for_policy(
+                scenario(name, fusion=fusion, protocol=protocol), pol, model if pol == "ddqn" else None, False
+            )
+            res = run(cfg, pol, range(episodes), workers=workers, policy_kwargs=kwargs)
             rows.append(summarize(res, cfg, pol))
             curves[(name, pol)] = res["eta_curve"].mean(0)
     return rows, curves
@@ -132,16 +143,20 @@ def plot_episode(
 
 
 def reproduce(
-    table: int, policies: list[str], episodes: int, fusion: str, protocol: str, workers: int, out: Path
-) -> str:
+    table: int, policies: list[str], episodes: int, fusion: str, protocol: str, workers: int, out: Path,
+    model: str | None = None,
+) -> str:  # fmt: skip
     """Run a table; write table.md, results.json and the figures under ``out``; return the table."""
-    rows, curves = evaluate_table(table, policies, episodes, fusion, protocol, workers)
+    rows, curves = evaluate_table(table, policies, episodes, fusion, protocol, workers, model)
     md = markdown(table, rows, policies)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(md)
     (out / "results.json").write_text(json.dumps(rows, indent=2))
     plot_curves(curves, out / f"fig9_uncertainty_table{table}.png")
     first = scenario(TABLES[table][0], fusion=fusion, protocol=protocol)
+    from trainer.evaluate import for_policy
+
     for pol in policies:
-        plot_episode(first, pol, 0, out / f"fig8_{first.name}_{pol}.png")
+        cfg, kwargs = for_policy(first, pol, model if pol == "ddqn" else None, False)
+        plot_episode(cfg, pol, 0, out / f"fig8_{first.name}_{pol}.png", kwargs)
     return md
