@@ -41,11 +41,7 @@ def test_station_counts_match_a_recount():
     st = Station(2, np.ones(50, dtype=bool), S)
     rng = np.random.default_rng(0)
     for _ in range(30):
-        cells = (
-            rng.choice(50, size=(2, 7), replace=False)
-            if False
-            else np.stack([rng.choice(50, 7, replace=False) for _ in range(2)])
-        )
+        cells = np.stack([rng.choice(50, 7, replace=False) for _ in range(2)])
         st.add(np.array([0, 1]), cells, rng.random((2, 7)) < 0.3, np.ones((2, 7), dtype=bool))
     for b in range(2):
         c = st.counts[b]
