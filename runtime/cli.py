@@ -309,6 +309,30 @@ def world(config: Path) -> None:
 
 
 @main.command()
+@click.option("--vehicle", required=True, type=click.IntRange(min=0), help="This vehicle's index.")
+@click.option(
+    "--mavlink",
+    "url",
+    required=True,
+    help="pymavlink connection string: udp:, udpin:, udpout:, tcp:, or a serial device.",
+)
+@click.option("--config", "config", required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--sitl-targets", is_flag=True, help="Simulate the sonar from the scenario's targets.")
+@_clean_errors
+def bridge(vehicle: int, url: str, config: Path, sitl_targets: bool) -> None:
+    """MAVLink bridge between this vehicle's agent and an ArduPilot Rover (boat) autopilot."""
+    from sim_bridge.mavlink.bridge import Bridge
+
+    cfg = _load_config(config)
+    if sitl_targets:
+        cfg.bridge = dataclasses.replace(cfg.bridge, sitl_targets=True)
+    try:
+        sys.exit(Bridge(cfg, vehicle, url).run())
+    except RuntimeError as exc:
+        raise click.ClickException(str(exc)) from None
+
+
+@main.command()
 @click.option(
     "--listen", default="tcp/127.0.0.1:7447", show_default=True, help="Zenoh endpoint to listen on."
 )

@@ -37,6 +37,46 @@ class NetConfig:
 
 
 @dataclass
+class BridgeConfig:
+    """The MAVLink bridge of one vehicle (``usv-swarm bridge``)."""
+
+    origin_lat: float = -35.363261
+    """Latitude of the centre of cell (0, 0) (default: ArduPilot SITL's home, Canberra)."""
+    origin_lon: float = 149.165230
+    """Longitude of the centre of cell (0, 0)."""
+    cell_m: float = 10.0
+    """Cell size, metres."""
+    bearing_deg: float = 90.0
+    """Direction of the grid's x axis, degrees clockwise from north."""
+    acceptance_m: float = 3.0
+    """The boat has reached its target cell within this distance of its centre."""
+    arm: bool = True
+    """Arm the autopilot after switching to GUIDED."""
+    mode: str = "guided"
+    """'guided': one SET_POSITION_TARGET_GLOBAL_INT per agent command; 'mission': upload the
+    planned cells with the mission protocol and fly them in AUTO."""
+    agent_silence_s: float = 5.0
+    """Command HOLD when the agent has been silent this long after a new pose."""
+    link_timeout_s: float = 3.0
+    """The autopilot link counts as lost without a heartbeat for this long."""
+    sysid: int = 0
+    """Our (companion) system id; 0 = the autopilot's system id, as on a boat's own computer."""
+    compid: int = 191
+    """Our component id (MAV_COMP_ID_ONBOARD_COMPUTER)."""
+    target_system: int = 0
+    """The autopilot's system id (SYSID_THISMAV); 0 = vehicle index + 1."""
+    sitl_targets: bool = False
+    """Simulate the sonar from the scenario's targets and the boat's real position."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("guided", "mission"):
+            raise ValueError(f"bridge.mode must be guided or mission, got {self.mode!r}")
+        for name in ("cell_m", "acceptance_m", "agent_silence_s", "link_timeout_s"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"bridge.{name} must be positive")
+
+
+@dataclass
 class SwarmConfig:
     """One mission of the swarm."""
 
@@ -72,10 +112,14 @@ class SwarmConfig:
     """World: folder for the episode log and results."""
     net: NetConfig = field(default_factory=NetConfig)
     """Zenoh settings."""
+    bridge: BridgeConfig = field(default_factory=BridgeConfig)
+    """MAVLink bridge settings."""
 
     def __post_init__(self) -> None:
         if isinstance(self.net, dict):
             self.net = _build(NetConfig, self.net, "net")
+        if isinstance(self.bridge, dict):
+            self.bridge = _build(BridgeConfig, self.bridge, "bridge")
         for name in ("step_timeout", "start_timeout", "map_wait", "world_timeout"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive")

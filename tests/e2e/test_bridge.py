@@ -1,0 +1,137 @@
+"""End to end with MAVLink: N agents + N bridges (real processes) + N autopilot doubles (real
+MAVLink over UDP) + a Zenoh router, searching with simulated sonar; a dropped link and a silent
+agent on the way."""
+
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from runtime import codec, keys
+from runtime.net import session
+from runtime.swarm_config import BridgeConfig, NetConfig, SwarmConfig
+from sim_bridge.mavlink.geo import Geo
+from sim_bridge.scenarios import episode_seed
+from sim_bridge.swarm import free_port, stop
+from sim_bridge.world_model import sample_world
+from tests.sim_bridge.autopilot_double import MODES, AutopilotDouble
+from tests.sim_bridge.test_mavlink import LAT, LON, free_udp_port
+
+CMD = [sys.executable, "-m", "runtime.cli"]
+
+
+def start(cfg: SwarmConfig, tmp, n):
+    """Router, doubles at the episode's start cells, bridges and (optionally) agents."""
+    mc = cfg.mission_config()
+    truth = sample_world(mc, np.random.default_rng(episode_seed(mc.name, cfg.episode).spawn(2)[0]))
+    geo = Geo(cfg.bridge.origin_lat, cfg.bridge.origin_lon, cfg.bridge.cell_m)
+    doubles, ports = [], []
+    for i in range(n):
+        port = free_udp_port()
+        d = AutopilotDouble(
+            port, sysid=i + 1, lat=geo.to_latlon(*truth.starts[i])[0], lon=geo.to_latlon(*truth.starts[i])[1]
+        )
+        d.start()
+        doubles.append(d)
+        ports.append(port)
+    return truth, geo, doubles, ports
+
+
+@pytest.fixture
+def router():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    p = subprocess.Popen(
+        [*CMD, "router", "--listen", endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    time.sleep(0.5)
+    yield endpoint
+    stop([p])
+
+
+def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, router):
+    n = 2
+    cfg = SwarmConfig(
+        mission="mav", scenario="small", policy="lawnmower", lockstep=False, world_timeout=30.0,
+        overrides={"width": 20, "height": 20, "n_vehicles": n, "n_targets": 1, "n_obstacles": 0, "fusion": "evidence", "k_max": 400},
+        net=NetConfig(mode="client", connect=[router], lease_ms=1000),
+        bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON, sitl_targets=True, agent_silence_s=1.5, link_timeout_s=1.5),
+    )  # fmt: skip
+    path = tmp_path / "swarm.json"
+    path.write_text(cfg.to_json())
+    truth, geo, doubles, ports = start(cfg, tmp_path, n)
+    target_cells = {int(y) * 20 + int(x) for x, y in truth.targets}
+    declared: dict[int, set] = {}
+    found = threading.Event()
+    mid = codec.mission_id(cfg.mission)
+
+    def on_cmd(sample):
+        try:
+            m = codec.decode(sample.payload.to_bytes(), mission=mid)
+        except codec.DecodeError:
+            return
+        declared[m.vehicle] = set(m.body["declared"].tolist())
+        if target_cells <= set().union(*declared.values()):
+            found.set()
+
+    procs, logs = [], []
+    try:
+        for i in range(n):
+            for role, args in (("bridge", ["bridge", "--vehicle", str(i), "--mavlink", f"udpout:127.0.0.1:{ports[i]}"]),
+                               ("agent", ["agent", "--vehicle", str(i)])):  # fmt: skip
+                log = (tmp_path / f"{role}{i}.log").open("w")
+                logs.append(log)
+                procs.append(
+                    subprocess.Popen(
+                        [*CMD, *args, "--config", str(path)], stdout=log, stderr=subprocess.STDOUT
+                    )
+                )
+        with session(NetConfig(mode="client", connect=[router])) as s:
+            sub = s.declare_subscriber(keys.vehicle_key(cfg.mission, "*", "cmd"), on_cmd)
+            time.sleep(8)
+            doubles[0].pause(3.0)  # vehicle 0's radio link drops for 3 s
+            assert found.wait(timeout=120), f"declared {declared}, targets {target_cells}"
+            s.put(keys.world_status(cfg.mission), codec.encode_status(mid, 0, 1, 0, {"state": "done"}))
+            codes = [p.wait(timeout=30) for p in procs]
+            del sub
+    finally:
+        stop(procs)
+        for log in logs:
+            log.close()
+        for d in doubles:
+            d.stop.set()
+    assert codes == [0] * (2 * n)
+    for d in doubles:
+        assert d.armed and MODES["GUIDED"] in d.modes_seen
+        assert len(d.targets) > 10 and all(mask == 3576 for *_, mask in d.targets)
+        for lat, lon, _ in d.targets:  # the geofence: never a point outside the area
+            x, y = geo.to_grid(lat, lon)
+            assert -0.01 <= x <= 19.01 and -0.01 <= y <= 19.01
+    last = (tmp_path / "bridge0.log").read_text().splitlines()[-1]
+    assert "'link_lost': 1" in last or "'link_lost': 2" in last, last
+
+
+def test_silent_agent_makes_the_bridge_hold(tmp_path, router):
+    cfg = SwarmConfig(
+        mission="hold", scenario="small", policy="lawnmower",
+        net=NetConfig(mode="client", connect=[router], lease_ms=1000),
+        bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON, agent_silence_s=1.0),
+    )  # fmt: skip
+    path = tmp_path / "swarm.json"
+    path.write_text(cfg.to_json())
+    _, _, doubles, ports = start(cfg, tmp_path, 1)
+    p = subprocess.Popen([*CMD, "bridge", "--vehicle", "0", "--mavlink", f"udpout:127.0.0.1:{ports[0]}", "--config", str(path)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 30
+        holding = False
+        while time.monotonic() < deadline and not holding:
+            time.sleep(0.2)
+            holding = MODES["GUIDED"] in doubles[0].modes_seen and doubles[0].mode == MODES["HOLD"]
+        assert MODES["GUIDED"] in doubles[0].modes_seen and doubles[0].mode == MODES["HOLD"]
+        assert doubles[0].modes_seen[-1] == MODES["HOLD"]
+    finally:
+        stop([p])
+        doubles[0].stop.set()

@@ -1,0 +1,183 @@
+"""An ArduPilot Rover (boat frame) stand-in that speaks real MAVLink over UDP, built on pymavlink.
+
+It does what SPEC §4 records of Rover V4.7 SITL: heartbeat type MAV_TYPE_SURFACE_BOAT; modes by
+Rover's numbers; arming refused once ("PreArm: Gyros inconsistent"), accepted on a retry; AUTO
+refused (COMMAND_ACK result 4) until its EKF is "ready"; GUIDED position targets (type mask 3576)
+echoed as POSITION_TARGET_GLOBAL_INT, the boat driving there at ``speed`` m/s and holding on
+arrival; the mission protocol answered with MISSION_REQUEST (id 40), home as item 0, one request
+lost and one duplicated to exercise the sender's retries, MISSION_ACK 0; in AUTO it reports
+MISSION_ITEM_REACHED and "Mission Complete". GLOBAL_POSITION_INT goes out at ``gpi_hz``.
+``pause(seconds)`` cuts the link both ways; ``garbage()`` sends bytes that are not MAVLink.
+
+What it does not model: wind, tide and drift; steering dynamics (it moves straight at a constant
+speed); EKF states other than ready/not ready; parameters; any message not listed above.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+from pymavlink import mavutil
+
+mav = mavutil.mavlink
+MODES = {name: num for num, name in mavutil.mode_mapping_bynumber(mav.MAV_TYPE_SURFACE_BOAT).items()}
+
+
+class AutopilotDouble(threading.Thread):
+    def __init__(self, port: int, sysid: int, lat: float, lon: float, speed: float = 40.0, gpi_hz: float = 10.0,
+                 ekf_delay: float = 0.0, arm_failures: int = 1, lose_first_request: bool = True) -> None:  # fmt: skip
+        super().__init__(daemon=True)
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}", source_system=sysid, source_component=1
+        )
+        self.sysid, self.lat, self.lon, self.speed, self.gpi_hz = sysid, lat, lon, speed, gpi_hz
+        self.mode, self.armed = MODES["HOLD"], False
+        self.target: tuple[float, float] | None = None
+        self.targets: list[tuple[float, float, int]] = []  # every position target received: lat, lon, mask
+        self.modes_seen: list[int] = []
+        self.items: dict[int, tuple[float, float]] = {}
+        self.expected, self.current_item = 0, 1
+        self.reached: list[int] = []
+        self.requests_sent: list[int] = []
+        self.arm_failures = arm_failures
+        self.lose_first_request = lose_first_request
+        self.duplicated = False
+        self.ekf_ready_at = time.monotonic() + ekf_delay
+        self.paused_until = 0.0
+        self.stop = threading.Event()
+        self.vn = self.ve = 0.0
+        self.heading = 0.0
+
+    # --------------------------------------------------------------- faults
+    def pause(self, seconds: float) -> None:
+        self.paused_until = time.monotonic() + seconds
+
+    def garbage(self) -> None:
+        self.conn.write(bytes([0xFD, 9, 0, 0, 0, 1, 1, 0, 0, 0]) + b"not mavlink at all" + bytes(range(40)))
+
+    # ------------------------------------------------------------- protocol
+    def _ack(self, command: int, result: int) -> None:
+        self.conn.mav.command_ack_send(command, result)
+
+    def _handle(self, m) -> None:
+        t = m.get_type()
+        if t == "COMMAND_LONG":
+            if m.command == mav.MAV_CMD_DO_SET_MODE:
+                self._set_mode(int(m.param2), m.command)
+            elif m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+                if m.param1 == 1 and self.arm_failures > 0:
+                    self.arm_failures -= 1
+                    self.conn.mav.statustext_send(mav.MAV_SEVERITY_CRITICAL, b"PreArm: Gyros inconsistent")
+                    self._ack(m.command, mav.MAV_RESULT_FAILED)
+                else:
+                    self.armed = m.param1 == 1
+                    self._ack(m.command, mav.MAV_RESULT_ACCEPTED)
+            else:
+                self._ack(m.command, mav.MAV_RESULT_UNSUPPORTED)
+        elif t == "SET_MODE":
+            self._set_mode(m.custom_mode, None)
+        elif t == "SET_POSITION_TARGET_GLOBAL_INT":
+            lat, lon = m.lat_int / 1e7, m.lon_int / 1e7
+            self.targets.append((lat, lon, m.type_mask))
+            if m.coordinate_frame == mav.MAV_FRAME_GLOBAL_INT and m.type_mask == 3576:
+                self.target = (lat, lon)
+                self.conn.mav.position_target_global_int_send(0, m.coordinate_frame, m.type_mask, m.lat_int, m.lon_int,
+                                                              0, 0, 0, 0, 0, 0, 0, 0, 0)  # fmt: skip
+        elif t == "MISSION_COUNT":
+            self.expected, self.items, self.duplicated = m.count, {}, False
+            self._request(0)
+        elif t in ("MISSION_ITEM_INT", "MISSION_ITEM") and 0 <= m.seq < self.expected:
+            scale = 1e7 if t == "MISSION_ITEM_INT" else 1.0
+            self.items[m.seq] = (m.x / scale, m.y / scale)
+            if m.seq == 1 and not self.duplicated:
+                self.duplicated = True
+                self._request(1)  # a duplicate request: the sender must answer it again
+            nxt = m.seq + 1
+            if nxt < self.expected:
+                self._request(nxt)
+            elif len(self.items) == self.expected:
+                self.conn.mav.mission_ack_send(0, 0, mav.MAV_MISSION_ACCEPTED)
+                self.current_item = 1
+
+    def _request(self, seq: int) -> None:
+        if self.lose_first_request:  # this one never arrives: the sender must time out and retry
+            self.lose_first_request = False
+            return
+        self.requests_sent.append(seq)
+        self.conn.mav.mission_request_send(0, 0, seq)  # MISSION_REQUEST (40), as ArduPilot asks
+
+    def _set_mode(self, number: int, command: int | None) -> None:
+        if number == MODES["AUTO"] and time.monotonic() < self.ekf_ready_at:
+            if command is not None:
+                self._ack(command, mav.MAV_RESULT_FAILED)  # EKF has no absolute position yet
+            return
+        self.mode = number
+        self.modes_seen.append(number)
+        if command is not None:
+            self._ack(command, mav.MAV_RESULT_ACCEPTED)
+
+    # --------------------------------------------------------------- motion
+    def _drive(self, dt: float) -> None:
+        goal = None
+        if self.armed and self.mode == MODES["GUIDED"]:
+            goal = self.target
+        elif self.armed and self.mode == MODES["AUTO"] and self.current_item < self.expected:
+            goal = self.items.get(self.current_item)
+        self.vn = self.ve = 0.0
+        if goal is None:
+            return
+        dn = (goal[0] - self.lat) * 111_320.0
+        de = (goal[1] - self.lon) * 111_320.0 * math.cos(math.radians(self.lat))
+        dist = math.hypot(dn, de)
+        if dist < 0.3:
+            if self.mode == MODES["AUTO"]:
+                self.conn.mav.mission_item_reached_send(self.current_item)
+                self.reached.append(self.current_item)
+                self.current_item += 1
+                if self.current_item >= self.expected:
+                    self.conn.mav.statustext_send(mav.MAV_SEVERITY_INFO, b"Mission Complete")
+            return
+        step = min(dist, self.speed * dt)
+        self.lat += dn / dist * step / 111_320.0
+        self.lon += de / dist * step / (111_320.0 * math.cos(math.radians(self.lat)))
+        self.vn, self.ve = dn / dist * self.speed, de / dist * self.speed
+        self.heading = math.degrees(math.atan2(self.ve, self.vn)) % 360
+
+    def run(self) -> None:
+        last, last_hb, last_gpi = time.monotonic(), 0.0, 0.0
+        while not self.stop.is_set():
+            now = time.monotonic()
+            paused = now < self.paused_until
+            while True:
+                try:
+                    m = self.conn.recv_match(blocking=False)
+                except Exception:
+                    m = None
+                if m is None:
+                    break
+                if not paused and m.get_type() != "BAD_DATA":
+                    self._handle(m)
+            self._drive(now - last)
+            last = now
+            if not paused and now - last_hb >= 0.5:
+                base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+                    mav.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+                )
+                try:
+                    self.conn.mav.heartbeat_send(
+                        mav.MAV_TYPE_SURFACE_BOAT, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode, 4
+                    )
+                    last_hb = now
+                except OSError:
+                    pass
+            if not paused and now - last_gpi >= 1.0 / self.gpi_hz:
+                try:
+                    self.conn.mav.global_position_int_send(int(now * 1000) & 0xFFFFFFFF, round(self.lat * 1e7), round(self.lon * 1e7), 0, 0,
+                                                           round(self.vn * 100), round(self.ve * 100), 0, round(self.heading * 100) % 36000)  # fmt: skip
+                    last_gpi = now
+                except OSError:
+                    pass
+            time.sleep(0.005)
+        self.conn.close()

@@ -1,0 +1,131 @@
+"""The bridge's MAVLink side against an autopilot double that speaks real MAVLink over UDP."""
+
+import socket
+import time
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sim_bridge.mavlink.geo import Geo
+from sim_bridge.mavlink.link import POSITION_ONLY, Link, mode_number
+from sim_bridge.mavlink.mission import upload
+from tests.sim_bridge.autopilot_double import MODES, AutopilotDouble
+
+LAT, LON = -35.363261, 149.165230
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def double():
+    port = free_udp_port()
+    d = AutopilotDouble(port, sysid=1, lat=LAT, lon=LON, ekf_delay=1.5)
+    d.start()
+    yield d, port
+    d.stop.set()
+    d.join(timeout=5)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    x=st.floats(-50, 250),
+    y=st.floats(-50, 250),
+    bearing=st.floats(0, 360),
+    lat=st.floats(-70, 70),
+    lon=st.floats(-179, 179),
+)
+def test_geo_round_trip(x, y, bearing, lat, lon):
+    g = Geo(lat, lon, cell_m=10.0, bearing_deg=bearing)
+    gx, gy = g.to_grid(*g.to_latlon(x, y))
+    assert abs(gx - x) < 1e-4 and abs(gy - y) < 1e-4  # a millimetre at 10 m cells
+    assert g.to_cell(*g.to_latlon(round(x), round(y))) == (round(x), round(y))
+
+
+def test_geo_orientation_and_scale():
+    g = Geo(LAT, LON, cell_m=10.0)
+    lat, lon = g.to_latlon(1, 0)  # one cell east
+    assert abs(lat - LAT) < 1e-9 and lon > LON
+    lat, lon = g.to_latlon(0, 1)  # one cell "south"
+    assert lat < LAT and abs(lon - LON) < 1e-9
+    assert abs(g.distance_m(*g.to_latlon(3, 4), 0, 0) - 50.0) < 1e-3
+    assert [g.heading_of(c) for c in (90, 45, 0, 315, 270, 225, 180, 135)] == list(range(8))
+    with pytest.raises(ValueError):
+        Geo(95.0, 0.0)
+
+
+def test_heartbeat_modes_arming_and_position_target(double):
+    d, port = double
+    link = Link(f"udpout:127.0.0.1:{port}", sysid=1, compid=191, target_system=1)
+    assert link.wait_heartbeat(5.0)
+    assert link.target_component == 1  # from the heartbeat's source, not pymavlink's 0
+    assert mode_number("GUIDED") == 15 and mode_number("hold") == 4
+    assert link.set_mode("GUIDED") and d.mode == MODES["GUIDED"]
+    assert link.arm() and d.armed and d.arm_failures == 0  # refused once, then accepted
+    link.goto(LAT + 0.0003, LON)
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and not any(
+        m.get_type() == "POSITION_TARGET_GLOBAL_INT" for m in link.poll(0.1)
+    ):
+        pass
+    assert d.targets[-1][2] == POSITION_ONLY == 3576
+    time.sleep(1.5)
+    link.poll(0.2)
+    assert link.position is not None and link.position["lat"] > LAT  # it drives north towards the target
+
+
+def test_mission_upload_with_a_lost_and_a_duplicated_request(double):
+    d, port = double
+    link = Link(f"udpout:127.0.0.1:{port}", sysid=1, compid=191, target_system=1)
+    assert link.wait_heartbeat(5.0)
+    pts = [(LAT + 0.0001 * k, LON) for k in range(1, 5)]
+    assert upload(link, (LAT, LON), pts, item_timeout=0.5)
+    assert d.requests_sent.count(1) == 2  # the duplicate was answered too
+    got = [c for k in range(1, 5) for c in d.items[k]]
+    assert got == pytest.approx([c for p in pts for c in p], abs=1e-7)
+    assert d.items[0] == pytest.approx((LAT, LON), abs=1e-7)  # item 0 is home
+    assert link.arm()
+    link.request_mode("AUTO")
+    assert link.wait_ack(176, 1.0) == 4 or d.mode != MODES["AUTO"]  # refused before the EKF is ready
+    time.sleep(1.6)
+    assert link.set_mode("AUTO")
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and d.reached != [1, 2, 3, 4]:
+        link.poll(0.1)
+    assert d.reached == [1, 2, 3, 4]
+
+
+def test_malformed_bytes_are_counted_not_fatal(double):
+    d, port = double
+    link = Link(f"udpout:127.0.0.1:{port}", sysid=1, compid=191, target_system=1)
+    assert link.wait_heartbeat(5.0)
+    for _ in range(5):
+        d.garbage()
+    time.sleep(0.3)
+    link.poll(0.3)
+    assert link.malformed > 0
+    hb = link.last_heartbeat
+    time.sleep(1.2)
+    link.poll(0.3)
+    assert link.last_heartbeat > hb  # still reading real frames
+
+
+def test_double_position_rate():
+    port = free_udp_port()
+    d = AutopilotDouble(port, sysid=3, lat=LAT, lon=LON, gpi_hz=8.0)
+    d.start()
+    try:
+        link = Link(f"udpout:127.0.0.1:{port}", sysid=3, compid=191, target_system=3)
+        assert link.wait_heartbeat(5.0)
+        n = 0
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 2.0:
+            n += sum(m.get_type() == "GLOBAL_POSITION_INT" for m in link.poll(0.05))
+        assert 10 <= n <= 20  # 5-10 Hz
+    finally:
+        d.stop.set()
+        d.join(timeout=5)
