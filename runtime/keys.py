@@ -9,6 +9,7 @@
 ``usv/<m>/<v>/map/latest``      agent v's queryable: its latest keyframe (late joiners)
 ``usv/<m>/<v>/copy/<u>``        agent v's queryable: its copy of u's evidence (recovery)
 ``usv/<m>/<v>/status``          agent v -> all: counters and state (STATUS, JSON)
+``usv/<m>/<v>/bridge``          MAVLink bridge v -> all: link state and counters (STATUS, JSON)
 ``usv/<m>/world/status``        world -> all: mission status (STATUS, JSON)
 ``usv/<m>/alive/<v>``           liveliness token of agent v (``world`` for the world)
 ==============================  ======================================================
