@@ -30,14 +30,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from runtime.avoid import avoid
-from runtime.belief import from_counts
-from runtime.fusion import consensus_fuse, consensus_weights, neighbours
+from runtime.fusion import neighbours
 from runtime.grid import allowed_mask, move, nearest_allowed
 from runtime.observe import block_index, centre_index, disc_offsets, observe, pad_map, window_offsets
 from runtime.policies.base import Situation
+from sim_bridge.beliefs import BeliefBook
 from sim_bridge.rewards import guide_reward, obstacle_reward, target_reward, terminal_reward
 from sim_bridge.scenarios import MissionConfig
-from sim_bridge.station import PACKED_INC, Station
+from sim_bridge.station import Station
 from sim_bridge.world_model import collisions, sample_world, sense
 
 
@@ -61,7 +61,7 @@ def _as_seedseq(seed: int | np.random.SeedSequence) -> np.random.SeedSequence:
     return seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
 
 
-class BatchCore:
+class BatchCore(BeliefBook):
     """State and step of B independent episodes of one mission configuration."""
 
     def __init__(self, cfg: MissionConfig, batch: int) -> None:
@@ -170,71 +170,6 @@ class BatchCore:
         self.traj[b, 0] = world.starts
         self.eta_hist[b] = 1.0
 
-    # ------------------------------------------------------------- bookkeeping
-    def _apply(
-        self,
-        veh: np.ndarray,
-        cells: np.ndarray,
-        new_t: np.ndarray,
-        old: np.ndarray | None = None,
-        flat: np.ndarray | None = None,
-    ) -> None:
-        """Write beliefs ``new_t`` (K, S) at ``cells`` (K, S) of vehicles ``veh`` (K,) -- the
-        flat index ``b * N + i``, unique within the call -- keeping the statistics in step.
-        ``old`` and ``flat`` (``veh * P + cells``) save work when the caller has them."""
-        if flat is None:
-            flat = veh[:, None] * self.P + cells
-        tf = self.T.reshape(-1)
-        if old is None:
-            old = tf[flat]
-        tf[flat] = new_t
-        thr = self.thr
-        od, nd = old <= -thr, new_t <= -thr
-        flipped = nd != od
-        if flipped.any():  # rare: only threshold crossings need the per-cell bookkeeping
-            rows, cols = np.nonzero(flipped)
-            f, up = flat[rows, cols], nd[rows, cols]
-            # Net upward crossings over the whole step: a cell's flips telescope to
-            # final - initial, counted only where the cell was not declared at the start.
-            fresh = ~self.decl_start.reshape(-1)[f]
-            sign = np.where(up, 1, -1)
-            np.add.at(self.crossed.reshape(-1), veh[rows], sign * fresh)
-            np.add.at(self.n_declared.reshape(-1), veh[rows], sign)
-            self._touched.append(f)
-        abs_new, abs_old = np.abs(new_t), np.abs(old)
-        un, uo = abs_new < thr, abs_old < thr
-        if (un != uo).any():
-            self.n_unresolved.reshape(-1)[veh] += un.sum(-1, dtype=np.int64) - uo.sum(-1, dtype=np.int64)
-        beta = np.float32(-self.cfg.sensor.beta_eta)
-        abs_new *= beta
-        abs_old *= beta
-        deta = np.exp(abs_new, out=abs_new) - np.exp(abs_old, out=abs_old)
-        self.eta_sum.reshape(-1)[veh] += deta.sum(-1, dtype=np.float64)
-        if self.cfg.obs.global_summary:  # per-block sums cost a scatter-add: only when observed
-            bins = veh[:, None] * self.G2 + self.block_p[cells]
-            np.add.at(self.eta_blocks.reshape(-1), bins.ravel(), deta.ravel().astype(np.float64))
-
-    def _decode(self, packed: np.ndarray) -> np.ndarray:
-        return from_counts(packed & 0xFFFF, packed >> 16, self.cfg.sensor)
-
-    def _belief_at(self, veh: np.ndarray, cells: np.ndarray) -> np.ndarray:
-        return self._decode(self.tot.reshape(-1)[veh[:, None] * self.P + cells])
-
-    def _absorb(
-        self, holder: np.ndarray, source: np.ndarray, cells: np.ndarray, delta: np.ndarray | None = None
-    ) -> None:
-        """Evidence fusion: holders (K,) take sources' (K,) latest counts at ``cells`` (K, S).
-        ``delta``, when the caller knows it, is the packed difference of source and copy."""
-        n, p = self.N, self.P
-        cntf = self.cnt.reshape(-1)
-        j = (source % n)[:, None]
-        have = (holder[:, None] * n + j) * p + cells
-        if delta is None:
-            delta = cntf[(source[:, None] * n + j) * p + cells] - cntf[have]
-        cntf[have] += delta
-        self.tot.reshape(-1)[holder[:, None] * p + cells] += delta
-        self._apply(holder, cells, self._belief_at(holder, cells))
-
     # -------------------------------------------------------------------- step
     def step(self, actions: np.ndarray) -> StepOut:
         """Advance every running episode by one step with requested headings (B, N)."""
@@ -291,64 +226,6 @@ class BatchCore:
 
         self._finish(e, new, hit, out)
         return out
-
-    def _own_evidence(
-        self, veh: np.ndarray, cells: np.ndarray, z: np.ndarray, valid: np.ndarray
-    ) -> np.ndarray:
-        """Add each vehicle's own observations; return the packed increments (K, S)."""
-        n, p = self.N, self.P
-        inc = PACKED_INC[z.view(np.int8) + 2 * valid.view(np.int8)]
-        own = (veh * n + veh % n)[:, None] * p + cells
-        cntf, totf = self.cnt.reshape(-1), self.tot.reshape(-1)
-        cntf[own] += inc
-        tot_idx = veh[:, None] * p + cells
-        before = totf[tot_idx]
-        after = before + inc
-        totf[tot_idx] = after
-        self._apply(veh, cells, self._decode(after), old=self._decode(before), flat=tot_idx)
-        return inc
-
-    def _fuse_evidence(self, e: np.ndarray, cells: np.ndarray, inc: np.ndarray, contact: np.ndarray) -> None:
-        n = self.N
-        cont = contact & self.contact_prev[e]
-        for j in range(n):  # one source at a time keeps each holder's cells unique per call
-            ee, i = np.nonzero(cont[:, :, j])
-            if ee.size:
-                # heard last step too: the copy equalled the source, so the difference is the
-                # source's own increment of this step
-                self._absorb(e[ee] * n + i, e[ee] * n + j, cells[ee, j], delta=inc[ee, j])
-        for ee, i, j in zip(*np.nonzero(contact & ~self.contact_prev[e]), strict=True):
-            b = e[ee]
-            changed = np.flatnonzero(self.cnt[b, j, j] != self.cnt[b, i, j])
-            if changed.size:
-                self._absorb(np.array([b * n + i]), np.array([b * n + j]), changed[None, :])
-
-    def _fuse_consensus(self, e: np.ndarray, new: np.ndarray) -> None:
-        nbr = neighbours(new, self.cfg.obs.r_c)
-        ec = np.flatnonzero((nbr.sum(-1) > 1).any(-1))
-        if ec.size == 0:
-            return
-        b = e[ec]
-        old = self.T[b]
-        fused = consensus_fuse(old, consensus_weights(nbr[ec]))
-        self.T[b] = fused
-        self._recount(b, old, fused)
-
-    def _recount(self, b: np.ndarray, old: np.ndarray, new: np.ndarray) -> None:
-        """Recompute the statistics of whole maps ``new`` (K, N, P) of episodes ``b`` (K,)."""
-        thr, p, cfg = self.thr, self.pad, self.cfg
-        nd, od = new <= -thr, old <= -thr
-        fresh = ~self.decl_start[b]
-        self.crossed[b] += (nd & fresh).sum(-1) - (od & fresh).sum(-1)
-        self.n_declared[b] = nd.sum(-1)
-        self.decl_start[b] = nd
-        plane = new.reshape(b.size, self.N, self.Hp, self.Wp)[..., p : p + cfg.height, p : p + cfg.width]
-        self.n_unresolved[b] = (np.abs(plane) < thr).sum((-2, -1))
-        eta = np.exp(np.float32(-cfg.sensor.beta_eta) * np.abs(plane))
-        ys, xs = self.block_starts
-        sums = np.add.reduceat(np.add.reduceat(eta, ys, axis=-2, dtype=np.float64), xs, axis=-1)
-        self.eta_blocks[b] = sums.reshape(b.size, self.N, self.G2)
-        self.eta_sum[b] = self.eta_blocks[b].sum(-1)
 
     def _finish(self, e: np.ndarray, new: np.ndarray, hit: np.ndarray, out: StepOut) -> None:
         cfg, n = self.cfg, self.N
