@@ -30,7 +30,7 @@ from machine import machine
 from runtime.grid import allowed_mask
 from runtime.mapstate import VehicleMap
 from runtime.net import session
-from runtime.observe import observe, pad_map
+from runtime.observe import block_uncertainty, observe, pad_map
 from runtime.policies import make_policy
 from runtime.policies.base import Situation
 from runtime.policies.onnx import DEFAULT_MODEL
@@ -50,7 +50,9 @@ def bench_tick(ticks: int) -> dict[str, list[float]]:
     vm = VehicleMap(0, 5, mc.width, mc.height, "evidence", mc.sensor, mc.obs.r_s)
     others = [VehicleMap(j, 5, mc.width, mc.height, "evidence", mc.sensor, mc.obs.r_s) for j in (1, 2)]
     use_onnx = DEFAULT_MODEL.is_file()
-    policy = make_policy("ddqn", spec=mc.obs, sensor=mc.sensor) if use_onnx else make_policy("lawnmower")
+    policy = make_policy("ddqn") if use_onnx else make_policy("lawnmower")
+    if use_onnx:  # the shipped model's observation layout (with or without the global summary)
+        mc = mc.replace(obs=policy.spec)
     pad = mc.obs.pad
     inside_p = pad_map(np.ones((mc.height, mc.width), dtype=bool), pad, False)
     times: dict[str, list[float]] = collections.defaultdict(list)
@@ -71,8 +73,10 @@ def bench_tick(ticks: int) -> dict[str, list[float]]:
         mask = allowed_mask(pos, head, mc.width, mc.height)
         swarm = np.array([[x, y], [x + 3, y], [x, y + 4], [0, 0], [99, 99]])
         belief_p = pad_map(vm.t[None], pad, 0.0)
+        block = block_uncertainty(vm.t[None], mc.sensor, mc.obs.blocks) if mc.obs.global_summary else None
         obs = observe(belief_p, inside_p, pad_map(vm.obstacles, pad, True), pos, head, (swarm - pos)[None],
-                      np.array([[False, True, True, True, True]]), mc.obs, mc.sensor)  # fmt: skip
+                      np.array([[False, True, True, True, True]]), mc.obs, mc.sensor, block_eta=block,
+                      shape=(mc.width, mc.height))  # fmt: skip
         t4 = time.perf_counter()
         s = Situation(pos=pos, heading=head, mask=mask, vehicle=np.array([0]), step=np.array([k]),
                       swarm_pos=swarm[None], swarm_known=np.ones((1, 5), dtype=bool), belief_p=belief_p,

@@ -11,6 +11,7 @@ evidence, holds a liveliness token, and drops (and counts) every message it cann
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import queue
 import sys
@@ -65,15 +66,18 @@ class Agent:
         self.shape = (self.mc.height, self.mc.width)
         self.map = VehicleMap(vehicle, self.mc.n_vehicles, self.mc.width, self.mc.height, self.mc.fusion,
                               self.mc.sensor, self.mc.obs.r_s)  # fmt: skip
-        kwargs = {}
         if cfg.policy == "ddqn":
-            kwargs = {
-                "model": cfg.model,
-                "spec": self.mc.obs,
-                "sensor": self.mc.sensor,
-                "fusion": self.mc.fusion,
-            }
-        self.policy = make_policy(cfg.policy, **kwargs)
+            # the model carries its observation layout; the radii and the fusion must agree
+            model = make_policy("ddqn", model=cfg.model)
+            spec = dataclasses.replace(
+                self.mc.obs, global_summary=model.spec.global_summary, blocks=model.spec.blocks
+            )
+            self.mc = self.mc.replace(obs=spec)
+            self.policy = make_policy(
+                "ddqn", model=cfg.model, spec=spec, sensor=self.mc.sensor, fusion=self.mc.fusion
+            )
+        else:
+            self.policy = make_policy(cfg.policy)
         self.peers = [Peer() for _ in range(self.mc.n_vehicles)]
         self.counters = Counters()
         self.inbox: queue.Queue = queue.Queue()

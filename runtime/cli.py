@@ -389,7 +389,10 @@ def swarm(
     cfg = SwarmConfig(mission=f"m{episode}", scenario=scenario_name, vehicles=vehicles, policy=policy, model=model,
                       episode=episode, overrides={"fusion": fusion, "protocol": protocol})  # fmt: skip
     cfg.mission_config()
-    res = launch(cfg, use_router, out)
+    try:
+        res = launch(cfg, use_router, out)
+    except RuntimeError as exc:
+        raise click.ClickException(str(exc)) from None
     click.echo(
         f"{res['scenario']} / {res['policy']} / {res['fusion']} swarm of {len(res['agent_exit_codes'])}: "
         f"{'FOUND' if res['found'] else 'not found'} in {res['search_time']} steps"

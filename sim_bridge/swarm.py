@@ -97,6 +97,8 @@ class LocalSwarm:
             for line in self.world.stdout:
                 wlog.write(line)
                 wlog.flush()
+                if line.startswith("world: "):
+                    self._check_agents()
                 if line.startswith("world: step ") and on_step is not None:
                     on_step(int(line.split()[2].rstrip(",")))
         self.world.wait()
@@ -111,6 +113,13 @@ class LocalSwarm:
             time.sleep(0.1)
         result["agent_exit_codes"] = [p.poll() if p is not None else None for p in self.agents]
         return result
+
+    def _check_agents(self) -> None:
+        """An agent that refused to start (bad model, bad config) ends the run with its message."""
+        for i, p in enumerate(self.agents):
+            if p is not None and p.poll() == 2:
+                lines = (self.out / f"agent{i}.log").read_text().strip().splitlines()
+                raise RuntimeError(f"agent {i} could not start: {lines[-1] if lines else 'no output'}")
 
     def __exit__(self, *exc: object) -> None:
         stop(self.procs)

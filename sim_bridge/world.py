@@ -171,10 +171,10 @@ class World:
             print(f"world: {int(self.alive.sum())}/{n} agents alive; mission {m} starts", flush=True)
             hit = np.zeros(n, dtype=bool)
             while True:
+                started = time.monotonic()  # the step period counts from here, publishing included
                 self._publish(pubs, hit)
                 self.cmds = {}
-                started = time.monotonic()
-                deadline = started + cfg.step_timeout
+                deadline = time.monotonic() + cfg.step_timeout
                 while time.monotonic() < deadline and not all(
                     v in self.cmds for v in np.flatnonzero(self.alive)
                 ):

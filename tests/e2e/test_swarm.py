@@ -19,11 +19,13 @@ from runtime.swarm_config import NetConfig, SwarmConfig
 from sim_bridge.batch import BatchCore
 from sim_bridge.rollout import run_batch
 from sim_bridge.swarm import LocalSwarm, launch
+from trainer.evaluate import for_policy
 
 
 def simulate(cfg: SwarmConfig):
-    core = BatchCore(cfg.mission_config(), 1)
-    res = run_batch(core, make_policy(cfg.policy), [cfg.episode])
+    mc, kwargs = for_policy(cfg.mission_config(), cfg.policy, cfg.model, True)
+    core = BatchCore(mc, 1)
+    res = run_batch(core, make_policy(cfg.policy, **kwargs), [cfg.episode])
     return res, core.traj[0, : core.t[0] + 1]
 
 
@@ -33,7 +35,7 @@ def swarm_traj(out):
 
 @pytest.mark.parametrize(
     "policy,episode,protocol",
-    [("lawnmower", 1, "paper"), ("coverage", 2, "paper"), ("lawnmower", 5, "field")],
+    [("lawnmower", 1, "paper"), ("coverage", 2, "paper"), ("lawnmower", 5, "field"), ("ddqn", 0, "paper")],
 )
 def test_lockstep_swarm_reproduces_the_simulator_exactly(tmp_path, policy, episode, protocol):
     cfg = SwarmConfig(
@@ -194,3 +196,15 @@ def test_bad_config_is_one_clear_error(tmp_path):
         timeout=60,
     )
     assert r.returncode == 2 and "unknown scenario" in r.stderr
+
+
+def test_swarm_refuses_a_model_that_does_not_match(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    model = Path(__file__).parents[2] / "models" / "ddqn-local.onnx"  # trained under consensus fusion
+    r = subprocess.run([sys.executable, "-m", "runtime.cli", "swarm", "--policy", "ddqn", "--model", str(model),
+                        "--fusion", "evidence", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode != 0
+    assert "could not start" in r.stderr and "fusion 'consensus' in the model, 'evidence' here" in r.stderr
