@@ -29,7 +29,7 @@ from runtime.observe import disc_cells
 from runtime.swarm_config import SwarmConfig
 from sim_bridge.scenarios import episode_seed
 from sim_bridge.station import Station
-from sim_bridge.world_model import collisions, sample_world, sense
+from sim_bridge.world_model import collisions, sample_world, scan
 
 
 class World:
@@ -41,7 +41,7 @@ class World:
         self.truth = sample_world(self.mc, self.rng)
         n = self.mc.n_vehicles
         self.pos, self.head = self.truth.starts.copy(), self.truth.headings.copy()
-        self.dy, self.dx = disc_cells(self.mc.obs.r_s)
+        self.disc_size = len(disc_cells(self.mc.obs.r_s)[0])
         self.step = 0
         self.alive = np.zeros(n, dtype=bool)
         self.cmds: dict[int, dict] = {}
@@ -85,10 +85,9 @@ class World:
 
     def _publish(self, pubs: dict, hit: np.ndarray) -> None:
         mc, k = self.mc, self.step
-        n, s = mc.n_vehicles, self.dx.size
+        n, s = mc.n_vehicles, self.disc_size
         u = self.rng.random(n * s, dtype=np.float32).reshape(n, s) if k >= 1 else None
         r_o = mc.obs.r_o
-        ko = np.arange(-(r_o - 1), r_o)
         for i in range(n):
             x, y = (int(c) for c in self.pos[i])
             self.seq += 1
@@ -97,22 +96,10 @@ class World:
             )
             if u is None:
                 continue
-            xs, ys = x + self.dx, y + self.dy
-            inside = (xs >= 0) & (xs < mc.width) & (ys >= 0) & (ys < mc.height)
-            truth = np.zeros(s, dtype=bool)
-            tset = {(int(a), int(b)) for a, b in self.truth.targets}
-            truth[inside] = [(int(a), int(b)) in tset for a, b in zip(xs[inside], ys[inside], strict=True)]
-            z = sense(truth, u[i], mc.sensor)
-            flat = np.where(inside, ys * mc.width + xs, 0)
-            self.station.add(np.array([0]), flat[None], z[None], inside[None])
-            oy, ox = np.meshgrid(y + ko, x + ko, indexing="ij")
-            ok = (ox >= 0) & (ox < mc.width) & (oy >= 0) & (oy < mc.height)
-            obst = np.zeros(ok.shape, dtype=bool)
-            obst[ok] = self.truth.obstacles[oy[ok], ox[ok]]
+            z, inside, obst, flat = scan(self.truth, x, y, u[i], mc.obs.r_s, r_o, mc.sensor)
+            self.station.add(np.array([0]), np.where(inside, flat, 0)[None], z[None], inside[None])
             self.seq += 1
-            pubs["scan"][i].put(
-                codec.encode_scan(self.mid, i, self.seq, k, x, y, mc.obs.r_s, r_o, z, obst.ravel())
-            )
+            pubs["scan"][i].put(codec.encode_scan(self.mid, i, self.seq, k, x, y, mc.obs.r_s, r_o, z, obst))
 
     def _check(self, hit: np.ndarray) -> bool:
         """Mission status after the commands of this step: has it ended?"""

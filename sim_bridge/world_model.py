@@ -14,6 +14,7 @@ import numpy as np
 
 from runtime.belief import SensorModel
 from runtime.grid import M
+from runtime.observe import disc_cells
 from sim_bridge.scenarios import MissionConfig
 
 
@@ -62,6 +63,26 @@ def sample_world(cfg: MissionConfig, rng: np.random.Generator) -> World:
         starts=np.stack([s % w, s // w], axis=1).astype(np.int64),
         headings=rng.integers(0, M, size=cfg.n_vehicles).astype(np.int64),
     )
+
+
+def scan(
+    world: World, x: int, y: int, u: np.ndarray, r_s: int, r_o: int, sensor: SensorModel
+) -> tuple[np.ndarray, ...]:
+    """One vehicle's sonar scan at (x, y): returns ``z`` over the sensing disc (``disc_cells``
+    order; cells outside the area are ``inside`` False) given uniform draws ``u``, and the
+    obstacle bits of the (2 r_o - 1)^2 window, row-major (outside cells read False)."""
+    h, w = world.obstacles.shape
+    dy, dx = disc_cells(r_s)
+    xs, ys = x + dx, y + dy
+    inside = (xs >= 0) & (xs < w) & (ys >= 0) & (ys < h)
+    truth = ((xs[:, None] == world.targets[None, :, 0]) & (ys[:, None] == world.targets[None, :, 1])).any(1)
+    z = sense(truth, u, sensor)
+    k = np.arange(-(r_o - 1), r_o)
+    oy, ox = np.meshgrid(y + k, x + k, indexing="ij")
+    ok = (ox >= 0) & (ox < w) & (oy >= 0) & (oy < h)
+    obst = np.zeros(ok.shape, dtype=bool)
+    obst[ok] = world.obstacles[oy[ok], ox[ok]]
+    return z, inside, obst.ravel(), ys * w + xs
 
 
 def sense(truth: np.ndarray, u: np.ndarray, sensor: SensorModel) -> np.ndarray:

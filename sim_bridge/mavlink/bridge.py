@@ -31,7 +31,7 @@ from sim_bridge.mavlink.geo import Geo
 from sim_bridge.mavlink.link import Link
 from sim_bridge.mavlink.mission import upload
 from sim_bridge.scenarios import episode_seed
-from sim_bridge.world_model import sample_world, sense
+from sim_bridge.world_model import sample_world, scan
 
 
 class Bridge:
@@ -44,13 +44,13 @@ class Bridge:
         target_sys = self.b.target_system or vehicle + 1
         self.link = Link(url, self.b.sysid or target_sys, self.b.compid, target_sys)
         self.mid = codec.mission_id(cfg.mission)
-        truth = sample_world(
+        # the scenario episode's ground truth, for the simulated sonar and the charted obstacles
+        self.truth = sample_world(
             self.mc, np.random.default_rng(episode_seed(self.mc.name, cfg.episode).spawn(2)[0])
         )
-        self.targets = {(int(x), int(y)) for x, y in truth.targets}
-        self.obstacles = truth.obstacles
+        self.obstacles = self.truth.obstacles
         self.sonar = np.random.default_rng([cfg.episode, vehicle, 7])
-        self.dy, self.dx = disc_cells(self.mc.obs.r_s)
+        self.disc_size = len(disc_cells(self.mc.obs.r_s)[0])
         self.inbox: queue.Queue = queue.Queue()
         self.step, self.seq, self.cell, self.heading = 0, 0, None, 0
         self.target: tuple[int, int] | None = None
@@ -106,20 +106,12 @@ class Bridge:
         self.seq += 1
         pubs["pose"].put(codec.encode_pose(self.mid, self.me, self.seq, self.step, x, y, self.heading, False))
         if self.b.sitl_targets and self.step >= 1:
-            xs, ys = x + self.dx, y + self.dy
-            truth = np.array([(int(a), int(c)) in self.targets for a, c in zip(xs, ys, strict=True)])
-            z = sense(truth, self.sonar.random(len(xs), dtype=np.float32), self.mc.sensor)
             r_o = self.mc.obs.r_o
-            k = np.arange(-(r_o - 1), r_o)
-            oy, ox = np.meshgrid(y + k, x + k, indexing="ij")
-            ok = (ox >= 0) & (ox < self.mc.width) & (oy >= 0) & (oy < self.mc.height)
-            obst = np.zeros(ok.shape, dtype=bool)
-            obst[ok] = self.obstacles[oy[ok], ox[ok]]
+            draws = self.sonar.random(self.disc_size, dtype=np.float32)
+            z, _, obst, _ = scan(self.truth, x, y, draws, self.mc.obs.r_s, r_o, self.mc.sensor)
             self.seq += 1
             pubs["scan"].put(
-                codec.encode_scan(
-                    self.mid, self.me, self.seq, self.step, x, y, self.mc.obs.r_s, r_o, z, obst.ravel()
-                )
+                codec.encode_scan(self.mid, self.me, self.seq, self.step, x, y, self.mc.obs.r_s, r_o, z, obst)
             )
         self.pose_at = time.monotonic()
 
