@@ -3,6 +3,7 @@
 import socket
 import time
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -129,3 +130,17 @@ def test_double_position_rate():
     finally:
         d.stop.set()
         d.join(timeout=5)
+
+
+def test_bridge_geofence_refuses_points_outside_the_area_and_on_charted_obstacles():
+    from runtime.swarm_config import BridgeConfig, SwarmConfig
+    from sim_bridge.mavlink.bridge import Bridge
+
+    cfg = SwarmConfig(scenario="small", bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON))
+    b = Bridge(cfg, 0, f"udpout:127.0.0.1:{free_udp_port()}")
+    assert not b.send_target((-1, 4), 0.0) and not b.send_target((4, 32), 0.0)
+    oy, ox = map(int, np.argwhere(b.obstacles)[0])
+    assert not b.send_target((ox, oy), 0.0)
+    assert b.stats["refused_outside"] == 3
+    free = tuple(int(v) for v in np.argwhere(~b.obstacles)[0][::-1])
+    assert b.send_target(free, 0.0) and b.stats["refused_outside"] == 3
