@@ -168,6 +168,8 @@ class Bridge:
             p = self.link.position
             cx, cy = self.geo.to_cell(p["lat"], p["lon"])
             self.cell = (min(max(cx, 0), self.mc.width - 1), min(max(cy, 0), self.mc.height - 1))
+            if p["hdg"] is not None:  # the boat's own heading, so the turn limit starts from it
+                self.heading = self.geo.heading_of(p["hdg"])
             if self.b.mode == "mission":
                 from runtime.policies.lawnmower import strip_plan
 

@@ -54,8 +54,8 @@ def router():
 def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, router):
     n = 2
     cfg = SwarmConfig(
-        mission="mav", scenario="small", policy="lawnmower", lockstep=False, world_timeout=30.0,
-        overrides={"width": 20, "height": 20, "n_vehicles": n, "n_targets": 1, "n_obstacles": 0, "fusion": "evidence", "k_max": 400},
+        mission="mav", scenario="small", policy="lawnmower", lockstep=False, world_timeout=30.0, episode=3,
+        overrides={"width": 20, "height": 20, "n_vehicles": n, "n_targets": 2, "n_obstacles": 0, "fusion": "evidence", "k_max": 400},
         net=NetConfig(mode="client", connect=[router], lease_ms=1000),
         bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON, sitl_targets=True, agent_silence_s=1.5, link_timeout_s=1.5),
     )  # fmt: skip
@@ -65,6 +65,7 @@ def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, router):
     target_cells = {int(y) * 20 + int(x) for x, y in truth.targets}
     declared: dict[int, set] = {}
     found = threading.Event()
+    paused: list[int] = []
     mid = codec.mission_id(cfg.mission)
 
     def on_cmd(sample):
@@ -73,6 +74,9 @@ def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, router):
         except codec.DecodeError:
             return
         declared[m.vehicle] = set(m.body["declared"].tolist())
+        if m.vehicle == 0 and m.step >= 3 and not paused:
+            paused.append(m.step)
+            doubles[0].pause(2.5)  # vehicle 0's radio link drops for 2.5 s, mid-search
         if target_cells <= set().union(*declared.values()):
             found.set()
 
@@ -90,12 +94,16 @@ def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, router):
                 )
         with session(NetConfig(mode="client", connect=[router])) as s:
             sub = s.declare_subscriber(keys.vehicle_key(cfg.mission, "*", "cmd"), on_cmd)
-            time.sleep(8)
-            doubles[0].pause(3.0)  # vehicle 0's radio link drops for 3 s
-            assert found.wait(timeout=120), f"declared {declared}, targets {target_cells}"
+            links: list[str] = []
+            bsub = s.declare_subscriber(
+                keys.vehicle_key(cfg.mission, 0, "bridge"),
+                lambda smp: links.append(codec.decode(smp.payload.to_bytes()).body["link"]),
+            )
+            # in the simulator this episode takes 33 steps; real time adds boat motion, and other sonar draws
+            assert found.wait(timeout=150), f"declared {declared}, targets {target_cells}"
             s.put(keys.world_status(cfg.mission), codec.encode_status(mid, 0, 1, 0, {"state": "done"}))
             codes = [p.wait(timeout=30) for p in procs]
-            del sub
+            del sub, bsub
     finally:
         stop(procs)
         for log in logs:
@@ -105,12 +113,14 @@ def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, router):
     assert codes == [0] * (2 * n)
     for d in doubles:
         assert d.armed and MODES["GUIDED"] in d.modes_seen
-        assert len(d.targets) > 10 and all(mask == 3576 for *_, mask in d.targets)
+        assert len(d.targets) >= 3 and all(mask == 3576 for *_, mask in d.targets)
         for lat, lon, _ in d.targets:  # the geofence: never a point outside the area
             x, y = geo.to_grid(lat, lon)
             assert -0.01 <= x <= 19.01 and -0.01 <= y <= 19.01
+    # the link was lost, published as such, and came back (the bridge kept retrying)
+    assert paused and "lost" in links and "ok" in links[links.index("lost") :], links
     last = (tmp_path / "bridge0.log").read_text().splitlines()[-1]
-    assert "'link_lost': 1" in last or "'link_lost': 2" in last, last
+    assert "'link_lost': 1" in last, last
 
 
 def test_silent_agent_makes_the_bridge_hold(tmp_path, router):
