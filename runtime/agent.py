@@ -87,6 +87,8 @@ class Agent:
         self.published_own = np.zeros_like(self.map.own)
         self.published_t = np.zeros(self.shape, dtype=np.float32)
         self.last_key = -1
+        self.published_step = -1
+        self.pending: tuple[int, float] | None = None  # (step, deadline) between sensing and deciding
         self.done = False
         self.world_heard = time.monotonic()
         self.rng = np.random.default_rng([cfg.episode, vehicle])
@@ -264,7 +266,7 @@ class Agent:
     # --------------------------------------------------------------- loop
     def try_step(self, pubs: dict[str, zenoh.Publisher], now: float) -> None:
         own = self.peers[self.me]
-        if getattr(self, "pending", None) is None:
+        if self.pending is None:
             k = own.pose_step
             if own.pose is None or k <= self.step:
                 return

@@ -83,8 +83,8 @@ def allowed_mask(
     heading = np.asarray(heading)
     inside = inside_mask(pos, width, height)
     free = inside if obstacles is None else inside & obstacle_free_mask(pos, obstacles)
-    bits = 1 << np.arange(M)
-    out = _mask_table(turn_limit)[heading, free @ bits]
+    pattern = np.packbits(free, axis=-1, bitorder="little")[..., 0]  # bit a = heading a is free
+    out = _mask_table(turn_limit)[heading, pattern]
     # Boxed in: no obstacle-free move exists at all, so fall back to any inside move.
     stuck = ~free.any(-1)
     out[stuck] = inside[stuck]
