@@ -369,7 +369,7 @@ class Agent:
     def run(self) -> int:
         cfg, m, me = self.cfg, self.cfg.mission, self.me
         block = zenoh.CongestionControl.BLOCK
-        with session(cfg.net) as s:
+        with session(cfg.net, name=f"usv-{me}") as s:
             subs = [
                 s.declare_subscriber(keys.vehicle_key(m, "*", t), self.on_sample)
                 for t in ("pose", "map", "map/delta")

@@ -336,20 +336,46 @@ def bridge(vehicle: int, url: str, config: Path, sitl_targets: bool) -> None:
 @click.option(
     "--listen", default="tcp/127.0.0.1:7447", show_default=True, help="Zenoh endpoint to listen on."
 )
-def router(listen: str) -> None:
+@click.option("--config", "config", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Swarm config: with net.tls_ca set, a secure router (mTLS + access control).")  # fmt: skip
+@_clean_errors
+def router(listen: str, config: Path | None) -> None:
     """A Zenoh router (a Python process in router mode: no zenohd needed). Ctrl-C stops it."""
     import signal
     import threading
 
     from runtime.net import session
+    from runtime.pki import access_control
     from runtime.swarm_config import NetConfig
 
+    net, acl = NetConfig(mode="router", listen=[listen]), None
+    if config is not None:
+        cfg = _load_config(config)
+        net = dataclasses.replace(cfg.net, mode="router", listen=[listen], connect=[])
+        if cfg.net.tls_ca:
+            acl = access_control(cfg.mission, cfg.mission_config().n_vehicles)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    with session(NetConfig(mode="router", listen=[listen])):
-        click.echo(f"router listening on {listen}")
+    with session(net, name="router", acl=acl):
+        click.echo(f"router listening on {listen}{' (mTLS, access control)' if acl else ''}", err=False)
         with contextlib.suppress(KeyboardInterrupt):
             stop.wait()
+
+
+@main.command()
+@click.option(
+    "--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Folder for the keys."
+)
+@click.option("--vehicles", required=True, type=click.IntRange(min=1), help="One certificate per vehicle.")
+@click.option("--host", "hosts", multiple=True, default=("localhost", "127.0.0.1"), show_default=True,
+              help="Names and addresses the certificates are valid for.")  # fmt: skip
+@_clean_errors
+def keys(out: Path, vehicles: int, hosts: tuple[str, ...]) -> None:
+    """A test CA and certificates for router, world and usv-0..N-1 (never commit them)."""
+    from runtime.pki import make_keys
+
+    names = make_keys(out, vehicles, tuple(hosts))
+    click.echo(f"{out}: {', '.join(n + '.pem' for n in names)} (+ .key)")
 
 
 @main.command()
@@ -366,6 +392,9 @@ def router(listen: str) -> None:
 @click.option("--protocol", type=click.Choice(["paper", "field"]), default="paper", show_default=True)
 @click.option("--router", "use_router", is_flag=True, help="Start a separate Zenoh router process.")
 @click.option(
+    "--secure", is_flag=True, help="mTLS with per-vehicle certificates and access control (keys in OUT/keys)."
+)
+@click.option(
     "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/swarm"), show_default=True
 )
 @click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path), default=None)
@@ -379,6 +408,7 @@ def swarm(
     fusion: str,
     protocol: str,
     use_router: bool,
+    secure: bool,
     out: Path,
     json_path: Path | None,
 ) -> None:
@@ -390,7 +420,7 @@ def swarm(
                       episode=episode, overrides={"fusion": fusion, "protocol": protocol})  # fmt: skip
     cfg.mission_config()
     try:
-        res = launch(cfg, use_router, out)
+        res = launch(cfg, use_router, out, secure=secure)
     except RuntimeError as exc:
         raise click.ClickException(str(exc)) from None
     click.echo(

@@ -11,12 +11,31 @@ import zenoh
 from runtime.swarm_config import NetConfig
 
 
-def zenoh_config(net: NetConfig, mode: str | None = None, listen: list[str] | None = None) -> zenoh.Config:
+def zenoh_config(
+    net: NetConfig,
+    mode: str | None = None,
+    listen: list[str] | None = None,
+    name: str = "",
+    acl: dict | None = None,
+) -> zenoh.Config:
+    """Zenoh settings of one process; ``name`` is its identity for the secure mode's
+    certificates (``usv-<i>``, ``world``, ``router``), ``acl`` a secure router's access control."""
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode or net.mode))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(net.multicast_scouting))
     conf.insert_json5("transport/shared_memory/enabled", json.dumps(net.shared_memory))
     conf.insert_json5("transport/link/tx/lease", json.dumps(net.lease_ms))
+    if net.tls_ca:
+        # mutual TLS: verify the other side against our CA and show our own certificate
+        cert = (net.tls_cert or "").format(name=name)
+        key = (net.tls_key or "").format(name=name)
+        conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(net.tls_ca))
+        for side in ("listen", "connect"):
+            conf.insert_json5(f"transport/link/tls/{side}_certificate", json.dumps(cert))
+            conf.insert_json5(f"transport/link/tls/{side}_private_key", json.dumps(key))
+        conf.insert_json5("transport/link/tls/enable_mtls", "true")
+    if acl is not None:
+        conf.insert_json5("access_control", json.dumps(acl))
     if net.connect:
         conf.insert_json5("connect/endpoints", json.dumps(net.connect))
     endpoints = net.listen if listen is None else listen
@@ -27,10 +46,14 @@ def zenoh_config(net: NetConfig, mode: str | None = None, listen: list[str] | No
 
 @contextmanager
 def session(
-    net: NetConfig, mode: str | None = None, listen: list[str] | None = None
+    net: NetConfig,
+    mode: str | None = None,
+    listen: list[str] | None = None,
+    name: str = "",
+    acl: dict | None = None,
 ) -> Iterator[zenoh.Session]:
     """A Zenoh session, closed on exit."""
-    s = zenoh.open(zenoh_config(net, mode, listen))
+    s = zenoh.open(zenoh_config(net, mode, listen, name, acl))
     try:
         yield s
     finally:

@@ -28,6 +28,13 @@ class NetConfig:
     """Zenoh shared-memory transport between local processes (off when measuring)."""
     lease_ms: int = 3000
     """Transport lease: a silent peer is dropped, and its liveliness token vanishes, after this."""
+    tls_ca: str | None = None
+    """Secure mode: the CA certificate (PEM) every TLS peer must be signed by; None = plain TCP."""
+    tls_cert: str | None = None
+    """Secure mode: this process's certificate (PEM); ``{name}`` is replaced by its identity
+    (``usv-<i>``, ``world``, ``router``)."""
+    tls_key: str | None = None
+    """Secure mode: this process's private key (PEM); ``{name}`` as for tls_cert."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):

@@ -46,17 +46,30 @@ class LocalSwarm:
     """The world, N agents and optionally a router as child processes; a context manager that
     stops them all on exit."""
 
-    def __init__(self, cfg: SwarmConfig, out: Path, router: bool = False) -> None:
+    def __init__(self, cfg: SwarmConfig, out: Path, router: bool = False, secure: bool = False) -> None:
         out.mkdir(parents=True, exist_ok=True)
         self.cfg, self.out, self.n = cfg, out, cfg.mission_config().n_vehicles
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         base = dataclasses.replace(cfg, out=str(out))
-        peer = NetConfig(
-            mode="peer", connect=[self.endpoint], listen=["tcp/127.0.0.1:0"], lease_ms=cfg.net.lease_ms
-        )
-        world_net = (
-            peer if router else NetConfig(mode="router", listen=[self.endpoint], lease_ms=cfg.net.lease_ms)
-        )
+        lease = cfg.net.lease_ms
+        if secure:
+            # mTLS everywhere, through a router that enforces the access rules (runtime/pki.py)
+            from runtime.pki import make_keys
+
+            keys = out / "keys"
+            make_keys(keys, self.n)
+            self.endpoint = f"tls/127.0.0.1:{free_port()}"
+            tls = {
+                "tls_ca": str(keys / "ca.pem"),
+                "tls_cert": str(keys / "{name}.pem"),
+                "tls_key": str(keys / "{name}.key"),
+            }
+            peer = NetConfig(mode="client", connect=[self.endpoint], lease_ms=lease, **tls)
+            world_net = peer
+            router = True
+        else:
+            self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+            peer = NetConfig(mode="peer", connect=[self.endpoint], listen=["tcp/127.0.0.1:0"], lease_ms=lease)
+            world_net = peer if router else NetConfig(mode="router", listen=[self.endpoint], lease_ms=lease)
         self.world_cfg, self.agent_cfg = out / "world.json", out / "agents.json"
         self.world_cfg.write_text(dataclasses.replace(base, net=world_net).to_json())
         self.agent_cfg.write_text(dataclasses.replace(base, net=peer).to_json())
@@ -68,7 +81,7 @@ class LocalSwarm:
     def __enter__(self) -> LocalSwarm:
         try:
             if self.router:
-                self.procs.append(subprocess.Popen(_cmd("router", "--listen", self.endpoint),
+                self.procs.append(subprocess.Popen(_cmd("router", "--listen", self.endpoint, "--config", str(self.agent_cfg)),
                                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))  # fmt: skip
                 time.sleep(0.5)
             self.world = subprocess.Popen(_cmd("world", "--config", str(self.world_cfg)), stdout=subprocess.PIPE,
@@ -127,11 +140,11 @@ class LocalSwarm:
             log.close()
 
 
-def launch(cfg: SwarmConfig, router: bool, out: Path, progress: bool = True) -> dict:
+def launch(cfg: SwarmConfig, router: bool, out: Path, progress: bool = True, secure: bool = False) -> dict:
     """Run the swarm to the end of its mission; return the world's result."""
     from tqdm import tqdm
 
-    with LocalSwarm(cfg, out, router) as sw:
+    with LocalSwarm(cfg, out, router, secure) as sw:
         bar = tqdm(
             total=cfg.mission_config().k_max,
             desc=f"swarm of {sw.n}",

@@ -143,7 +143,7 @@ class World:
     def run(self) -> int:
         cfg, mc, m = self.cfg, self.mc, self.cfg.mission
         n = mc.n_vehicles
-        with session(cfg.net) as s:
+        with session(cfg.net, name="world") as s:
             pubs = {t: [s.declare_publisher(keys.vehicle_key(m, i, t), congestion_control=zenoh.CongestionControl.BLOCK)
                         for i in range(n)] for t in ("pose", "scan")}  # fmt: skip
             status = s.declare_publisher(

@@ -153,7 +153,7 @@ class Bridge:
         stop = {"now": False}
         signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
         self.start_autopilot()
-        with session(cfg.net) as s:
+        with session(cfg.net, name=f"usv-{me}") as s:
             pubs = {t: s.declare_publisher(keys.vehicle_key(m, me, t), congestion_control=zenoh.CongestionControl.BLOCK)
                     for t in ("pose", "scan", "bridge")}  # fmt: skip
             pubs["status"] = pubs.pop("bridge")

@@ -1,0 +1,91 @@
+"""Test PKI and the secure swarm's Zenoh settings: TLS with client certificates (mTLS) and
+access-control rules under which a vehicle publishes only under its own key prefix and the world
+alone publishes poses, scans and the mission status.
+
+``make_keys`` writes a CA and one certificate per identity (``router``, ``world``,
+``usv-<i>``), EC P-256, 30 days, with the identity as the certificate's common name (what the
+router's access control matches). Keys are written to the folder given and never committed.
+"""
+
+from __future__ import annotations
+
+import datetime
+import ipaddress
+from pathlib import Path
+
+
+def make_keys(
+    out: Path, vehicles: int, hosts: tuple[str, ...] = ("localhost", "127.0.0.1"), days: int = 30
+) -> list[str]:
+    """Write ca.pem/ca.key and <name>.pem/<name>.key for router, world and usv-0..N-1."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    out.mkdir(parents=True, exist_ok=True)
+    now = datetime.datetime.now(datetime.UTC)
+
+    def save(key, cert, name: str) -> None:
+        path = out / f"{name}.key"
+        path.write_bytes(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                           serialization.NoEncryption()))  # fmt: skip
+        path.chmod(0o600)
+        (out / f"{name}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "usv-swarm test CA")])
+    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
+          .serial_number(x509.random_serial_number()).not_valid_before(now)
+          .not_valid_after(now + datetime.timedelta(days=days))
+          .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
+          .sign(ca_key, hashes.SHA256()))  # fmt: skip
+    save(ca_key, ca, "ca")
+    sans: list = []
+    for h in hosts:
+        try:
+            sans.append(x509.IPAddress(ipaddress.ip_address(h)))
+        except ValueError:
+            sans.append(x509.DNSName(h))
+    names = ["router", "world", *(f"usv-{i}" for i in range(vehicles))]
+    for name in names:
+        key = ec.generate_private_key(ec.SECP256R1())
+        cert = (x509.CertificateBuilder().subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))
+                .issuer_name(ca_name).public_key(key.public_key()).serial_number(x509.random_serial_number())
+                .not_valid_before(now).not_valid_after(now + datetime.timedelta(days=days))
+                .add_extension(x509.SubjectAlternativeName(sans), critical=False)
+                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+                .sign(ca_key, hashes.SHA256()))  # fmt: skip
+        save(key, cert, name)
+    return ["ca", *names]
+
+
+def access_control(mission: str, vehicles: int) -> dict:
+    """The router's ACL (Zenoh 1.x format): deny by default; everyone may read the mission;
+    vehicle ``i`` may write only under ``usv/<m>/<i>/`` and its own liveliness token; the world
+    alone writes poses, scans and the mission status."""
+    m = f"usv/{mission}"
+    read = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
+    # what the router passes on to a member: data, replies, and the declarations that let a
+    # publisher or a querier know someone is listening
+    everything = [*read, "put", "delete", "reply", "declare_queryable", "liveliness_token"]
+    rules = [
+        {"id": "read", "messages": read, "flows": ["ingress"], "permission": "allow", "key_exprs": [f"{m}/**"]},
+        {"id": "receive", "messages": everything, "flows": ["egress"], "permission": "allow", "key_exprs": [f"{m}/**"]},
+        {"id": "world-writes", "messages": ["put", "delete", "liveliness_token"], "flows": ["ingress"], "permission": "allow",
+         "key_exprs": [f"{m}/*/pose", f"{m}/*/scan", f"{m}/world/status", f"{m}/alive/world"]},
+    ]  # fmt: skip
+    subjects = [{"id": "world", "cert_common_names": ["world"]}]
+    policies = [{"rules": ["read", "receive", "world-writes"], "subjects": ["world"]}]
+    for i in range(vehicles):
+        rules.append({"id": f"usv-{i}-writes", "messages": ["put", "delete", "declare_queryable", "reply", "liveliness_token"],
+                      "flows": ["ingress"], "permission": "allow", "key_exprs": [f"{m}/{i}/**", f"{m}/alive/{i}"]})  # fmt: skip
+        subjects.append({"id": f"usv-{i}", "cert_common_names": [f"usv-{i}"]})
+        policies.append({"rules": ["read", "receive", f"usv-{i}-writes"], "subjects": [f"usv-{i}"]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }

@@ -1,0 +1,109 @@
+"""Secure mode: mutual TLS with per-vehicle certificates and the router's access control."""
+
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from runtime import codec, keys
+from runtime.codec import MapKind
+from runtime.net import zenoh_config
+from runtime.pki import make_keys
+from runtime.swarm_config import NetConfig, SwarmConfig
+from sim_bridge.swarm import free_port, launch, stop
+from tests.e2e.test_swarm import simulate, swarm_traj
+
+MISSION = "sec"
+
+
+def test_secure_swarm_completes_the_same_mission(tmp_path):
+    cfg = SwarmConfig(
+        mission="sec1", scenario="small", policy="lawnmower", episode=1, overrides={"fusion": "evidence"}
+    )
+    result = launch(cfg, router=False, out=tmp_path, progress=False, secure=True)
+    sim, traj = simulate(cfg)
+    assert result["success"] and result["search_time"] == int(sim["search_time"][0])
+    assert np.array_equal(swarm_traj(tmp_path), traj)
+    assert not list(tmp_path.glob("*.key")) and (tmp_path / "keys" / "usv-0.key").stat().st_mode & 0o077 == 0
+
+
+@pytest.fixture(scope="module")
+def secure_router(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("pki")
+    make_keys(tmp / "keys", 3)
+    make_keys(tmp / "rogue", 3)  # a second, unrelated CA: the attacker's
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    k = tmp / "keys"
+    net = NetConfig(mode="client", connect=[endpoint], tls_ca=str(k / "ca.pem"), tls_cert=str(k / "{name}.pem"),
+                    tls_key=str(k / "{name}.key"), lease_ms=1000)  # fmt: skip
+    cfg = SwarmConfig(mission=MISSION, scenario="small", net=net)
+    path = tmp / "swarm.json"
+    path.write_text(cfg.to_json())
+    p = subprocess.Popen([sys.executable, "-m", "runtime.cli", "router", "--listen", endpoint, "--config", str(path)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    assert "mTLS, access control" in p.stdout.readline()
+    yield tmp, net
+    stop([p])
+
+
+def _open(net: NetConfig, name: str) -> zenoh.Session:
+    conf = zenoh_config(net, name=name)
+    conf.insert_json5("connect/timeout_ms", "2000")
+    return zenoh.open(conf)
+
+
+def test_a_client_without_a_certificate_cannot_connect(secure_router):
+    tmp, net = secure_router
+    no_cert = NetConfig(mode="client", connect=net.connect, tls_ca=net.tls_ca)
+    conf = zenoh_config(no_cert)  # the CA, but nothing to show for itself
+    conf.insert_json5("connect/timeout_ms", "2000")
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(conf)
+    rogue = NetConfig(mode="client", connect=net.connect, tls_ca=net.tls_ca,
+                      tls_cert=str(tmp / "rogue" / "{name}.pem"), tls_key=str(tmp / "rogue" / "{name}.key"))  # fmt: skip
+    with pytest.raises(zenoh.ZError):  # a certificate, but from another CA
+        _open(rogue, "usv-0")
+
+
+def test_a_client_without_the_ca_cannot_read(secure_router):
+    tmp, net = secure_router
+    blind = NetConfig(mode="client", connect=net.connect, tls_ca=str(tmp / "rogue" / "ca.pem"),
+                      tls_cert=net.tls_cert, tls_key=net.tls_key)  # fmt: skip
+    with pytest.raises(zenoh.ZError):  # cannot verify the router, so never gets a byte
+        _open(blind, "usv-0")
+
+
+def test_a_vehicle_cannot_publish_under_another_vehicles_key(secure_router):
+    _, net = secure_router
+    mid = codec.mission_id(MISSION)
+    got: list[tuple[str, bytes]] = []
+    lock = threading.Lock()
+
+    def on(sample: zenoh.Sample) -> None:
+        with lock:
+            got.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+    honest = codec.encode_map(mid, 1, 1, 3, MapKind.COUNTS, np.ones((2, 32, 32), dtype=np.int64))
+    forged = codec.encode_map(mid, 2, 1, 3, MapKind.COUNTS, np.full((2, 32, 32), 99, dtype=np.int64))
+    with _open(net, "usv-2") as victim, _open(net, "usv-1") as attacker, _open(net, "world") as world:
+        subs = [s.declare_subscriber(f"usv/{MISSION}/**", on) for s in (victim, world)]
+        time.sleep(1.0)
+        attacker.put(keys.vehicle_key(MISSION, 1, "map"), honest)  # its own prefix: allowed
+        attacker.put(keys.vehicle_key(MISSION, 2, "map"), forged)  # the victim's: refused
+        attacker.put(
+            keys.vehicle_key(MISSION, 0, "pose"), codec.encode_pose(mid, 0, 1, 3, 5, 5, 0, False)
+        )  # world's
+        world.put(keys.vehicle_key(MISSION, 0, "pose"), codec.encode_pose(mid, 0, 2, 3, 6, 6, 0, False))
+        time.sleep(1.0)
+        del subs
+    keys_seen = [k for k, _ in got]
+    # the victim and the world both got the honest one
+    assert keys_seen.count(keys.vehicle_key(MISSION, 1, "map")) == 2
+    assert keys.vehicle_key(MISSION, 2, "map") not in keys_seen  # the forgery reached no one
+    poses = [codec.decode(b).body for k, b in got if k.endswith("/pose")]
+    assert poses and all(p["x"] == 6 for p in poses)  # only the world's pose
+    assert all(b != forged for _, b in got)
