@@ -374,7 +374,12 @@ def keys(out: Path, vehicles: int, hosts: tuple[str, ...]) -> None:
     """A test CA and certificates for router, world and usv-0..N-1 (never commit them)."""
     from runtime.pki import make_keys
 
-    names = make_keys(out, vehicles, tuple(hosts))
+    try:
+        names = make_keys(out, vehicles, tuple(hosts))
+    except ModuleNotFoundError as exc:
+        raise click.UsageError(
+            f"keys need the cryptography package: pip install -e '.[secure]' ({exc})"
+        ) from None
     click.echo(f"{out}: {', '.join(n + '.pem' for n in names)} (+ .key)")
 
 
