@@ -24,6 +24,7 @@ import zenoh
 from runtime import codec, keys
 from runtime.avoid import avoid
 from runtime.codec import DecodeError, MapKind, MsgType
+from runtime.fusion import fusable
 from runtime.grid import allowed_mask, nearest_allowed
 from runtime.mapstate import VehicleMap
 from runtime.net import session
@@ -175,16 +176,15 @@ class Agent:
 
     # ------------------------------------------------------------- a step
     def _fresh_neighbours(self, step: int) -> list[int]:
-        """The range filter: vehicles alive (liveliness token held), whose pose of ``step`` is known
-        and strictly within R_c."""
-        x, y = self.pos
-        out = []
-        for j, p in enumerate(self.peers):
-            if j == self.me or not p.alive or p.pose is None or p.pose_step != step:
-                continue
-            if (p.pose[0] - x) ** 2 + (p.pose[1] - y) ** 2 < self.mc.obs.r_c**2:
-                out.append(j)
-        return out
+        """The range filter (runtime.fusion.fusable): vehicles alive (liveliness token held) whose
+        pose of this very ``step`` is known and strictly within R_c."""
+        others = [j for j, p in enumerate(self.peers) if j != self.me and p.alive and p.pose is not None]
+        if not others:
+            return []
+        poses = np.array([self.peers[j].pose[:2] for j in others])
+        ages = np.array([step - self.peers[j].pose_step for j in others], dtype=np.float64)
+        ok = fusable(np.array(self.pos, dtype=np.float64), poses, np.abs(ages), self.mc.obs.r_c, 0.0)
+        return [j for j, keep in zip(others, ok, strict=True) if keep]
 
     def publish_map(self, pub_key: zenoh.Publisher, pub_delta: zenoh.Publisher, step: int) -> None:
         evidence = self.mc.fusion == "evidence"

@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from runtime.belief import SensorModel, declared, from_counts, increment, resolved
+from runtime.belief import SensorModel, declared, increment, resolved
+from runtime.fusion import evidence_belief
 from runtime.observe import disc_cells
 
 
@@ -79,8 +80,9 @@ class VehicleMap:
         self.t = fused.astype(np.float32)
 
     def _refresh(self) -> None:
-        total = self.own + self.copies.sum(0)  # copies[me] stays zero
-        self.t = from_counts(total[0], total[1], self.sensor)
+        held = self.copies.copy()
+        held[self.me] = self.own  # what this holder knows of every source, itself included
+        self.t = evidence_belief(held[None], self.sensor)[0]
 
     def recover_own(self, copies_of_me: list[np.ndarray]) -> None:
         """After a restart: the freshest copy of this vehicle's own evidence held by others."""
