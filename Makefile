@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 # the shipped model when there is one, else the strongest baseline
 DEMO_POLICY ?= $(if $(wildcard models/ddqn.onnx),ddqn,lawnmower)
 
-.PHONY: demo test lint format bench clean
+.PHONY: demo test lint format bench clean compose-test
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -36,3 +36,6 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
+
+compose-test: $(STAMP)
+	PY=$(BIN)/python bash scripts/compose_test.sh

@@ -1,0 +1,58 @@
+# A simulated swarm: the world, three agents and a router, one container each, on the host's
+# network (Zenoh over loopback). `docker compose -f docker/compose.yaml up --exit-code-from world`
+# ends with the world's exit code (0 = mission succeeded) and its result in ./results/.
+# Profile "autopilot": bridges to ArduPilot autopilots (SITL or real) instead of the world.
+x-usv: &usv
+  image: ${USV_IMAGE:-usv-swarm:latest}
+  network_mode: host
+  volumes:
+    - ${USV_CONFIG:-./swarm.json}:/config/swarm.json:ro
+  healthcheck:
+    test: ["CMD", "/opt/usv/bin/python", "-c", "import os; os.kill(1, 0)"]
+    interval: 5s
+    timeout: 3s
+    retries: 3
+
+x-agent: &agent
+  <<: *usv
+  restart: on-failure:3
+  depends_on:
+    router:
+      condition: service_healthy
+
+services:
+  router:
+    <<: *usv
+    command: ["router", "--listen", "tcp/127.0.0.1:7447"]
+    restart: unless-stopped
+  world:
+    <<: *usv
+    command: ["world", "--config", "/config/swarm.json"]
+    restart: "no"
+    volumes:
+      - ${USV_CONFIG:-./swarm.json}:/config/swarm.json:ro
+      - ${USV_RESULTS:-./results}:/results
+    depends_on:
+      router:
+        condition: service_healthy
+  agent0:
+    <<: *agent
+    command: ["agent", "--vehicle", "${USV_VEHICLE0:-0}", "--config", "/config/swarm.json"]
+  agent1:
+    <<: *agent
+    command: ["agent", "--vehicle", "${USV_VEHICLE1:-1}", "--config", "/config/swarm.json"]
+  agent2:
+    <<: *agent
+    command: ["agent", "--vehicle", "${USV_VEHICLE2:-2}", "--config", "/config/swarm.json"]
+  bridge0:
+    <<: *agent
+    profiles: ["autopilot"]
+    command: ["bridge", "--vehicle", "0", "--mavlink", "${USV_MAVLINK0:-tcp:127.0.0.1:5760}", "--config", "/config/swarm.json"]
+  bridge1:
+    <<: *agent
+    profiles: ["autopilot"]
+    command: ["bridge", "--vehicle", "1", "--mavlink", "${USV_MAVLINK1:-tcp:127.0.0.1:5770}", "--config", "/config/swarm.json"]
+  bridge2:
+    <<: *agent
+    profiles: ["autopilot"]
+    command: ["bridge", "--vehicle", "2", "--mavlink", "${USV_MAVLINK2:-tcp:127.0.0.1:5780}", "--config", "/config/swarm.json"]

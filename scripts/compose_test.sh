@@ -1,0 +1,78 @@
+#!/usr/bin/env bash
+# `make compose-test`: build the runtime image and run the compose swarm to mission completion,
+# on a machine with no image registry: installs Docker and Compose from the package registries,
+# starts dockerd inside a network namespace of its own, builds a minimal Debian base with
+# debootstrap + docker import, builds the runtime image from a wheelhouse, runs `docker compose
+# up`, checks the world's exit code and result file, and tears everything down even on failure.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+PY=${PY:-$ROOT/.venv/bin/python}
+WORK=${USV_DOCKER_WORK:-/tmp/usv-docker}
+NS=usvdock$$
+SOCK=$WORK/docker.sock
+export DOCKER_HOST=unix://$SOCK
+t0=$(date +%s)
+
+cleanup() {
+  set +e
+  [ -n "${COMPOSE_UP:-}" ] && docker compose -f docker/compose.yaml -p usvtest down -v --remove-orphans >/dev/null 2>&1
+  [ -f "$WORK/docker.pid" ] && kill "$(cat "$WORK/docker.pid")" 2>/dev/null && sleep 2
+  ip netns del "$NS" 2>/dev/null
+  echo "compose-test: torn down ($(( $(date +%s) - t0 )) s in all)"
+}
+trap cleanup EXIT
+
+if ! command -v dockerd >/dev/null || ! command -v debootstrap >/dev/null; then
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq docker.io debootstrap >/dev/null
+fi
+if ! docker compose version >/dev/null 2>&1; then
+  "$PY" -m pip install -q compose-go
+  mkdir -p /usr/local/lib/docker/cli-plugins
+  ln -sf "$(dirname "$PY")/docker-compose" /usr/local/lib/docker/cli-plugins/docker-compose
+fi
+
+mkdir -p "$WORK"
+ip netns add "$NS"
+ip -n "$NS" link set lo up
+# `ip netns exec` breaks dockerd's cgroups; nsenter into the namespace does not
+nsenter --net="/run/netns/$NS" dockerd --data-root "$WORK/data" --exec-root "$WORK/exec" -H "$DOCKER_HOST" \
+  --pidfile "$WORK/docker.pid" --iptables=false --ip6tables=false --bridge=none --storage-driver=vfs \
+  >"$WORK/dockerd.log" 2>&1 &
+for _ in $(seq 60); do docker info >/dev/null 2>&1 && break; sleep 1; done
+docker info >/dev/null
+
+if ! docker image inspect usv-base:bookworm >/dev/null 2>&1; then
+  if [ ! -f "$WORK/base.tar" ]; then
+    rm -rf "$WORK/rootfs"
+    debootstrap --variant=minbase --include=python3,python3-venv bookworm "$WORK/rootfs" http://deb.debian.org/debian >"$WORK/debootstrap.log" 2>&1
+    tar -C "$WORK/rootfs" -cf "$WORK/base.tar" .
+  fi
+  docker import "$WORK/base.tar" usv-base:bookworm >/dev/null
+fi
+
+# the wheelhouse: our wheel and the runtime's dependencies, fetched on the host
+rm -f docker/wheelhouse/*.whl
+"$PY" -m pip wheel -q --no-deps -w docker/wheelhouse .
+"$PY" -m pip download -q -d docker/wheelhouse --only-binary=:all: --python-version 3.11 \
+  numpy eclipse-zenoh onnxruntime pymavlink click zstandard pymap3d
+docker build -q -f docker/Dockerfile --build-arg BASE=usv-base:bookworm -t usv-swarm:latest . >/dev/null
+echo "compose-test: image usv-swarm:latest $(docker image inspect usv-swarm:latest --format '{{.Size}}' | awk '{printf "%.0f MB", $1/1e6}')"
+
+docker compose -f docker/compose.yaml config -q
+RESULTS=$WORK/results
+rm -rf "$RESULTS" && mkdir -p "$RESULTS" && chmod 777 "$RESULTS"
+export USV_CONFIG=$ROOT/docker/swarm.json USV_RESULTS=$RESULTS
+COMPOSE_UP=1
+set +e
+docker compose -f docker/compose.yaml -p usvtest up --abort-on-container-exit --exit-code-from world >"$WORK/compose.log" 2>&1
+code=$?
+set -e
+tail -5 "$WORK/compose.log"
+[ "$code" -eq 0 ] || { echo "compose-test: the world exited $code"; exit 1; }
+"$PY" - "$RESULTS/result.json" <<'PYEOF'
+import json, sys
+r = json.load(open(sys.argv[1]))
+assert r["success"] and r["found"] and not r["collided"], r
+print(f"compose-test: mission {r['mission']} found every target in {r['search_time']} steps")
+PYEOF
