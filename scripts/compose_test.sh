@@ -64,12 +64,15 @@ RESULTS=$WORK/results
 rm -rf "$RESULTS" && mkdir -p "$RESULTS" && chmod 777 "$RESULTS"
 export USV_CONFIG=$ROOT/docker/swarm.json USV_RESULTS=$RESULTS
 COMPOSE_UP=1
-set +e
-docker compose -f docker/compose.yaml -p usvtest up --abort-on-container-exit --exit-code-from world >"$WORK/compose.log" 2>&1
-code=$?
-set -e
-tail -5 "$WORK/compose.log"
+docker compose -f docker/compose.yaml -p usvtest up -d --quiet-pull >"$WORK/compose.log" 2>&1
+# the mission ends when the world does; its exit status is the mission's (0 = success)
+code=$(timeout 600 docker wait usvtest-world-1)
+docker compose -f docker/compose.yaml -p usvtest logs --no-color >>"$WORK/compose.log" 2>&1
+grep "world-1" "$WORK/compose.log" | tail -3
+agents=$(for i in 0 1 2; do timeout 30 docker wait "usvtest-agent$i-1"; done | tr '\n' ' ')
+echo "compose-test: world exited $code; agents exited $agents"
 [ "$code" -eq 0 ] || { echo "compose-test: the world exited $code"; exit 1; }
+[ "$agents" = "0 0 0 " ] || { echo "compose-test: an agent failed"; exit 1; }
 "$PY" - "$RESULTS/result.json" <<'PYEOF'
 import json, sys
 r = json.load(open(sys.argv[1]))

@@ -207,8 +207,13 @@ class World:
                "trajectories": np.array(self.traj).tolist()}  # fmt: skip
         (folder / "episode.json").write_text(json.dumps(log))
         (folder / "result.json").write_text(json.dumps(out, indent=2))
-        from sim_bridge.render import log_figure, save
-
+        try:  # the picture needs matplotlib, which a runtime-only install (the boat image) lacks
+            from sim_bridge.render import log_figure, save
+        except ModuleNotFoundError as exc:
+            print(
+                f"world: no episode.png ({exc.name} not installed); episode.json has the tracks", flush=True
+            )
+            return
         save(log_figure(log), folder / "episode.png")
 
 
