@@ -17,7 +17,7 @@ import numpy as np
 
 from runtime.belief import SensorModel, declared, increment, resolved
 from runtime.fusion import evidence_belief
-from runtime.observe import disc_cells
+from runtime.observe import disc_cells, square_window
 
 
 class VehicleMap:
@@ -50,9 +50,7 @@ class VehicleMap:
             self.own[1, ys, xs] += ~zz
         else:
             self.t[ys, xs] = self.t[ys, xs] + increment(zz, self.sensor)
-        k = np.arange(-(r_o - 1), r_o)
-        oy, ox = np.meshgrid(y + k, x + k, indexing="ij")
-        ok = (ox >= 0) & (ox < self.w) & (oy >= 0) & (oy < self.h)
+        oy, ox, ok = square_window(x, y, r_o, self.w, self.h)
         self.obstacles[oy[ok], ox[ok]] |= np.asarray(obstacles, dtype=bool).reshape(oy.shape)[ok]
         if self.fusion == "evidence":
             self._refresh()

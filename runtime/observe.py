@@ -106,6 +106,16 @@ def disc_offsets(r: float, wp: int) -> np.ndarray:
     return dy * wp + dx
 
 
+def square_window(
+    x: int, y: int, r: int, width: int, height: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cells (ys, xs) of the (2r-1)^2 window around (x, y), row-major north first, and which of
+    them lie inside a ``width x height`` area: the layout of a scan's obstacle bits."""
+    k = np.arange(-(r - 1), r)
+    ys, xs = np.meshgrid(y + k, x + k, indexing="ij")
+    return ys, xs, (xs >= 0) & (xs < width) & (ys >= 0) & (ys < height)
+
+
 def pad_map(a: np.ndarray, pad: int, value: float | bool) -> np.ndarray:
     """Pad the last two axes of ``a`` by ``pad`` cells of ``value``."""
     widths = [(0, 0)] * (a.ndim - 2) + [(pad, pad), (pad, pad)]

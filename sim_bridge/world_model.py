@@ -14,7 +14,7 @@ import numpy as np
 
 from runtime.belief import SensorModel
 from runtime.grid import M
-from runtime.observe import disc_cells
+from runtime.observe import disc_cells, square_window
 from sim_bridge.scenarios import MissionConfig
 
 
@@ -77,9 +77,7 @@ def scan(
     inside = (xs >= 0) & (xs < w) & (ys >= 0) & (ys < h)
     truth = ((xs[:, None] == world.targets[None, :, 0]) & (ys[:, None] == world.targets[None, :, 1])).any(1)
     z = sense(truth, u, sensor)
-    k = np.arange(-(r_o - 1), r_o)
-    oy, ox = np.meshgrid(y + k, x + k, indexing="ij")
-    ok = (ox >= 0) & (ox < w) & (oy >= 0) & (oy < h)
+    oy, ox, ok = square_window(x, y, r_o, w, h)
     obst = np.zeros(ok.shape, dtype=bool)
     obst[ok] = world.obstacles[oy[ok], ox[ok]]
     return z, inside, obst.ravel(), ys * w + xs
