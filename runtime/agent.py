@@ -11,7 +11,6 @@ evidence, holds a liveliness token, and drops (and counts) every message it cann
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import queue
 import sys
@@ -30,6 +29,7 @@ from runtime.mapstate import VehicleMap
 from runtime.net import session
 from runtime.observe import block_uncertainty, observe, pad_map
 from runtime.policies import Situation, make_policy
+from runtime.policies.onnx import model_layout
 from runtime.swarm_config import SwarmConfig
 
 
@@ -65,14 +65,12 @@ class Agent:
             raise ValueError(f"vehicle {vehicle} out of range for a swarm of {self.mc.n_vehicles}")
         self.mid = codec.mission_id(cfg.mission)
         self.shape = (self.mc.height, self.mc.width)
+        self.inside_p = pad_map(np.ones(self.shape, dtype=bool), self.mc.obs.pad, False)
         self.map = VehicleMap(vehicle, self.mc.n_vehicles, self.mc.width, self.mc.height, self.mc.fusion,
                               self.mc.sensor, self.mc.obs.r_s)  # fmt: skip
         if cfg.policy == "ddqn":
             # the model carries its observation layout; the radii and the fusion must agree
-            model = make_policy("ddqn", model=cfg.model)
-            spec = dataclasses.replace(
-                self.mc.obs, global_summary=model.spec.global_summary, blocks=model.spec.blocks
-            )
+            spec, _ = model_layout(self.mc.obs, cfg.model)
             self.mc = self.mc.replace(obs=spec)
             self.policy = make_policy(
                 "ddqn", model=cfg.model, spec=spec, sensor=self.mc.sensor, fusion=self.mc.fusion
@@ -167,10 +165,8 @@ class Agent:
                 if (b["values"] < peer.counts[:, ys, xs]).any():
                     self.counters.drop("sequence")
                     return
-                peer.counts = peer.counts.copy()
                 peer.counts[:, ys, xs] = b["values"]
             else:
-                peer.t = peer.t.copy()
                 peer.t[ys, xs] = b["values"]
         peer.map_step = msg.step
 
@@ -224,7 +220,7 @@ class Agent:
         known = np.array([j == self.me or self.peers[j].pose_step == step for j in range(mc.n_vehicles)])
         pad = mc.obs.pad
         belief_p = pad_map(self.map.t[None], pad, 0.0)
-        inside_p = pad_map(np.ones(self.shape, dtype=bool), pad, False)
+        inside_p = self.inside_p
 
         def observation() -> np.ndarray:
             rel = (swarm - pos[0])[None]

@@ -120,30 +120,11 @@ def for_policy(
         if model is not None:
             raise ValueError("--model applies to --policy ddqn only")
         return cfg, {}
-    import dataclasses
-    import json
-
-    import onnxruntime as ort
-
-    from runtime.policies.onnx import DEFAULT_MODEL
+    from runtime.policies.onnx import DEFAULT_MODEL, model_layout
 
     path = model or str(DEFAULT_MODEL)
-    try:
-        meta = (
-            ort.InferenceSession(path, providers=["CPUExecutionProvider"]).get_modelmeta().custom_metadata_map
-        )
-    except Exception:
-        from runtime.policies.onnx import OnnxPolicy
-
-        OnnxPolicy(path)  # raises the clear message
-        raise
-    flags = json.loads(meta.get("obs_spec", "{}") or "{}")
-    obs = dataclasses.replace(
-        cfg.obs,
-        global_summary=bool(flags.get("global_summary", False)),
-        blocks=flags.get("blocks", cfg.obs.blocks),
-    )
-    cfg = cfg.replace(obs=obs)
+    spec, meta = model_layout(cfg.obs, path)
+    cfg = cfg.replace(obs=spec)
     if not fusion_given and meta.get("fusion"):
         cfg = cfg.replace(fusion=meta["fusion"])
     return cfg, {"model": path, "spec": cfg.obs, "sensor": cfg.sensor, "fusion": cfg.fusion}

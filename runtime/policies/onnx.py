@@ -96,3 +96,12 @@ class OnnxPolicy:
             ["action"], {"obs": obs, "action_mask": np.ascontiguousarray(s.mask, dtype=bool)}
         )
         return action.astype(np.int64)
+
+
+def model_layout(spec: ObsSpec, model: str | Path | None) -> tuple[ObsSpec, dict[str, str]]:
+    """``spec`` with the model's observation-layout flags (global summary, blocks), and the
+    model's metadata: how a mission adopts the layout a model was trained with. A bad file
+    raises OnnxPolicy's clear error; the radii are still checked when the policy is made."""
+    probe = OnnxPolicy(model)
+    layout = dataclasses.replace(spec, global_summary=probe.spec.global_summary, blocks=probe.spec.blocks)
+    return layout, probe.meta
