@@ -57,7 +57,7 @@ def scenarios() -> None:
 
 @main.command()
 @click.option("--scenario", "scenario_name", default="small", show_default=True, help="Named scenario.")
-@click.option("--policy", default="random", show_default=True, help="Baseline policy.")
+@click.option("--policy", default="random", show_default=True, help="random, coverage, lawnmower or ddqn.")
 @click.option(
     "--episode", default=0, show_default=True, type=click.IntRange(min=0), help="Episode index (seeds it)."
 )
@@ -80,6 +80,7 @@ def scenarios() -> None:
     default=None,
     help="Write the outcome as JSON.",
 )
+@click.option("--model", type=click.Path(dir_okay=False), default=None, help="ONNX model for --policy ddqn.")
 @_clean_errors
 def sim(
     scenario_name: str,
@@ -89,15 +90,17 @@ def sim(
     protocol: str | None,
     png: Path,
     json_path: Path | None,
+    model: str | None,
 ) -> None:
     """Run one simulated episode in-process; print the outcome and draw map and tracks."""
     from runtime.policies import make_policy
     from sim_bridge.batch import BatchCore
     from sim_bridge.render import episode_figure, save
     from sim_bridge.rollout import run_batch
+    from trainer.evaluate import for_policy
 
-    cfg = _mission(scenario_name, fusion, protocol)
-    pol = make_policy(policy)
+    cfg, kwargs = for_policy(_mission(scenario_name, fusion, protocol), policy, model, fusion is not None)
+    pol = make_policy(policy, **kwargs)
     core = BatchCore(cfg, 1)
     res = run_batch(core, pol, [episode])
     outcome = {k: v[0].item() for k, v in res.items() if v.ndim == 1}
@@ -220,10 +223,28 @@ def reproduce(
     show_default=True,
     help="Add the coarse map summary.",
 )
+@click.option(
+    "--prior",
+    type=click.Choice(["none", "lawnmower", "lawnmower-confirm"]),
+    default="none",
+    show_default=True,
+    help="Planner proposals the network sees: 'lawnmower' its heading (favoured by --prior-bonus), "
+    "'lawnmower-confirm' also a confirm move, and the choice is between those two.",
+)
+@click.option("--confirm-t", default=3.5, show_default=True, type=float, help="Confirm candidate threshold.")
+@click.option("--prior-bonus", default=0.0, show_default=True, type=click.FloatRange(min=0), help="Q bonus.")
+@click.option(
+    "--start-e", default=1.0, show_default=True, type=click.FloatRange(0, 1), help="Initial epsilon."
+)
+@click.option("--end-e", default=0.05, show_default=True, type=click.FloatRange(0, 1), help="Final epsilon.")
 @click.option("--per-vehicle", is_flag=True, help="One network per vehicle (paper Algorithm 1).")
 @click.option("--num-envs", default=16, show_default=True, type=click.IntRange(min=1))
 @click.option("--seed", default=1, show_default=True, type=int)
 @click.option("--eval-every", default=200_000, show_default=True, type=click.IntRange(min=0))
+@click.option("--eval-episodes", default=32, show_default=True, type=click.IntRange(min=1))
+@click.option(
+    "--threads", default=2, show_default=True, type=click.IntRange(min=1), help="torch CPU threads."
+)
 @click.option("--resume", type=click.Path(dir_okay=False, exists=True, path_type=Path), default=None)
 @_clean_errors
 def train(
@@ -232,10 +253,17 @@ def train(
     out: Path,
     fusion: str,
     global_summary: bool,
+    prior: str,
+    confirm_t: float,
+    prior_bonus: float,
+    start_e: float,
+    end_e: float,
     per_vehicle: bool,
     num_envs: int,
     seed: int,
     eval_every: int,
+    eval_episodes: int,
+    threads: int,
     resume: Path | None,
 ) -> None:
     """Train the Double-DQN policy on the batched simulator (needs the [train] extra)."""
@@ -249,8 +277,11 @@ def train(
     if resume is not None:
         tc = dataclasses.replace(load_checkpoint(resume)[0], total_steps=steps)
     else:
+        prior = "" if prior == "none" else prior
         tc = TrainConfig(scenarios=names, total_steps=steps, fusion=fusion, global_summary=global_summary,
-                         shared=not per_vehicle, num_envs=num_envs, seed=seed, eval_every=eval_every)  # fmt: skip
+                         prior=prior, confirm_t=confirm_t, prior_bonus=prior_bonus if prior else 0.0, start_e=start_e, end_e=end_e,
+                         shared=not per_vehicle, num_envs=num_envs, seed=seed, eval_every=eval_every,
+                         eval_episodes=eval_episodes, threads=threads)  # fmt: skip
     for n in tc.scenarios:
         tc.mission(n)  # unknown scenario names fail here
     final = run_training(tc, out, resume=resume)

@@ -13,7 +13,10 @@ For vehicle ``i`` at ``(x_i, y_i)``, square windows centred on it, each side ``2
 
 With ``global_summary`` on (a flag, off by default: the paper-faithful input stays the
 default) two ``G x G`` planes follow: the block-averaged uncertainty of the vehicle's whole
-map and a one-hot of the block the vehicle is in.
+map and a one-hot of the block the vehicle is in. With ``prior`` set, a one-hot of the heading
+that planner proposes comes last; :func:`observe` leaves it out (the planner is stateful: the
+policy appends it, ``runtime.policies.prior.policy_input``), so it returns
+``spec.size - spec.parts.get("prior", 0)`` columns.
 
 Maps are passed *padded* by ``pad`` cells on every side so that no window leaves the array;
 ``flat`` indices address the padded (Hp, Wp) plane.
@@ -29,6 +32,8 @@ from runtime.belief import SensorModel, scaled, uncertainty
 from runtime.grid import M
 
 OBS_SPEC_VERSION = 1
+PRIORS = ("", "lawnmower", "lawnmower-confirm")
+PRIOR_SIZES = {"": 0, "lawnmower": M, "lawnmower-confirm": 2 * M + 2}
 
 
 @dataclass(frozen=True)
@@ -49,6 +54,12 @@ class ObsSpec:
     """Append the coarse whole-map summary (block uncertainty + own block)."""
     blocks: int = 8
     """G: the summary's blocks per side."""
+    prior: str = ""
+    """Planner proposals that end the observation ('' = none, 'lawnmower', 'lawnmower-confirm'):
+    the policy appends them (``runtime.policies.prior``), since the planner keeps state."""
+    confirm_t: float = 3.5
+    """'lawnmower-confirm': a candidate is a cell with ``-ln(p_bar/(1-p_bar)) < T < -confirm_t``
+    (3.5: one detection short of declared at d = 0.9, f = 0.3)."""
 
     def __post_init__(self) -> None:
         for name in ("r_s", "r_c", "r_o", "r_d", "blocks"):
@@ -56,6 +67,10 @@ class ObsSpec:
                 raise ValueError(f"ObsSpec.{name} must be >= 1, got {getattr(self, name)}")
         if self.sigma_c <= 0:
             raise ValueError(f"ObsSpec.sigma_c must be positive, got {self.sigma_c}")
+        if self.confirm_t <= 0:
+            raise ValueError(f"ObsSpec.confirm_t must be positive, got {self.confirm_t}")
+        if self.prior not in PRIORS:
+            raise ValueError(f"ObsSpec.prior must be one of {PRIORS}, got {self.prior!r}")
 
     def side(self, r: int) -> int:
         return 2 * r - 1
@@ -73,6 +88,8 @@ class ObsSpec:
         if self.global_summary:
             p["global_eta"] = self.blocks**2
             p["global_pos"] = self.blocks**2
+        if self.prior:
+            p["prior"] = PRIOR_SIZES[self.prior]
         return p
 
     @property

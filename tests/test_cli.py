@@ -22,11 +22,31 @@ def test_sim_writes_outcome_and_png(tmp_path):
     assert json.loads((tmp_path / "b.json").read_text()) == out
 
 
+def test_sim_plays_the_shipped_model_in_its_own_layout_and_fusion(tmp_path):
+    js = tmp_path / "d.json"
+    r = run(
+        "sim",
+        "--scenario",
+        "paper-c2",
+        "--policy",
+        "ddqn",
+        "--png",
+        str(tmp_path / "d.png"),
+        "--json",
+        str(js),
+    )
+    assert r.returncode == 0, r.stderr
+    out = json.loads(js.read_text())
+    assert out["fusion"] == "evidence" and out["policy"] == "ddqn" and 1 <= out["search_time"] <= 500
+
+
 def test_bad_input_is_one_clear_line_and_nonzero():
     for args in (
         ["sim", "--scenario", "atlantis"],
         ["sim", "--policy", "teleport"],
         ["sim", "--episode", "-1"],
+        ["sim", "--policy", "lawnmower", "--model", "models/ddqn.onnx"],
+        ["sim", "--policy", "ddqn", "--model", "no/such.onnx"],
     ):
         r = run(*args)
         assert r.returncode != 0

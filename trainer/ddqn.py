@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from runtime.policies.prior import Prior, policy_input, policy_mask
 from sim_bridge.batch import BatchCore
 from sim_bridge.scenarios import MissionConfig, episode_seed, scenario
 
@@ -42,6 +43,14 @@ class TrainConfig:
     """Fusion mode of the training missions."""
     global_summary: bool = False
     """Add the coarse whole-map summary to the observation (off = paper-faithful input)."""
+    prior: str = ""
+    """Planner proposals the observation ends with ('' = none, 'lawnmower', 'lawnmower-confirm';
+    see runtime/policies/prior.py)."""
+    confirm_t: float = 3.5
+    """Candidate threshold of the 'lawnmower-confirm' prior (ObsSpec.confirm_t)."""
+    prior_bonus: float = 0.0
+    """Added to the Q value of the prior's heading, inside the network (and its ONNX graph): an
+    untrained network follows the planner and learns where leaving it pays."""
     total_steps: int = 2_000_000
     """Vehicle transitions to collect."""
     num_envs: int = 16
@@ -92,17 +101,24 @@ class TrainConfig:
             raise ValueError("need 0 <= end_e <= start_e <= 1")
         if not self.scenarios:
             raise ValueError("at least one training scenario")
+        if self.prior_bonus and not self.prior:
+            raise ValueError("prior_bonus needs a prior")
 
     def mission(self, name: str) -> MissionConfig:
         base = scenario(name, fusion=self.fusion, **self.extra)
-        return base.replace(obs=dataclasses.replace(base.obs, global_summary=self.global_summary))
+        obs = dataclasses.replace(
+            base.obs, global_summary=self.global_summary, prior=self.prior, confirm_t=self.confirm_t
+        )
+        return base.replace(obs=obs)
 
 
 class QNetwork(nn.Module):
-    """Observation -> Q value of each of the 8 headings."""
+    """Observation -> Q value of each of the 8 headings (plus ``prior_bonus`` on the heading the
+    prior proposes: the observation's last 8 entries are its one-hot)."""
 
-    def __init__(self, obs_dim: int, hidden: int = 256, n_actions: int = 8) -> None:
+    def __init__(self, obs_dim: int, hidden: int = 256, n_actions: int = 8, prior_bonus: float = 0.0) -> None:
         super().__init__()
+        self.prior_bonus = prior_bonus
         self.net = nn.Sequential(
             nn.Linear(obs_dim, hidden),
             nn.ReLU(),
@@ -112,15 +128,17 @@ class QNetwork(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.prior_bonus:
+            return self.net(x) + self.prior_bonus * x[:, -8:]
         return self.net(x)
 
 
 class VehicleQ(nn.Module):
     """One QNetwork shared by all vehicles, or one per vehicle, behind one call."""
 
-    def __init__(self, obs_dim: int, hidden: int, n_nets: int) -> None:
+    def __init__(self, obs_dim: int, hidden: int, n_nets: int, prior_bonus: float = 0.0) -> None:
         super().__init__()
-        self.nets = nn.ModuleList(QNetwork(obs_dim, hidden) for _ in range(n_nets))
+        self.nets = nn.ModuleList(QNetwork(obs_dim, hidden, prior_bonus=prior_bonus) for _ in range(n_nets))
 
     def forward(self, x: torch.Tensor, vehicle: torch.Tensor | None = None) -> torch.Tensor:
         if len(self.nets) == 1:
@@ -197,13 +215,15 @@ class QPolicy:
 
     name = "ddqn-torch"
 
-    def __init__(self, q: VehicleQ) -> None:
+    def __init__(self, q: VehicleQ, prior: str = "") -> None:
         self.q = q
+        self.prior = Prior(prior) if prior else None
 
     def act(self, s) -> np.ndarray:
         with torch.no_grad():
-            qv = self.q(torch.from_numpy(s.observation()), torch.from_numpy(s.vehicle))
-        return masked_argmax(qv, torch.from_numpy(s.mask)).numpy()
+            obs = policy_input(s, self.prior)
+            qv = self.q(torch.from_numpy(obs), torch.from_numpy(s.vehicle))
+        return masked_argmax(qv, torch.from_numpy(policy_mask(s, self.prior, obs))).numpy()
 
 
 def _save(
@@ -227,7 +247,7 @@ def load_checkpoint(path: Path) -> tuple[TrainConfig, VehicleQ, dict]:
         raise ValueError(f"{path}: not a usv-swarm training checkpoint ({exc.__class__.__name__})") from None
     cfg = tc.mission(tc.scenarios[0])
     n_nets = 1 if tc.shared else max(tc.mission(n).n_vehicles for n in tc.scenarios)
-    q = VehicleQ(cfg.obs.size, tc.hidden, n_nets)
+    q = VehicleQ(cfg.obs.size, tc.hidden, n_nets, tc.prior_bonus)
     q.load_state_dict(ck["q"])
     return tc, q, ck
 
@@ -245,8 +265,8 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
     rng = np.random.default_rng(tc.seed)
     cfgs = [tc.mission(n) for n in tc.scenarios]
     obs_dim = cfgs[0].obs.size
-    q = VehicleQ(obs_dim, tc.hidden, 1 if tc.shared else max(c.n_vehicles for c in cfgs))
-    target = VehicleQ(obs_dim, tc.hidden, len(q.nets))
+    q = VehicleQ(obs_dim, tc.hidden, 1 if tc.shared else max(c.n_vehicles for c in cfgs), tc.prior_bonus)
+    target = VehicleQ(obs_dim, tc.hidden, len(q.nets), tc.prior_bonus)
     target.load_state_dict(q.state_dict())
     opt = torch.optim.Adam(q.parameters(), lr=tc.learning_rate)
     state = {"step": 0, "grad_steps": 0, "episode": TRAIN_EPISODES_FROM + 10_000_000 * tc.seed}
@@ -264,6 +284,7 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
         return [episode_seed("train", e) for e in range(first, first + k)]
 
     cores = [BatchCore(c, tc.num_envs) for c in cfgs]
+    priors = [Prior(tc.prior) if tc.prior else None for _ in cores]
     for core in cores:
         core.reset(new_episodes(core.B))
     returns = [np.zeros((core.B, core.N)) for core in cores]
@@ -286,8 +307,9 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
             eps = linear_schedule(
                 tc.start_e, tc.end_e, tc.exploration_fraction * tc.total_steps, state["step"]
             )
-            obs = core.observe().reshape(-1, obs_dim)
-            mask = core.mask.reshape(-1, 8)
+            sit = core.situation()
+            obs = policy_input(sit, priors[c])
+            mask = policy_mask(sit, priors[c], obs)
             vid = np.tile(np.arange(core.N), core.B)
             with torch.no_grad():
                 greedy = masked_argmax(
@@ -296,13 +318,14 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
             explore = rng.random(len(obs)) < eps
             rand = np.argmax(rng.random(mask.shape) * mask, axis=1)
             step_out = core.step(np.where(explore, rand, greedy).reshape(core.B, core.N))
-            next_obs = core.observe().reshape(-1, obs_dim)
+            sit = core.situation()
+            next_obs = policy_input(sit, priors[c], peek=True)
             stepped = np.repeat(step_out.stepped, core.N)
             truncated = step_out.ended & (core.t >= core.cfg.k_max) & (core.found_step < 0) & ~core.collided
             terminal = np.repeat(step_out.ended & ~truncated, core.N).astype(np.float32)
             keep = stepped & ~step_out.overridden.ravel()
             rb.add(obs[keep], step_out.taken.ravel()[keep], step_out.reward.ravel()[keep], next_obs[keep],
-                   core.mask.reshape(-1, 8)[keep], terminal[keep], vid[keep])  # fmt: skip
+                   policy_mask(sit, priors[c], next_obs)[keep], terminal[keep], vid[keep])  # fmt: skip
             returns[c] += step_out.reward
             ended = np.flatnonzero(step_out.ended)
             finished += returns[c][ended].mean(1).tolist()
@@ -338,7 +361,7 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
         if next_eval is not None and state["step"] >= next_eval:
             next_eval += tc.eval_every
             res = run_episodes(
-                cfgs[0], QPolicy(q), list(range(HELD_OUT_FROM, HELD_OUT_FROM + tc.eval_episodes))
+                cfgs[0], QPolicy(q, tc.prior), list(range(HELD_OUT_FROM, HELD_OUT_FROM + tc.eval_episodes))
             )
             ev_time, ev_acc = float(res["search_time"].mean()), float(res["success"].mean())
             bar.write(

@@ -113,8 +113,13 @@ class LawnmowerPolicy:
             self.index = np.where(advance, (self.index + 1) % self.length, self.index)
             self.best = np.where(advance, np.inf, self.best)
             self.since = np.where(advance, 0, self.since)
-        wp = self.plan[rows, self.index]
-        nxt = s.pos[:, None, :] + np.stack([DX, DY], axis=-1)[None]
-        d = np.sqrt(((nxt - wp[:, None, :]) ** 2).sum(-1))
-        key = np.where(s.mask, d + 1e-3 * CIRC[s.heading], np.inf)
-        return np.argmin(key, axis=-1).astype(np.int64) % M
+        return steer_towards(s.pos, s.heading, s.mask, self.plan[rows, self.index])
+
+
+def steer_towards(pos: np.ndarray, heading: np.ndarray, mask: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """(V,) the allowed heading whose next cell is nearest ``goal`` (V, 2); ties: smaller turn,
+    then lower index."""
+    nxt = pos[:, None, :] + np.stack([DX, DY], axis=-1)[None]
+    d = np.sqrt(((nxt - goal[:, None, :]) ** 2).sum(-1))
+    key = np.where(mask, d + 1e-3 * CIRC[heading], np.inf)
+    return np.argmin(key, axis=-1).astype(np.int64) % M

@@ -18,6 +18,7 @@ from runtime.belief import SensorModel
 from runtime.grid import HEADING_NAMES
 from runtime.observe import OBS_SPEC_VERSION, ObsSpec
 from runtime.policies.base import Situation
+from runtime.policies.prior import Prior, policy_input, policy_mask
 
 DEFAULT_MODEL = Path(
     os.environ.get("USV_SWARM_MODEL", Path(__file__).resolve().parents[2] / "models" / "ddqn.onnx")
@@ -37,8 +38,10 @@ def check_contract(
         model_spec = json.loads(meta.get("obs_spec", "{}"))
     except json.JSONDecodeError:
         model_spec = {}
+    defaults = dataclasses.asdict(ObsSpec())
     for k, v in dataclasses.asdict(spec).items():
-        if model_spec.get(k) != v:
+        # a field added after a model was exported reads as its default (the old layout)
+        if model_spec.get(k, defaults[k]) != v:
             problems.append(f"{k} = {model_spec.get(k)!r} in the model, {v!r} here")
     if meta.get("heading_order") != ",".join(HEADING_NAMES):
         problems.append(f"heading order {meta.get('heading_order')!r}")
@@ -80,8 +83,12 @@ class OnnxPolicy:
         names = {i.name for i in self.session.get_inputs()}
         if names != {"obs", "action_mask"}:
             raise ValueError(f"{self.path}: expected inputs obs and action_mask, found {sorted(names)}")
-        self.spec = spec or ObsSpec(**json.loads(self.meta.get("obs_spec", "{}") or "{}"))
+        try:
+            self.spec = spec or ObsSpec(**json.loads(self.meta.get("obs_spec", "{}") or "{}"))
+        except (TypeError, ValueError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{self.path}: bad observation spec in the model's metadata ({exc})") from None
         check_contract(self.meta, self.spec, sensor, fusion)
+        self.prior = Prior(self.spec.prior) if self.spec.prior else None
         self._checked: tuple | None = None
 
     def act(self, s: Situation) -> np.ndarray:
@@ -89,19 +96,22 @@ class OnnxPolicy:
         if self._checked != key:  # the situation's configuration must match the model too
             check_contract(self.meta, s.spec, s.sensor, None)
             self._checked = key
-        if s.observation is None:
-            raise ValueError("the ddqn policy needs observations")
-        obs = np.ascontiguousarray(s.observation(), dtype=np.float32)
-        (action,) = self.session.run(
-            ["action"], {"obs": obs, "action_mask": np.ascontiguousarray(s.mask, dtype=bool)}
-        )
+        obs = policy_input(s, self.prior)
+        mask = np.ascontiguousarray(policy_mask(s, self.prior, obs), dtype=bool)
+        (action,) = self.session.run(["action"], {"obs": obs, "action_mask": mask})
         return action.astype(np.int64)
 
 
 def model_layout(spec: ObsSpec, model: str | Path | None) -> tuple[ObsSpec, dict[str, str]]:
-    """``spec`` with the model's observation-layout flags (global summary, blocks), and the
+    """``spec`` with the model's observation-layout flags (global summary, blocks, prior), and the
     model's metadata: how a mission adopts the layout a model was trained with. A bad file
     raises OnnxPolicy's clear error; the radii are still checked when the policy is made."""
     probe = OnnxPolicy(model)
-    layout = dataclasses.replace(spec, global_summary=probe.spec.global_summary, blocks=probe.spec.blocks)
+    layout = dataclasses.replace(
+        spec,
+        global_summary=probe.spec.global_summary,
+        blocks=probe.spec.blocks,
+        prior=probe.spec.prior,
+        confirm_t=probe.spec.confirm_t,
+    )
     return layout, probe.meta

@@ -126,3 +126,62 @@ def test_bad_checkpoint_is_a_clear_error(tmp_path):
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="not a usv-swarm training checkpoint"):
         load_checkpoint(bad)
+
+
+SMALL = {"k_max": 200, "width": 40, "height": 40, "n_vehicles": 2}
+
+
+def test_untrained_network_with_a_prior_bonus_sweeps_like_the_lawnmower():
+    from runtime.policies.lawnmower import LawnmowerPolicy
+
+    tc = TrainConfig(scenarios=("small",), prior="lawnmower", prior_bonus=1.0, extra=SMALL)
+    cfg = tc.mission("small")
+    torch.manual_seed(0)
+    q = VehicleQ(cfg.obs.size, tc.hidden, 1, tc.prior_bonus)
+    eps = list(range(900_000, 900_012))
+    a = run_episodes(cfg, QPolicy(q, "lawnmower"), eps, batch=12)
+    b = run_episodes(cfg, LawnmowerPolicy(), eps, batch=12)
+    assert np.array_equal(a["search_time"], b["search_time"]) and np.array_equal(a["steps"], b["steps"])
+    # without the bonus the same network is not the lawnmower
+    q0 = VehicleQ(cfg.obs.size, tc.hidden, 1, 0.0)
+    q0.load_state_dict(q.state_dict())
+    c = run_episodes(cfg, QPolicy(q0, "lawnmower"), eps, batch=12)
+    assert not np.array_equal(c["search_time"], b["search_time"])
+    with pytest.raises(ValueError, match="prior_bonus needs a prior"):
+        TrainConfig(prior_bonus=1.0)
+
+
+@pytest.mark.parametrize("prior,bonus", [("lawnmower", 0.2), ("lawnmower-confirm", 0.0)])
+def test_a_prior_model_exports_and_plays_the_same_moves_under_onnxruntime(tmp_path, prior, bonus):
+    tc = TrainConfig(
+        scenarios=("small",), total_steps=3_000, num_envs=4, learning_starts=1_000, eval_every=0,
+        threads=1, seed=4, buffer_size=10_000, prior=prior, prior_bonus=bonus, extra=SMALL,
+    )  # fmt: skip
+    final = train(tc, tmp_path / "run", progress=False)
+    path = tmp_path / "p.onnx"
+    export(final, path)
+    pol = OnnxPolicy(path)
+    assert pol.spec.prior == prior and pol.prior is not None
+    with pytest.raises(ValueError, match="prior"):
+        OnnxPolicy(path, spec=ObsSpec())  # a configuration without the prior is refused
+    _, q, _ = load_checkpoint(final)
+    cfg = tc.mission("small")
+    eps = [900_003, 900_004, 900_005]
+    a = run_episodes(cfg, QPolicy(q, prior), eps, batch=3)
+    b = run_episodes(cfg, pol, eps, batch=3)
+    assert np.array_equal(a["search_time"], b["search_time"]) and np.array_equal(a["steps"], b["steps"])
+
+
+def test_metadata_from_before_a_field_existed_reads_as_its_default(trained, tmp_path):
+    import json
+
+    _, final, _ = trained
+    path = tmp_path / "m.onnx"
+    export(final, path)
+    meta = OnnxPolicy(path).meta
+    old = json.loads(meta["obs_spec"])
+    del old["prior"]
+    older = {**meta, "obs_spec": json.dumps(old)}
+    check_contract(older, ObsSpec(), None, None)  # an old model: no prior, as before
+    with pytest.raises(ValueError, match="prior"):
+        check_contract(older, ObsSpec(prior="lawnmower"), None, None)

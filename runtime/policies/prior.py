@@ -1,0 +1,101 @@
+"""Planner proposals as policy inputs, and the moves the learned policy may choose among.
+
+``ObsSpec.prior`` selects what the observation ends with (the policy appends it: the planner
+keeps state, the pure observation builder does not):
+
+* ``"lawnmower"``: a one-hot of the heading the lawnmower (``runtime.policies.lawnmower``)
+  proposes; the Q-network may add ``prior_bonus`` to that heading's value (trainer/ddqn.py,
+  inside the exported graph), so that an untrained network sweeps lanes. Every allowed heading
+  stays choosable.
+* ``"lawnmower-confirm"``: a one-hot of the *confirm* heading, towards the nearest *candidate*
+  (a cell of the vehicle's belief close to being declared:
+  ``-ln(p_bar/(1-p_bar)) < T < -ObsSpec.confirm_t`` within ``CONFIRM_R`` cells, Chebyshev; ties in
+  row-major order, north first), zeros when there is none; the candidate's scaled belief and
+  its distance over ``CONFIRM_R`` (zeros when none); then the lawnmower's one-hot. The policy
+  chooses only between those two headings (:meth:`Prior.restrict`): wherever there is no
+  candidate, it sweeps. What is learned is when leaving the lane to confirm pays.
+
+``CONFIRM_R = 7`` is R_s; ``confirm_t`` is part of the model contract (docs/results.md has the
+values tried). :meth:`Prior.features` with ``peek=True``
+leaves the planner's state untouched: the trainer peeks at the next state for the replay
+buffer and commits when it acts there.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+
+from runtime.belief import scaled
+from runtime.grid import M
+from runtime.observe import centre_index
+from runtime.policies.base import Situation
+from runtime.policies.lawnmower import LawnmowerPolicy, steer_towards
+
+CONFIRM_R = 7
+
+
+def confirm_proposal(s: Situation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(has (V,) bool, heading (V,), info (V, 2)) of the nearest candidate of each row."""
+    r = min(CONFIRM_R, s.spec.pad)
+    k = np.arange(-r, r + 1)
+    dy, dx = np.meshgrid(k, k, indexing="ij")
+    wp = s.belief_p.shape[-1]
+    idx = centre_index(s.pos, s.spec.pad, wp)[:, None] + (dy * wp + dx).ravel()[None]
+    rows = np.arange(len(s.pos))[:, None]
+    t = s.belief_p.reshape(len(s.pos), -1)[rows, idx]
+    cand = (t < -s.spec.confirm_t) & (t > -s.sensor.threshold) & s.inside_p.ravel()[idx]
+    cheb = np.maximum(np.abs(dy), np.abs(dx)).ravel()
+    j = np.argmin(np.where(cand, cheb[None], np.iinfo(np.int64).max), axis=1)
+    has = cand[rows[:, 0], j]
+    goal = s.pos + np.stack([dx.ravel()[j], dy.ravel()[j]], axis=-1)
+    heading = steer_towards(s.pos, s.heading, s.mask, goal)
+    info = np.stack([scaled(t[rows[:, 0], j], s.sensor), cheb[j] / r], axis=-1).astype(np.float32)
+    return has, heading, np.where(has[:, None], info, 0.0).astype(np.float32)
+
+
+class Prior:
+    """One planner instance serving the rows of one Situation stream."""
+
+    def __init__(self, name: str) -> None:
+        if name not in ("lawnmower", "lawnmower-confirm"):
+            raise ValueError(f"unknown prior planner {name!r} (known: lawnmower, lawnmower-confirm)")
+        self.name = name
+        self.planner = LawnmowerPolicy()
+
+    def features(self, s: Situation, peek: bool = False) -> np.ndarray:
+        """(V, size of the prior part) float32: the proposals for each row of ``s``."""
+        saved = copy.deepcopy(self.planner.__dict__) if peek else None
+        heading = self.planner.act(s)
+        if saved is not None:
+            self.planner.__dict__.update(saved)
+        eye = np.eye(M, dtype=np.float32)
+        lawn = eye[heading]
+        if self.name == "lawnmower":
+            return lawn
+        has, confirm, info = confirm_proposal(s)
+        return np.concatenate([eye[confirm] * has[:, None], info, lawn], axis=1)
+
+    def restrict(self, mask: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """The headings the learned policy may take: all allowed ones ('lawnmower'), or the
+        proposals only ('lawnmower-confirm'); ``obs`` is :func:`policy_input`'s output."""
+        if self.name == "lawnmower":
+            return mask
+        proposed = (obs[:, -8:] > 0) | (obs[:, -(2 * M + 2) : -(M + 2)] > 0)
+        return mask & proposed
+
+
+def policy_input(s: Situation, prior: Prior | None, peek: bool = False) -> np.ndarray:
+    """The full (V, spec.size) float32 network input of ``s``: the observation, then the prior."""
+    if s.observation is None:
+        raise ValueError("a learned policy needs observations")
+    obs = np.ascontiguousarray(s.observation(), dtype=np.float32)
+    if prior is None:
+        return obs
+    return np.concatenate([obs, prior.features(s, peek)], axis=1)
+
+
+def policy_mask(s: Situation, prior: Prior | None, obs: np.ndarray) -> np.ndarray:
+    """The (V, 8) action mask of the learned policy for ``s`` with input ``obs``."""
+    return s.mask if prior is None else prior.restrict(s.mask, obs)
