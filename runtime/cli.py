@@ -232,6 +232,7 @@ def reproduce(
     "'lawnmower-confirm' also a confirm move, and the choice is between those two.",
 )
 @click.option("--confirm-t", default=3.5, show_default=True, type=float, help="Confirm candidate threshold.")
+@click.option("--confirm-edge", default=0, show_default=True, type=click.IntRange(min=0), help="Edge band.")
 @click.option("--prior-bonus", default=0.0, show_default=True, type=click.FloatRange(min=0), help="Q bonus.")
 @click.option(
     "--start-e", default=1.0, show_default=True, type=click.FloatRange(0, 1), help="Initial epsilon."
@@ -255,6 +256,7 @@ def train(
     global_summary: bool,
     prior: str,
     confirm_t: float,
+    confirm_edge: int,
     prior_bonus: float,
     start_e: float,
     end_e: float,
@@ -279,7 +281,7 @@ def train(
     else:
         prior = "" if prior == "none" else prior
         tc = TrainConfig(scenarios=names, total_steps=steps, fusion=fusion, global_summary=global_summary,
-                         prior=prior, confirm_t=confirm_t, prior_bonus=prior_bonus if prior else 0.0, start_e=start_e, end_e=end_e,
+                         prior=prior, confirm_t=confirm_t, confirm_edge=confirm_edge, prior_bonus=prior_bonus if prior else 0.0, start_e=start_e, end_e=end_e,
                          shared=not per_vehicle, num_envs=num_envs, seed=seed, eval_every=eval_every,
                          eval_episodes=eval_episodes, threads=threads)  # fmt: skip
     for n in tc.scenarios:

@@ -60,6 +60,10 @@ class ObsSpec:
     confirm_t: float = 3.5
     """'lawnmower-confirm': a candidate is a cell with ``-ln(p_bar/(1-p_bar)) < T < -confirm_t``
     (3.5: one detection short of declared at d = 0.9, f = 0.3)."""
+    confirm_edge: int = 0
+    """'lawnmower-confirm': within this many cells of the area's edge, where a sweep sees cells
+    fewer times, any undeclared cell with ``T < 0`` (target more likely than not) is a candidate
+    too (0 = off)."""
 
     def __post_init__(self) -> None:
         for name in ("r_s", "r_c", "r_o", "r_d", "blocks"):
@@ -67,6 +71,8 @@ class ObsSpec:
                 raise ValueError(f"ObsSpec.{name} must be >= 1, got {getattr(self, name)}")
         if self.sigma_c <= 0:
             raise ValueError(f"ObsSpec.sigma_c must be positive, got {self.sigma_c}")
+        if self.confirm_edge < 0:
+            raise ValueError(f"ObsSpec.confirm_edge must be >= 0, got {self.confirm_edge}")
         if self.confirm_t <= 0:
             raise ValueError(f"ObsSpec.confirm_t must be positive, got {self.confirm_t}")
         if self.prior not in PRIORS:

@@ -48,6 +48,8 @@ class TrainConfig:
     see runtime/policies/prior.py)."""
     confirm_t: float = 3.5
     """Candidate threshold of the 'lawnmower-confirm' prior (ObsSpec.confirm_t)."""
+    confirm_edge: int = 0
+    """Edge band of the 'lawnmower-confirm' prior (ObsSpec.confirm_edge)."""
     prior_bonus: float = 0.0
     """Added to the Q value of the prior's heading, inside the network (and its ONNX graph): an
     untrained network follows the planner and learns where leaving it pays."""
@@ -107,7 +109,11 @@ class TrainConfig:
     def mission(self, name: str) -> MissionConfig:
         base = scenario(name, fusion=self.fusion, **self.extra)
         obs = dataclasses.replace(
-            base.obs, global_summary=self.global_summary, prior=self.prior, confirm_t=self.confirm_t
+            base.obs,
+            global_summary=self.global_summary,
+            prior=self.prior,
+            confirm_t=self.confirm_t,
+            confirm_edge=self.confirm_edge,
         )
         return base.replace(obs=obs)
 

@@ -113,5 +113,6 @@ def model_layout(spec: ObsSpec, model: str | Path | None) -> tuple[ObsSpec, dict
         blocks=probe.spec.blocks,
         prior=probe.spec.prior,
         confirm_t=probe.spec.confirm_t,
+        confirm_edge=probe.spec.confirm_edge,
     )
     return layout, probe.meta

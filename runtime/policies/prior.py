@@ -15,8 +15,10 @@ keeps state, the pure observation builder does not):
   chooses only between those two headings (:meth:`Prior.restrict`): wherever there is no
   candidate, it sweeps. What is learned is when leaving the lane to confirm pays.
 
-``CONFIRM_R = 7`` is R_s; ``confirm_t`` is part of the model contract (docs/results.md has the
-values tried). :meth:`Prior.features` with ``peek=True``
+With ``ObsSpec.confirm_edge = k`` cells fewer than ``k`` cells from the area's edge are
+candidates as soon as ``T < 0``: a sweep sees them fewer times (docs/results.md: the
+lawnmower's failures are edge targets left undecided). ``CONFIRM_R = 7`` is R_s;
+``confirm_t`` and ``confirm_edge`` are part of the model contract. :meth:`Prior.features` with ``peek=True``
 leaves the planner's state untouched: the trainer peeks at the next state for the replay
 buffer and commits when it acts there.
 """
@@ -45,7 +47,13 @@ def confirm_proposal(s: Situation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     idx = centre_index(s.pos, s.spec.pad, wp)[:, None] + (dy * wp + dx).ravel()[None]
     rows = np.arange(len(s.pos))[:, None]
     t = s.belief_p.reshape(len(s.pos), -1)[rows, idx]
-    cand = (t < -s.spec.confirm_t) & (t > -s.sensor.threshold) & s.inside_p.ravel()[idx]
+    inside = s.inside_p.ravel()[idx]
+    cand = (t < -s.spec.confirm_t) & (t > -s.sensor.threshold) & inside
+    if s.spec.confirm_edge:
+        w, h = s.shape
+        cx, cy = s.pos[:, :1] + dx.ravel()[None], s.pos[:, 1:] + dy.ravel()[None]
+        edge = np.minimum(np.minimum(cx, w - 1 - cx), np.minimum(cy, h - 1 - cy)) < s.spec.confirm_edge
+        cand |= edge & (t < 0) & (t > -s.sensor.threshold) & inside
     cheb = np.maximum(np.abs(dy), np.abs(dx)).ravel()
     j = np.argmin(np.where(cand, cheb[None], np.iinfo(np.int64).max), axis=1)
     has = cand[rows[:, 0], j]

@@ -92,3 +92,21 @@ def test_confirm_prior_lets_the_policy_choose_only_between_its_proposals():
         seen_choice += int((allowed.sum(1) == 2).sum())
         core.step(lawn.reshape(core.B, core.N))
     assert seen_choice > 0, "no candidate met in 80 steps of two episodes"
+
+
+def test_confirm_edge_band_makes_target_leaning_edge_cells_candidates():
+    import dataclasses
+
+    from runtime.policies.prior import confirm_proposal
+
+    t = np.zeros((30, 30), dtype=np.float32)
+    t[0, 12] = -1.1  # one hit at the north edge
+    t[8, 12] = -1.1  # the same belief away from the edge
+    s = _one(t, pos=(10, 5), heading=2)
+    assert not confirm_proposal(s)[0][0]  # neither is one detection short of declared
+    s = dataclasses.replace(s, spec=dataclasses.replace(s.spec, confirm_edge=3))
+    has, heading, info = confirm_proposal(s)
+    assert has[0] and np.isclose(info[0, 0], -1.1 / np.log(99), atol=1e-6)
+    assert heading[0] in (1, 2)  # NE or N, towards (12, 0)
+    with pytest.raises(ValueError, match="confirm_edge"):
+        ObsSpec(confirm_edge=-1)
