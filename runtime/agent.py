@@ -182,12 +182,19 @@ class Agent:
         ok = fusable(np.array(self.pos, dtype=np.float64), poses, np.abs(ages), self.mc.obs.r_c, 0.0)
         return [j for j, keep in zip(others, ok, strict=True) if keep]
 
+    def _map_kind(self) -> MapKind:
+        return MapKind.COUNTS if self.mc.fusion == "evidence" else MapKind.LOGODDS_F32
+
+    def keyframe(self, step: int) -> bytes:
+        """This vehicle's map as a keyframe: its own counts (evidence) or its belief (consensus)."""
+        values = self.map.own if self.mc.fusion == "evidence" else self.map.t
+        return codec.encode_map(self.mid, self.me, self._seq(), step, self._map_kind(), values)
+
     def publish_map(self, pub_key: zenoh.Publisher, pub_delta: zenoh.Publisher, step: int) -> None:
         evidence = self.mc.fusion == "evidence"
-        kind = MapKind.COUNTS if evidence else MapKind.LOGODDS_F32
+        kind = self._map_kind()
         if self.last_key < 0 or step - self.last_key >= self.cfg.keyframe_every:
-            values = self.map.own if evidence else self.map.t
-            pub_key.put(codec.encode_map(self.mid, self.me, self._seq(), step, kind, values))
+            pub_key.put(self.keyframe(step))
             self.last_key = step
         else:
             if evidence:
@@ -301,19 +308,14 @@ class Agent:
         if k % 10 == 0:
             pubs["status"].put(codec.encode_status(self.mid, self.me, self._seq(), k, self.status()))
 
-    def keyframe(self) -> bytes:
-        kind, values = (
-            (MapKind.COUNTS, self.map.own)
-            if self.mc.fusion == "evidence"
-            else (MapKind.LOGODDS_F32, self.map.t)
-        )
-        return codec.encode_map(self.mid, self.me, self._seq(), max(self.step, 0), kind, values)
-
     def on_query(self, query: zenoh.Query) -> None:
         key = str(query.key_expr)
         try:
             if key.endswith("/map/latest"):
-                query.reply(keys.vehicle_key(self.cfg.mission, self.me, "map/latest"), self.keyframe())
+                query.reply(
+                    keys.vehicle_key(self.cfg.mission, self.me, "map/latest"),
+                    self.keyframe(max(self.step, 0)),
+                )
             elif "/copy/" in key and self.mc.fusion == "evidence":
                 u = int(key.rsplit("/", 1)[1])
                 if 0 <= u < self.mc.n_vehicles and u != self.me:

@@ -15,6 +15,7 @@ from typing import Any
 import click
 
 from runtime.fusion import FUSION_MODES
+from runtime.observe import PRIORS
 
 
 def _clean_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -225,7 +226,7 @@ def reproduce(
 )
 @click.option(
     "--prior",
-    type=click.Choice(["none", "lawnmower", "lawnmower-confirm"]),
+    type=click.Choice(["none", *(p for p in PRIORS if p)]),
     default="none",
     show_default=True,
     help="Planner proposals the network sees: 'lawnmower' its heading (favoured by --prior-bonus), "

@@ -32,8 +32,12 @@ from runtime.belief import SensorModel, scaled, uncertainty
 from runtime.grid import M
 
 OBS_SPEC_VERSION = 1
-PRIORS = ("", "lawnmower", "lawnmower-confirm")
 PRIOR_SIZES = {"": 0, "lawnmower": M, "lawnmower-confirm": 2 * M + 2}
+"""Length of the observation's prior part for each ``ObsSpec.prior``."""
+PRIORS = tuple(PRIOR_SIZES)
+LAYOUT_FIELDS = ("global_summary", "blocks", "prior", "confirm_t", "confirm_edge")
+"""The ObsSpec fields a model brings with it (``runtime.policies.onnx.model_layout``); the
+others (radii, sigma) belong to the mission and must agree with the model."""
 
 
 @dataclass(frozen=True)

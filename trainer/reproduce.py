@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from sim_bridge.scenarios import MissionConfig, scenario
-from trainer.evaluate import run, summarize
+from trainer.evaluate import for_policy, run, summarize
 
 TABLES = {
     1: ["paper-t1", "paper-t2", "paper-t3", "paper-t4", "paper-t5", "paper-t6"],
@@ -42,8 +42,6 @@ def evaluate_table(
 ) -> tuple[list[dict[str, Any]], dict[tuple[str, str], np.ndarray]]:
     """Summaries for every (scenario, policy) of ``table`` and their mean uncertainty curves.
     ``ddqn`` runs the ONNX ``model`` (default: the shipped one) under the model's own fusion."""
-    from trainer.evaluate import for_policy
-
     rows, curves = [], {}
     for name in TABLES[table]:
         for pol in policies:
@@ -154,8 +152,6 @@ def reproduce(
     (out / "results.json").write_text(json.dumps(rows, indent=2))
     plot_curves(curves, out / f"fig9_uncertainty_table{table}.png")
     first = scenario(TABLES[table][0], fusion=fusion, protocol=protocol)
-    from trainer.evaluate import for_policy
-
     for pol in policies:
         cfg, kwargs = for_policy(first, pol, model if pol == "ddqn" else None, False)
         plot_episode(cfg, pol, 0, out / f"fig8_{first.name}_{pol}.png", kwargs)

@@ -16,7 +16,7 @@ import numpy as np
 
 from runtime.belief import SensorModel
 from runtime.grid import HEADING_NAMES
-from runtime.observe import OBS_SPEC_VERSION, ObsSpec
+from runtime.observe import LAYOUT_FIELDS, OBS_SPEC_VERSION, ObsSpec
 from runtime.policies.base import Situation
 from runtime.policies.prior import Prior, policy_input, policy_mask
 
@@ -41,8 +41,9 @@ def check_contract(
     defaults = dataclasses.asdict(ObsSpec())
     for k, v in dataclasses.asdict(spec).items():
         # a field added after a model was exported reads as its default (the old layout)
-        if model_spec.get(k, defaults[k]) != v:
-            problems.append(f"{k} = {model_spec.get(k)!r} in the model, {v!r} here")
+        theirs = model_spec.get(k, defaults[k])
+        if theirs != v:
+            problems.append(f"{k} = {theirs!r} in the model, {v!r} here")
     if meta.get("heading_order") != ",".join(HEADING_NAMES):
         problems.append(f"heading order {meta.get('heading_order')!r}")
     if sensor is not None:
@@ -103,16 +104,9 @@ class OnnxPolicy:
 
 
 def model_layout(spec: ObsSpec, model: str | Path | None) -> tuple[ObsSpec, dict[str, str]]:
-    """``spec`` with the model's observation-layout flags (global summary, blocks, prior), and the
+    """``spec`` with the model's observation-layout fields (``LAYOUT_FIELDS``), and the
     model's metadata: how a mission adopts the layout a model was trained with. A bad file
     raises OnnxPolicy's clear error; the radii are still checked when the policy is made."""
     probe = OnnxPolicy(model)
-    layout = dataclasses.replace(
-        spec,
-        global_summary=probe.spec.global_summary,
-        blocks=probe.spec.blocks,
-        prior=probe.spec.prior,
-        confirm_t=probe.spec.confirm_t,
-        confirm_edge=probe.spec.confirm_edge,
-    )
+    layout = dataclasses.replace(spec, **{k: getattr(probe.spec, k) for k in LAYOUT_FIELDS})
     return layout, probe.meta

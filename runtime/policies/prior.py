@@ -31,11 +31,14 @@ import numpy as np
 
 from runtime.belief import scaled
 from runtime.grid import M
-from runtime.observe import centre_index
+from runtime.observe import PRIOR_SIZES, centre_index
 from runtime.policies.base import Situation
 from runtime.policies.lawnmower import LawnmowerPolicy, steer_towards
 
 CONFIRM_R = 7
+# where the proposals sit in the observation's tail: [confirm one-hot, info (2), lawnmower one-hot]
+_LAWN = slice(-M, None)
+_CONFIRM = slice(-(2 * M + 2), -(M + 2))
 
 
 def confirm_proposal(s: Situation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -67,8 +70,9 @@ class Prior:
     """One planner instance serving the rows of one Situation stream."""
 
     def __init__(self, name: str) -> None:
-        if name not in ("lawnmower", "lawnmower-confirm"):
-            raise ValueError(f"unknown prior planner {name!r} (known: lawnmower, lawnmower-confirm)")
+        known = [p for p in PRIOR_SIZES if p]
+        if name not in known:
+            raise ValueError(f"unknown prior planner {name!r} (known: {', '.join(known)})")
         self.name = name
         self.planner = LawnmowerPolicy()
 
@@ -90,7 +94,7 @@ class Prior:
         proposals only ('lawnmower-confirm'); ``obs`` is :func:`policy_input`'s output."""
         if self.name == "lawnmower":
             return mask
-        proposed = (obs[:, -8:] > 0) | (obs[:, -(2 * M + 2) : -(M + 2)] > 0)
+        proposed = (obs[:, _LAWN] > 0) | (obs[:, _CONFIRM] > 0)
         return mask & proposed
 
 
