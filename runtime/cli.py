@@ -282,7 +282,7 @@ def train(
     else:
         prior = "" if prior == "none" else prior
         tc = TrainConfig(scenarios=names, total_steps=steps, fusion=fusion, global_summary=global_summary,
-                         prior=prior, confirm_t=confirm_t, confirm_edge=confirm_edge, prior_bonus=prior_bonus if prior else 0.0, start_e=start_e, end_e=end_e,
+                         prior=prior, confirm_t=confirm_t, confirm_edge=confirm_edge, prior_bonus=prior_bonus, start_e=start_e, end_e=end_e,
                          shared=not per_vehicle, num_envs=num_envs, seed=seed, eval_every=eval_every,
                          eval_episodes=eval_episodes, threads=threads)  # fmt: skip
     for n in tc.scenarios:

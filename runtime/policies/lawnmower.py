@@ -2,8 +2,12 @@
 
 The area is split into ``N`` vertical strips of equal width; the vehicles take them in the order
 of their start ``x`` (ties: vehicle index), so nobody crosses the area first. Each strip is swept
-in north-south lanes ``lane_spacing`` apart (default ``R_s + R_s // 2``: a cell midway between
-lanes is still seen about ``2 sqrt(R_s^2 - (s/2)^2)`` times per pass, enough to decide it),
+in north-south lanes about ``lane_spacing`` apart (default ``R_s + R_s // 2``: a cell midway
+between lanes is still seen about ``2 sqrt(R_s^2 - (s/2)^2)`` times per pass, enough to decide
+it): the strip gets the nearest whole number of lanes, and at least enough that lanes stay within
+``2 (R_s - 1)`` of each other (rounding, not a ceiling: with 3 boats on 100 x 100, 3 lanes of
+11.1 instead of 4 of 8.3 cut paper-t1's mean search time from 265.5 to 238.8 steps on held-out
+episodes 900000..900499, at the same accuracy; docs/results.md),
 ending each lane just close enough to the north and south edges that the strip's corners
 stay within ``R_s`` (the disc covers the rest),
 starting from the strip corner nearest the vehicle. When a pass is done the vehicle sweeps back
@@ -31,7 +35,10 @@ def strip_plan(
     w, h = shape
     x0, x1 = rank * w // n, (rank + 1) * w // n
     width = max(x1 - x0, 1)
-    lanes_n = max(1, int(np.ceil(width / spacing)))
+    # the nearest whole number of lanes (a ceiling would add a lane, a tenth of the mission at
+    # three boats, to close a third of a gap), but never so few that a cell midway between lanes
+    # falls outside both discs
+    lanes_n = max(1, int(np.floor(width / spacing + 0.5)), int(np.ceil(width / (2 * (r_s - 1)))))
     lanes = x0 + (np.arange(lanes_n) + 0.5) * width / lanes_n
     shifted = np.clip(lanes + 0.5 * width / lanes_n, x0, x1 - 1)[::-1]
     # lane ends close enough to the north and south edges that the strip's corners, half a lane

@@ -120,3 +120,16 @@ def test_lawnmower_respects_turn_limit_through_the_core():
         assert np.take_along_axis(mask, ang[1:, :, None], axis=-1).all()
         turn = np.abs(ang[1:] - ang[:-1]) % M
         assert (np.minimum(turn, M - turn) <= 1).mean() > 0.97
+
+
+def test_strip_lanes_round_to_the_spacing_but_leave_no_column_unseen():
+    r_s = 7
+    for n in range(1, 13):
+        for rank in range(n):
+            plan = strip_plan(rank, n, np.array([0, 0]), (100, 100), 10, r_s)
+            lanes = np.unique(plan[: len(plan) // 2, 0])
+            x0, x1 = rank * 100 // n, (rank + 1) * 100 // n
+            cols = np.arange(x0, x1)
+            assert np.abs(cols[:, None] - lanes[None]).min(axis=1).max() <= r_s - 1, (n, rank, lanes)
+    # three boats on 100 cells: 33.3 / 10 rounds to 3 lanes (a ceiling would give 4)
+    assert len(np.unique(strip_plan(0, 3, np.array([0, 0]), (100, 100), 10, r_s)[:6, 0])) == 3
