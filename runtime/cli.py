@@ -236,6 +236,12 @@ def reproduce(
 @click.option("--confirm-edge", default=0, show_default=True, type=click.IntRange(min=0), help="Edge band.")
 @click.option("--prior-bonus", default=0.0, show_default=True, type=click.FloatRange(min=0), help="Q bonus.")
 @click.option(
+    "--true-target-reward/--paper-target-reward",
+    default=False,
+    show_default=True,
+    help="r_t1 pays only for declared cells that hold a target (the paper's also pays for false alarms).",
+)
+@click.option(
     "--start-e", default=1.0, show_default=True, type=click.FloatRange(0, 1), help="Initial epsilon."
 )
 @click.option("--end-e", default=0.05, show_default=True, type=click.FloatRange(0, 1), help="Final epsilon.")
@@ -259,6 +265,7 @@ def train(
     confirm_t: float,
     confirm_edge: int,
     prior_bonus: float,
+    true_target_reward: bool,
     start_e: float,
     end_e: float,
     per_vehicle: bool,
@@ -282,7 +289,7 @@ def train(
     else:
         prior = "" if prior == "none" else prior
         tc = TrainConfig(scenarios=names, total_steps=steps, fusion=fusion, global_summary=global_summary,
-                         prior=prior, confirm_t=confirm_t, confirm_edge=confirm_edge, prior_bonus=prior_bonus, start_e=start_e, end_e=end_e,
+                         prior=prior, confirm_t=confirm_t, confirm_edge=confirm_edge, prior_bonus=prior_bonus, true_target_reward=true_target_reward, start_e=start_e, end_e=end_e,
                          shared=not per_vehicle, num_envs=num_envs, seed=seed, eval_every=eval_every,
                          eval_episodes=eval_episodes, threads=threads)  # fmt: skip
     for n in tc.scenarios:

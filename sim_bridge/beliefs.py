@@ -46,6 +46,8 @@ class BeliefBook:
             # Net upward crossings over the whole step: a cell's flips telescope to
             # final - initial, counted only where the cell was not declared at the start.
             fresh = ~self.decl_start.reshape(-1)[f]
+            if self.cfg.rewards.true_targets_only:
+                fresh &= self.target_flat.reshape(-1)[veh[rows] // self.N * self.P + f % self.P]
             sign = np.where(up, 1, -1)
             np.add.at(self.crossed.reshape(-1), veh[rows], sign * fresh)
             np.add.at(self.n_declared.reshape(-1), veh[rows], sign)
@@ -131,6 +133,8 @@ class BeliefBook:
         thr, p, cfg = self.thr, self.pad, self.cfg
         nd, od = new <= -thr, old <= -thr
         fresh = ~self.decl_start[b]
+        if cfg.rewards.true_targets_only:
+            fresh &= self.target_flat[b][:, None, :]
         self.crossed[b] += (nd & fresh).sum(-1) - (od & fresh).sum(-1)
         self.n_declared[b] = nd.sum(-1)
         self.decl_start[b] = nd

@@ -5,6 +5,8 @@ Choices where the paper is silent or wrong, all configurable:
 * ``r_c`` (eq. 14) is paid only at the end of an episode in which every target was found:
   paid on every episode end, it would reward crashing early (``k_max - k_e`` is largest then).
   ``time_reward_on_failure=True`` restores the literal reading.
+* ``r_t1`` (eq. 11) counts every declared cell, false alarms included, as the paper does;
+  ``true_targets_only=True`` pays only for cells that hold a target.
 * ``r_o`` (eq. 16) has the sign the paper's text asks for (always <= 0) and grows in magnitude
   as obstacles get closer: ``-mean_n (R_o - dist_n) / beta_omega`` over the obstacle cells ``n``
   strictly within ``R_o``; a collision adds ``-collision_penalty``.
@@ -43,6 +45,10 @@ class RewardConfig:
     """Subtracted from a vehicle that collides."""
     time_reward_on_failure: bool = False
     """Pay r_c also on episodes that end without finding every target (the literal eq. 14)."""
+    true_targets_only: bool = False
+    """r_t1 counts only declared cells that hold a target (training knows the truth): the
+    paper's r_t1 pays for false alarms as well, so a detour to a doubtful cell earns the same
+    whether or not anything is there."""
 
 
 def target_reward(crossed: np.ndarray, cfg: RewardConfig) -> np.ndarray:

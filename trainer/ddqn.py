@@ -53,6 +53,9 @@ class TrainConfig:
     prior_bonus: float = 0.0
     """Added to the Q value of the prior's heading, inside the network (and its ONNX graph): an
     untrained network follows the planner and learns where leaving it pays."""
+    true_target_reward: bool = False
+    """r_t1 pays only for declared cells that hold a target, not for false alarms
+    (``RewardConfig.true_targets_only``; the paper's r_t1 pays for both)."""
     total_steps: int = 2_000_000
     """Vehicle transitions to collect."""
     num_envs: int = 16
@@ -115,7 +118,8 @@ class TrainConfig:
             confirm_t=self.confirm_t,
             confirm_edge=self.confirm_edge,
         )
-        return base.replace(obs=obs)
+        rewards = dataclasses.replace(base.rewards, true_targets_only=self.true_target_reward)
+        return base.replace(obs=obs, rewards=rewards)
 
 
 class QNetwork(nn.Module):

@@ -10,13 +10,20 @@ it): the strip gets the nearest whole number of lanes, and at least enough that 
 episodes 900000..900499, at the same accuracy; docs/results.md),
 ending each lane just close enough to the north and south edges that the strip's corners
 stay within ``R_s`` (the disc covers the rest),
-starting from the strip corner nearest the vehicle. When a pass is done the vehicle sweeps back
-on lanes shifted by half a spacing, and so on, for as long as the mission lasts.
+starting from the strip corner nearest the vehicle. A strip of two lanes (most scenarios: 5 boats
+on 100 cells) may instead be joined mid-lane: the vehicle sweeps its near lane from where it is
+to the nearer end, the other lane, then the rest of the first one, whenever that first pass is
+shorter than the run to the corner (on held-out episodes 900000..900499 it cut the mean search
+time by 3-11 steps on every two-lane scenario; docs/results.md). When a pass is done the vehicle
+sweeps back on lanes shifted by half a spacing, and so on, for as long as the mission lasts.
 
 Steering respects the turn limit: each step the vehicle takes the allowed heading whose next cell
-is nearest the current waypoint (ties: smaller turn, then lower index). A waypoint counts as
-reached within one cell (Chebyshev); one not approached for ``stall`` steps (say, behind an
-obstacle) is skipped. The collision rule and the masks are applied by the caller as for every
+is nearest the current waypoint (ties: smaller turn, then lower index), or, when no allowed move
+gets nearer (the waypoint is behind), the allowed heading closest in angle to the waypoint, so
+that it turns round instead of running on straight until the stall rule skips the waypoint (a
+start heading away from the first waypoint did that: up to ``stall`` steps lost, and once two
+boats on the same edge row collided). A waypoint counts as reached within one cell (Chebyshev);
+one not approached for ``stall`` steps (say, behind an obstacle) is skipped. The collision rule and the masks are applied by the caller as for every
 policy.
 """
 
@@ -58,7 +65,24 @@ def strip_plan(
             ends = (y_top, y_bot) if down else (y_bot, y_top)
             points += [(x, ends[0]), (x, ends[1])]
             down = not down
+    if lanes_n == 2:
+        # a vehicle that starts far from both ends of its near lane joins that lane where it is,
+        # sweeps to the nearer end, sweeps the other lane, and comes back for the rest: one
+        # extra lane change instead of a run to the corner along cells the lane sweeps again
+        a, b = lanes
+        near, far = (y_top, y_bot) if top_first else (y_bot, y_top)
+        ys = int(np.clip(start[1], min(y_top, y_bot), max(y_top, y_bot)))
+        mid = [(a, ys), (a, near), (b, near), (b, far), (a, far), (a, ys)]
+        if _path_length(start, mid) < _path_length(start, points[:4]):
+            sa, sb = sorted(shifted, key=lambda x: abs(x - a))
+            points = [*mid, (sa, near), (sa, far), (sb, far), (sb, near)]
     return np.rint(np.array(points)).astype(np.int64)
+
+
+def _path_length(start: np.ndarray, points: list) -> float:
+    """Steps along ``points`` from ``start`` (Chebyshev: a diagonal move is one step)."""
+    p = np.vstack([np.asarray(start, dtype=float)[None], np.asarray(points, dtype=float)])
+    return float(np.abs(np.diff(p, axis=0)).max(axis=1).sum())
 
 
 class LawnmowerPolicy:
@@ -125,8 +149,19 @@ class LawnmowerPolicy:
 
 def steer_towards(pos: np.ndarray, heading: np.ndarray, mask: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """(V,) the allowed heading whose next cell is nearest ``goal`` (V, 2); ties: smaller turn,
-    then lower index."""
-    nxt = pos[:, None, :] + np.stack([DX, DY], axis=-1)[None]
+    then lower index. When no allowed move gets nearer (the goal is behind), the allowed heading
+    closest in angle to the goal's bearing instead: under the turn limit the nearest next cell
+    is then straight on, and the vehicle would run away from the goal until a stall skipped it."""
+    step = np.stack([DX, DY], axis=-1)
+    nxt = pos[:, None, :] + step[None]
     d = np.sqrt(((nxt - goal[:, None, :]) ** 2).sum(-1))
     key = np.where(mask, d + 1e-3 * CIRC[heading], np.inf)
-    return np.argmin(key, axis=-1).astype(np.int64) % M
+    nearer = np.argmin(key, axis=-1).astype(np.int64) % M
+    here = np.sqrt(((goal - pos) ** 2).sum(-1))
+    behind = ~(mask & (d < here[:, None] - 1e-9)).any(-1)
+    if not behind.any():
+        return nearer
+    to_goal = (goal - pos).astype(np.float64)
+    bearing = np.argmax(to_goal @ (step / np.linalg.norm(step, axis=1)[:, None]).T, axis=-1)
+    turn = np.where(mask, CIRC[bearing] + 1e-3 * d, np.inf)
+    return np.where(behind, np.argmin(turn, axis=-1) % M, nearer).astype(np.int64)

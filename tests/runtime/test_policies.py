@@ -2,11 +2,11 @@ import numpy as np
 import pytest
 
 from runtime.belief import SensorModel
-from runtime.grid import M, allowed_mask
+from runtime.grid import DX, DY, M, allowed_mask
 from runtime.observe import ObsSpec, pad_map
 from runtime.policies import make_policy
 from runtime.policies.base import Situation
-from runtime.policies.lawnmower import strip_plan
+from runtime.policies.lawnmower import steer_towards, strip_plan
 from sim_bridge.batch import BatchCore
 from sim_bridge.rollout import run_batch
 from sim_bridge.scenarios import scenario
@@ -133,3 +133,39 @@ def test_strip_lanes_round_to_the_spacing_but_leave_no_column_unseen():
             assert np.abs(cols[:, None] - lanes[None]).min(axis=1).max() <= r_s - 1, (n, rank, lanes)
     # three boats on 100 cells: 33.3 / 10 rounds to 3 lanes (a ceiling would give 4)
     assert len(np.unique(strip_plan(0, 3, np.array([0, 0]), (100, 100), 10, r_s)[:6, 0])) == 3
+
+
+def test_two_lane_strip_is_joined_mid_lane_when_that_is_shorter():
+    # strip 1 of 5 on 100 x 100: lanes x = 25 and 35; a start half-way down lane 25
+    plan = strip_plan(1, 5, np.array([25, 40]), (100, 100), 10, 7)
+    assert tuple(plan[0]) == (25, 40)
+    lanes = plan[:6]
+    assert tuple(lanes[-1]) == (25, 40)  # back where it joined: the first pass is closed
+    near, far = lanes[1, 1], lanes[3, 1]
+    assert near < 40 < far and near + far == 99  # up to the nearer (north) end first
+    assert [tuple(p) for p in lanes[1:5]] == [(25, near), (35, near), (35, far), (25, far)]
+    assert set(plan[6:, 0]) == {30, 39}  # then the shifted pass
+    # near a corner the classic plan is shorter: start at the corner
+    corner = strip_plan(1, 5, np.array([25, 3]), (100, 100), 10, 7)
+    assert corner[0, 0] == 25 and corner[0, 1] < 5 and len(corner) == 8
+
+
+def test_steering_turns_towards_a_goal_behind_instead_of_running_away():
+    pos = np.array([[50, 50], [50, 50]])
+    heading = np.array([0, 0])  # east
+    mask = np.zeros((2, 8), dtype=bool)
+    mask[:, [7, 0, 1]] = True  # SE, E, NE: one 45-degree turn either way
+    goal = np.array([[40, 50], [60, 45]])  # straight behind; ahead and to the north-east
+    h = steer_towards(pos, heading, mask, goal)
+    assert h[0] in (1, 7)  # turning, not straight on (E only keeps it moving away)
+    assert h[1] == 1  # ahead: the nearest next cell, as before
+    # a vehicle that follows the steering reaches a goal behind it
+    p, hd = np.array([50, 50]), 0
+    for _ in range(20):
+        m = np.zeros(8, dtype=bool)
+        m[(hd + np.array([-1, 0, 1])) % 8] = True
+        hd = int(steer_towards(p[None], np.array([hd]), m[None], np.array([[40, 50]]))[0])
+        p = p + np.array([DX[hd], DY[hd]])
+        if np.abs(p - [40, 50]).max() <= 1:
+            break
+    assert np.abs(p - [40, 50]).max() <= 1

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -96,6 +98,26 @@ def test_crossed_counts_new_declarations():
         core.step(np.argmax(rng.random(core.mask.shape) * core.mask, -1))
         want = ((-thr >= core.T) & (before > -thr)).sum(-1)
         assert np.array_equal(core.crossed[~core.done | (core.t > 0)], want[~core.done | (core.t > 0)])
+
+
+@pytest.mark.parametrize("fusion", ["evidence", "consensus"])
+def test_true_target_reward_counts_only_declared_targets(fusion):
+    cfg = scenario("small", fusion=fusion, k_max=1000, protocol="field")
+    cfg = cfg.replace(rewards=dataclasses.replace(cfg.rewards, true_targets_only=True))
+    core = BatchCore(cfg, 4)
+    core.reset([episode_seed(cfg.name, e) for e in range(4)])
+    rng = np.random.default_rng(6)
+    thr = np.float32(cfg.sensor.threshold)
+    rows = np.arange(4)[:, None, None], np.arange(core.N)[None, :, None], core.target_idx[:, None, :]
+    false_alarms = 0
+    for _ in range(60):
+        before = core.T.copy()
+        core.step(np.argmax(rng.random(core.mask.shape) * core.mask, -1))
+        assert not core.done.any()
+        new = (-thr >= core.T) & (before > -thr)
+        assert np.array_equal(core.crossed, new[rows].sum(-1))
+        false_alarms += int(new.sum() - new[rows].sum())
+    assert false_alarms > 0  # the paper's r_t1 would have paid for these
 
 
 def test_same_seed_same_episode_whatever_the_batch():
