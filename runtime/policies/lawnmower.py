@@ -23,8 +23,8 @@ gets nearer (the waypoint is behind), the allowed heading closest in angle to th
 that it turns round instead of running on straight until the stall rule skips the waypoint (a
 start heading away from the first waypoint did that: up to ``stall`` steps lost, and once two
 boats on the same edge row collided). A waypoint counts as reached within one cell (Chebyshev);
-one not approached for ``stall`` steps (say, behind an obstacle) is skipped. The collision rule and the masks are applied by the caller as for every
-policy.
+one not approached for ``stall`` steps (say, behind an obstacle) is skipped. The collision rule
+and the masks are applied by the caller as for every policy.
 """
 
 from __future__ import annotations
