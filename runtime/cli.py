@@ -58,7 +58,9 @@ def scenarios() -> None:
 
 @main.command()
 @click.option("--scenario", "scenario_name", default="small", show_default=True, help="Named scenario.")
-@click.option("--policy", default="random", show_default=True, help="random, coverage, lawnmower or ddqn.")
+@click.option(
+    "--policy", default="random", show_default=True, help="random, coverage, lawnmower, lookagain or ddqn."
+)
 @click.option(
     "--episode", default=0, show_default=True, type=click.IntRange(min=0), help="Episode index (seeds it)."
 )
@@ -123,7 +125,9 @@ def sim(
 
 @main.command(name="eval")
 @click.option("--scenario", "scenario_name", default="paper-c2", show_default=True, help="Named scenario.")
-@click.option("--policy", default="coverage", show_default=True, help="random, coverage, lawnmower or ddqn.")
+@click.option(
+    "--policy", default="coverage", show_default=True, help="random, coverage, lawnmower, lookagain or ddqn."
+)
 @click.option("--episodes", default=100, show_default=True, type=click.IntRange(min=1))
 @click.option(
     "--fusion", type=click.Choice(FUSION_MODES), default=None, help="Override the scenario's fusion mode."
@@ -230,7 +234,8 @@ def reproduce(
     default="none",
     show_default=True,
     help="Planner proposals the network sees: 'lawnmower' its heading (favoured by --prior-bonus), "
-    "'lawnmower-confirm' also a confirm move, and the choice is between those two.",
+    "'lawnmower-confirm' also a confirm move, 'lawnmower-exit' also a look-again move; with "
+    "those two the choice is between the sweep and that move.",
 )
 @click.option("--confirm-t", default=3.5, show_default=True, type=float, help="Confirm candidate threshold.")
 @click.option("--confirm-edge", default=0, show_default=True, type=click.IntRange(min=0), help="Edge band.")
@@ -429,7 +434,9 @@ def keys(out: Path, vehicles: int, hosts: tuple[str, ...]) -> None:
     "--vehicles", default=None, type=click.IntRange(min=1), help="Swarm size (default: the scenario's)."
 )
 @click.option("--scenario", "scenario_name", default="small", show_default=True)
-@click.option("--policy", default="lawnmower", show_default=True, help="ddqn, coverage, lawnmower or random.")
+@click.option(
+    "--policy", default="lawnmower", show_default=True, help="ddqn, coverage, lawnmower, lookagain or random."
+)
 @click.option("--model", type=click.Path(dir_okay=False), default=None, help="ONNX model for ddqn.")
 @click.option(
     "--seed", "episode", default=0, show_default=True, type=click.IntRange(min=0), help="Episode index."

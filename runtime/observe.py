@@ -32,7 +32,7 @@ from runtime.belief import SensorModel, scaled, uncertainty
 from runtime.grid import M
 
 OBS_SPEC_VERSION = 1
-PRIOR_SIZES = {"": 0, "lawnmower": M, "lawnmower-confirm": 2 * M + 2}
+PRIOR_SIZES = {"": 0, "lawnmower": M, "lawnmower-confirm": 2 * M + 2, "lawnmower-exit": 2 * M + 2}
 """Length of the observation's prior part for each ``ObsSpec.prior``."""
 PRIORS = tuple(PRIOR_SIZES)
 LAYOUT_FIELDS = ("global_summary", "blocks", "prior", "confirm_t", "confirm_edge")
@@ -59,11 +59,13 @@ class ObsSpec:
     blocks: int = 8
     """G: the summary's blocks per side."""
     prior: str = ""
-    """Planner proposals that end the observation ('' = none, 'lawnmower', 'lawnmower-confirm'):
-    the policy appends them (``runtime.policies.prior``), since the planner keeps state."""
+    """Planner proposals that end the observation ('' = none, 'lawnmower', 'lawnmower-confirm',
+    'lawnmower-exit'): the policy appends them (``runtime.policies.prior``), since the planner
+    keeps state."""
     confirm_t: float = 3.5
     """'lawnmower-confirm': a candidate is a cell with ``-ln(p_bar/(1-p_bar)) < T < -confirm_t``
-    (3.5: one detection short of declared at d = 0.9, f = 0.3)."""
+    (3.5: one detection short of declared at d = 0.9, f = 0.3); 'lawnmower-exit': a leaving cell
+    needs ``T < -confirm_t`` (``runtime.policies.lookagain``)."""
     confirm_edge: int = 0
     """'lawnmower-confirm': within this many cells of the area's edge, where a sweep sees cells
     fewer times, any undeclared cell with ``T < 0`` (target more likely than not) is a candidate

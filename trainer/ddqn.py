@@ -44,10 +44,10 @@ class TrainConfig:
     global_summary: bool = False
     """Add the coarse whole-map summary to the observation (off = paper-faithful input)."""
     prior: str = ""
-    """Planner proposals the observation ends with ('' = none, 'lawnmower', 'lawnmower-confirm';
-    see runtime/policies/prior.py)."""
+    """Planner proposals the observation ends with ('' = none, 'lawnmower', 'lawnmower-confirm',
+    'lawnmower-exit'; see runtime/policies/prior.py)."""
     confirm_t: float = 3.5
-    """Candidate threshold of the 'lawnmower-confirm' prior (ObsSpec.confirm_t)."""
+    """Candidate threshold of the 'lawnmower-confirm' and 'lawnmower-exit' priors (ObsSpec.confirm_t)."""
     confirm_edge: int = 0
     """Edge band of the 'lawnmower-confirm' prior (ObsSpec.confirm_edge)."""
     prior_bonus: float = 0.0

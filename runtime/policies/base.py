@@ -71,12 +71,14 @@ class RandomPolicy:
 def _registry() -> dict[str, Callable[..., Policy]]:
     from runtime.policies.coverage import CoveragePolicy
     from runtime.policies.lawnmower import LawnmowerPolicy
+    from runtime.policies.lookagain import LookAgainPolicy
     from runtime.policies.onnx import OnnxPolicy
 
     return {
         "random": RandomPolicy,
         "coverage": CoveragePolicy,
         "lawnmower": LawnmowerPolicy,
+        "lookagain": LookAgainPolicy,
         "ddqn": OnnxPolicy,
     }
 

@@ -35,12 +35,24 @@ from runtime.grid import CIRC, DX, DY, M
 from runtime.policies.base import Situation
 
 
+def strip_bounds(rank: int, n: int, width: int) -> tuple[int, int]:
+    """Columns ``[x0, x1)`` of strip ``rank`` of ``n`` on an area ``width`` cells wide."""
+    return rank * width // n, (rank + 1) * width // n
+
+
 def strip_plan(
     rank: int, n: int, start: np.ndarray, shape: tuple[int, int], spacing: int, r_s: int
 ) -> np.ndarray:
     """(K, 2) waypoints of strip ``rank`` of ``n``: one pass, then the shifted pass back."""
+    return strip_passes(rank, n, start, shape, spacing, r_s)[0]
+
+
+def strip_passes(
+    rank: int, n: int, start: np.ndarray, shape: tuple[int, int], spacing: int, r_s: int
+) -> tuple[np.ndarray, int]:
+    """:func:`strip_plan`'s waypoints and how many of them make up the first pass."""
     w, h = shape
-    x0, x1 = rank * w // n, (rank + 1) * w // n
+    x0, x1 = strip_bounds(rank, n, w)
     width = max(x1 - x0, 1)
     # the nearest whole number of lanes (a ceiling would add a lane, a tenth of the mission at
     # three boats, to close a third of a gap), but never so few that a cell midway between lanes
@@ -59,6 +71,7 @@ def strip_plan(
         lanes, shifted = lanes[::-1], shifted[::-1]
     top_first = abs(start[1] - y_top) <= abs(start[1] - y_bot)
     points = []
+    first = 2 * lanes_n
     down = top_first
     for lane_set in (lanes, shifted):
         for x in lane_set:
@@ -76,7 +89,8 @@ def strip_plan(
         if _path_length(start, mid) < _path_length(start, points[:4]):
             sa, sb = sorted(shifted, key=lambda x: abs(x - a))
             points = [*mid, (sa, near), (sa, far), (sb, far), (sb, near)]
-    return np.rint(np.array(points)).astype(np.int64)
+            first = len(mid)
+    return np.rint(np.array(points)).astype(np.int64), first
 
 
 def _path_length(start: np.ndarray, points: list) -> float:
@@ -99,6 +113,10 @@ class LawnmowerPolicy:
         self.index = np.zeros(0, dtype=np.int64)
         self.best = np.zeros(0)
         self.since = np.zeros(0, dtype=np.int64)
+        self.strip = np.zeros((0, 2), dtype=np.int64)
+        """(V, 2) each row's strip, columns [x0, x1)."""
+        self.pass_end = np.zeros(0, dtype=np.int64)
+        """(V,) waypoints in each row's first pass (the rest is the shifted pass back)."""
 
     def _replan(self, s: Situation, rows: np.ndarray) -> None:
         spacing = self.lane_spacing or s.spec.r_s + s.spec.r_s // 2
@@ -107,15 +125,17 @@ class LawnmowerPolicy:
             xs = s.swarm_pos[v, :, 0]
             order = np.lexsort((np.arange(len(xs)), xs))
             rank = int(np.flatnonzero(order == s.vehicle[v])[0])
-            plans.append(strip_plan(rank, s.n_vehicles, s.pos[v], s.shape, spacing, s.spec.r_s))
-        width = max(max(len(p) for p in plans), self.plan.shape[1])
+            plans.append(strip_passes(rank, s.n_vehicles, s.pos[v], s.shape, spacing, s.spec.r_s))
+            self.strip[v] = strip_bounds(rank, s.n_vehicles, s.shape[0])
+        width = max(max(len(p) for p, _ in plans), self.plan.shape[1])
         if width > self.plan.shape[1]:
             grown = np.zeros((self.plan.shape[0], width, 2), dtype=np.int64)
             grown[:, : self.plan.shape[1]] = self.plan
             self.plan = grown
-        for v, p in zip(rows, plans, strict=True):
+        for v, (p, first) in zip(rows, plans, strict=True):
             self.plan[v, : len(p)] = p
             self.length[v] = len(p)
+            self.pass_end[v] = first
             self.index[v] = 0
             self.best[v] = np.inf
             self.since[v] = 0
@@ -128,6 +148,8 @@ class LawnmowerPolicy:
             self.index = np.zeros(nv, dtype=np.int64)
             self.best = np.full(nv, np.inf)
             self.since = np.zeros(nv, dtype=np.int64)
+            self.strip = np.zeros((nv, 2), dtype=np.int64)
+            self.pass_end = np.ones(nv, dtype=np.int64)
             self._replan(s, np.arange(nv))
         else:
             new = np.flatnonzero(s.step == 0)

@@ -14,6 +14,9 @@ keeps state, the pure observation builder does not):
   its distance over ``CONFIRM_R`` (zeros when none); then the lawnmower's one-hot. The policy
   chooses only between those two headings (:meth:`Prior.restrict`): wherever there is no
   candidate, it sweeps. What is learned is when leaving the lane to confirm pays.
+* ``"lawnmower-exit"``: the same layout and the same two-way choice, but the second move is the
+  look-again move of ``runtime.policies.lookagain`` (towards a cell of the vehicle's strip that
+  the sweep is about to leave undecided, ``T < -ObsSpec.confirm_t``; distance over ``R_s``).
 
 With ``ObsSpec.confirm_edge = k`` cells fewer than ``k`` cells from the area's edge are
 candidates as soon as ``T < 0``: a sweep sees them fewer times (docs/results.md: the
@@ -34,6 +37,7 @@ from runtime.grid import M
 from runtime.observe import PRIOR_SIZES, centre_index
 from runtime.policies.base import Situation
 from runtime.policies.lawnmower import LawnmowerPolicy, steer_towards
+from runtime.policies.lookagain import leaving_cells
 
 CONFIRM_R = 7
 # where the proposals sit in the observation's tail: [confirm one-hot, info (2), lawnmower one-hot]
@@ -66,6 +70,18 @@ def confirm_proposal(s: Situation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return has, heading, np.where(has[:, None], info, 0.0).astype(np.float32)
 
 
+def look_again_proposal(
+    s: Situation, planner: LawnmowerPolicy, heading: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`confirm_proposal`'s triple for the look-again move (``runtime.policies.lookagain``,
+    threshold ``ObsSpec.confirm_t``) towards the cell the sweep is about to leave undecided."""
+    has, cell, t = leaving_cells(s, planner, heading, s.spec.confirm_t)
+    move = steer_towards(s.pos, s.heading, s.mask, cell)
+    dist = np.abs(cell - s.pos).max(-1) / s.spec.r_s
+    info = np.stack([scaled(t, s.sensor), dist], axis=-1)
+    return has, move, np.where(has[:, None], info, 0.0).astype(np.float32)
+
+
 class Prior:
     """One planner instance serving the rows of one Situation stream."""
 
@@ -80,13 +96,16 @@ class Prior:
         """(V, size of the prior part) float32: the proposals for each row of ``s``."""
         saved = copy.deepcopy(self.planner.__dict__) if peek else None
         heading = self.planner.act(s)
+        if self.name == "lawnmower-exit":  # needs the planner as it is after this step's choice
+            has, confirm, info = look_again_proposal(s, self.planner, heading)
+        elif self.name == "lawnmower-confirm":
+            has, confirm, info = confirm_proposal(s)
         if saved is not None:
             self.planner.__dict__.update(saved)
         eye = np.eye(M, dtype=np.float32)
         lawn = eye[heading]
         if self.name == "lawnmower":
             return lawn
-        has, confirm, info = confirm_proposal(s)
         return np.concatenate([eye[confirm] * has[:, None], info, lawn], axis=1)
 
     def restrict(self, mask: np.ndarray, obs: np.ndarray) -> np.ndarray:

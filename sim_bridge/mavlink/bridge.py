@@ -171,11 +171,11 @@ class Bridge:
             if p["hdg"] is not None:  # the boat's own heading, so the turn limit starts from it
                 self.heading = self.geo.heading_of(p["hdg"])
             if self.b.mode == "mission":
-                from runtime.policies.lawnmower import strip_plan
+                from runtime.policies.lawnmower import strip_passes
 
-                plan = strip_plan(me, self.mc.n_vehicles, np.array(self.cell), (self.mc.width, self.mc.height),
+                plan, first = strip_passes(me, self.mc.n_vehicles, np.array(self.cell), (self.mc.width, self.mc.height),
                                   self.mc.obs.r_s + self.mc.obs.r_s // 2, self.mc.obs.r_s)  # fmt: skip
-                if not self.fly_mission([tuple(int(v) for v in c) for c in plan[: len(plan) // 2]]):
+                if not self.fly_mission([tuple(int(v) for v in c) for c in plan[:first]]):
                     print(f"bridge {me}: mission upload or AUTO refused", file=sys.stderr, flush=True)
             time.sleep(0.5)  # let the agents' subscriptions match ours
             self.publish(pubs)

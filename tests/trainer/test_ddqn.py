@@ -151,7 +151,9 @@ def test_untrained_network_with_a_prior_bonus_sweeps_like_the_lawnmower():
         TrainConfig(prior_bonus=1.0)
 
 
-@pytest.mark.parametrize("prior,bonus", [("lawnmower", 0.2), ("lawnmower-confirm", 0.0)])
+@pytest.mark.parametrize(
+    "prior,bonus", [("lawnmower", 0.2), ("lawnmower-confirm", 0.0), ("lawnmower-exit", 0.0)]
+)
 def test_a_prior_model_exports_and_plays_the_same_moves_under_onnxruntime(tmp_path, prior, bonus):
     tc = TrainConfig(
         scenarios=("small",), total_steps=3_000, num_envs=4, learning_starts=1_000, eval_every=0,

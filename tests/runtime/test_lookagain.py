@@ -1,0 +1,113 @@
+import dataclasses
+
+import numpy as np
+import pytest
+
+from runtime.grid import DX, DY
+from runtime.observe import ObsSpec
+from runtime.policies import make_policy
+from runtime.policies.lawnmower import LawnmowerPolicy, strip_passes
+from runtime.policies.lookagain import LookAgainPolicy, leaving_cells, seen_again
+from runtime.policies.prior import Prior, policy_input
+from sim_bridge.batch import BatchCore
+from sim_bridge.scenarios import scenario
+from tests.runtime.test_policies import situation
+
+
+def _southbound(belief):
+    """Vehicle 0 in the middle strip [30, 60) of a 90 x 60 area, at (35, 20) on its first lane
+    (x = 35), heading south towards the lane's south end: the lawnmower's move is south."""
+    s = situation((35, 20), 6, belief, others=[(5, 30), (75, 30)])
+    planner = LookAgainPolicy()
+    planner.act(s)  # plans the strip
+    planner.index[0] = 1
+    assert tuple(planner.plan[0, 1]) == (35, 57) and tuple(planner.strip[0]) == (30, 60)
+    heading = LawnmowerPolicy.act(planner, s)
+    assert heading[0] == 6
+    return s, planner, heading
+
+
+def test_a_target_leaning_cell_about_to_leave_view_is_looked_at_again():
+    t = np.zeros((60, 90), dtype=np.float32)
+    t[13, 35] = -3.5  # 7 cells behind: in view now, out of view after the next move south
+    t[17, 41] = -3.9  # leaving too, but the next lane (x = 45) sees it again
+    t[17, 29] = -4.0  # leaving, but in the western neighbour's strip
+    t[14, 31] = -5.0  # declared already
+    t[14, 34] = -2.5  # leaving, but not target-leaning enough (tau = 3)
+    s, planner, heading = _southbound(t)
+    has, cell, tc = leaving_cells(s, planner, heading, 3.0)
+    assert has[0] and tuple(cell[0]) == (35, 13) and tc[0] == pytest.approx(-3.5)
+    t[13, 35] = 0.0
+    s, planner, heading = _southbound(t)
+    assert not leaving_cells(s, planner, heading, 3.0)[0][0]
+    assert leaving_cells(s, planner, heading, 2.0)[0][0]  # (34, 14) with a lower threshold
+
+
+def test_the_look_again_move_turns_towards_the_leaving_cell():
+    t = np.zeros((60, 90), dtype=np.float32)
+    t[16, 30] = -3.5  # behind to the west, at the strip's edge: leaves view after a move south
+    s, planner, _ = _southbound(t)
+    move = planner.act(s)[0]
+    assert move == 5 and s.mask[0, move]  # south-west
+    nxt = s.pos[0] + (DX[move], DY[move])
+    assert np.hypot(*(nxt - (30, 16))) <= s.spec.r_s  # still in view after the move
+
+
+def test_seen_again_counts_only_the_rest_of_the_current_pass():
+    t = np.zeros((60, 90), dtype=np.float32)
+    _, planner, _ = _southbound(t)
+    rows = np.zeros(3, dtype=np.int64)
+    # next to the first pass's third lane (x = 55); next to the return pass's lane x = 40 only;
+    # next to the current leg only (x = 35, the lane being swept now)
+    cells = np.array([[52, 30], [38, 30], [33, 40]])
+    assert seen_again(planner, rows, cells, 5.5).tolist() == [True, False, False]
+
+
+@pytest.mark.parametrize("n, first", [(5, 6), (3, 6), (1, 20)])
+def test_strip_passes_says_where_the_first_pass_ends(n, first):
+    plan, k = strip_passes(0, n, np.array([5, 50]), (100, 100), 10, 7)
+    assert k == first and len(plan) in (2 * first, first + 4)
+    lanes = np.unique(plan[:k, 0])
+    assert np.isin(np.unique(plan[k:, 0]), lanes).sum() <= 1  # the pass back is on other lanes
+
+
+def _core(prior: str) -> BatchCore:
+    cfg = scenario("paper-c3", fusion="evidence").replace(obs=ObsSpec(prior=prior, confirm_t=3.0))
+    core = BatchCore(cfg, 2)
+    core.reset([np.random.SeedSequence(s) for s in (11, 12)])
+    return core
+
+
+def test_taking_the_exit_proposal_whenever_offered_is_the_look_again_policy():
+    core = _core("lawnmower-exit")
+    prior, rule = Prior("lawnmower-exit"), make_policy("lookagain", tau=3.0)
+    offered = 0
+    for _ in range(200):
+        s = core.situation()
+        x = policy_input(s, prior)
+        confirm, lawn = x[:, -(2 * 8 + 2) : -(8 + 2)], x[:, -8:]
+        has = confirm.sum(1) > 0
+        offered += int(has.sum())
+        take = np.where(has, confirm.argmax(1), lawn.argmax(1))
+        assert (prior.restrict(s.mask, x).sum(1) <= 2).all()
+        assert np.array_equal(take, rule.act(s))
+        core.step(take.reshape(core.B, core.N))
+    assert offered > 0, "no leaving cell in 200 steps of two episodes"
+
+
+def test_peeking_at_the_exit_proposal_leaves_the_planner_as_it_was():
+    core = _core("lawnmower-exit")
+    a, b = Prior("lawnmower-exit"), Prior("lawnmower-exit")
+    for _ in range(60):
+        s = core.situation()
+        peeked = b.features(s, peek=True)
+        fa, fb = a.features(s), b.features(s)
+        assert np.array_equal(peeked, fb) and np.array_equal(fa, fb)
+        core.step(fa[:, -8:].argmax(1).reshape(core.B, core.N))
+
+
+def test_look_again_refuses_a_bad_threshold():
+    with pytest.raises(ValueError, match="tau"):
+        LookAgainPolicy(tau=0)
+    s = dataclasses.replace(situation((5, 5), 0, np.zeros((20, 20), np.float32)))
+    assert LookAgainPolicy().act(s).shape == (1,)
