@@ -90,6 +90,10 @@ class Agent:
         self.pending: tuple[int, float] | None = None  # (step, deadline) between sensing and deciding
         self.done = False
         self.world_heard = time.monotonic()
+        # the world's liveliness token: before the mission starts the world says nothing while it
+        # waits (up to start_timeout) for the whole swarm, and an agent that took that silence for
+        # a lost world left, so one late agent stopped every other
+        self.world_alive = False
         self.rng = np.random.default_rng([cfg.episode, vehicle])
         self.fused_step = np.full(self.mc.n_vehicles, -1, dtype=np.int64)
 
@@ -99,7 +103,11 @@ class Agent:
         self.inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
 
     def on_alive(self, sample: zenoh.Sample) -> None:
-        v = keys.parse_vehicle(str(sample.key_expr))
+        key = str(sample.key_expr)
+        if key == keys.alive(self.cfg.mission, "world"):
+            self.world_alive = sample.kind == zenoh.SampleKind.PUT
+            return
+        v = keys.parse_vehicle(key)
         if v is not None and 0 <= v < len(self.peers):
             self.peers[v].alive = sample.kind == zenoh.SampleKind.PUT
 
@@ -403,6 +411,8 @@ class Agent:
                     pass
                 now = time.monotonic()
                 self.try_step(pubs, now)
+                if self.world_alive and self.step < 0:
+                    self.world_heard = now
                 if now - self.world_heard > cfg.world_timeout:
                     print(f"agent {me}: no word from the world for {cfg.world_timeout:.0f} s; holding and exiting",
                           file=sys.stderr, flush=True)  # fmt: skip

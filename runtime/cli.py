@@ -241,6 +241,13 @@ def reproduce(
 @click.option("--confirm-edge", default=0, show_default=True, type=click.IntRange(min=0), help="Edge band.")
 @click.option("--prior-bonus", default=0.0, show_default=True, type=click.FloatRange(min=0), help="Q bonus.")
 @click.option(
+    "--proposal-bonus",
+    default=0.0,
+    show_default=True,
+    type=click.FloatRange(min=0),
+    help="Q bonus on the confirm / look-again move of a two-way prior.",
+)
+@click.option(
     "--true-target-reward/--paper-target-reward",
     default=False,
     show_default=True,
@@ -270,6 +277,7 @@ def train(
     confirm_t: float,
     confirm_edge: int,
     prior_bonus: float,
+    proposal_bonus: float,
     true_target_reward: bool,
     start_e: float,
     end_e: float,
@@ -294,7 +302,7 @@ def train(
     else:
         prior = "" if prior == "none" else prior
         tc = TrainConfig(scenarios=names, total_steps=steps, fusion=fusion, global_summary=global_summary,
-                         prior=prior, confirm_t=confirm_t, confirm_edge=confirm_edge, prior_bonus=prior_bonus, true_target_reward=true_target_reward, start_e=start_e, end_e=end_e,
+                         prior=prior, confirm_t=confirm_t, confirm_edge=confirm_edge, prior_bonus=prior_bonus, proposal_bonus=proposal_bonus, true_target_reward=true_target_reward, start_e=start_e, end_e=end_e,
                          shared=not per_vehicle, num_envs=num_envs, seed=seed, eval_every=eval_every,
                          eval_episodes=eval_episodes, threads=threads)  # fmt: skip
     for n in tc.scenarios:

@@ -114,7 +114,8 @@ class SwarmConfig:
     keyframe_every: int = 25
     """Agent: steps between map keyframes (deltas in between)."""
     world_timeout: float = 10.0
-    """Agent: exit with a message after this long without hearing the world."""
+    """Agent: exit with a message after this long without hearing the world (before the mission
+    starts, the world's liveliness token counts: it waits up to start_timeout for the swarm)."""
     out: str = "out/swarm"
     """World: folder for the episode log and results."""
     net: NetConfig = field(default_factory=NetConfig)

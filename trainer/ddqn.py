@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from runtime.policies.prior import Prior, policy_input, policy_mask
+from runtime.policies.prior import PROPOSAL, TWO_WAY, Prior, policy_input, policy_mask
 from sim_bridge.batch import BatchCore
 from sim_bridge.scenarios import MissionConfig, episode_seed, scenario
 
@@ -53,6 +53,10 @@ class TrainConfig:
     prior_bonus: float = 0.0
     """Added to the Q value of the prior's heading, inside the network (and its ONNX graph): an
     untrained network follows the planner and learns where leaving it pays."""
+    proposal_bonus: float = 0.0
+    """The same for the second heading of a two-way prior ('lawnmower-confirm' or
+    'lawnmower-exit': the confirm or look-again move): an untrained network takes that move
+    wherever it is offered, and learns where refusing it pays."""
     true_target_reward: bool = False
     """r_t1 pays only for declared cells that hold a target, not for false alarms
     (``RewardConfig.true_targets_only``; the paper's r_t1 pays for both)."""
@@ -108,6 +112,8 @@ class TrainConfig:
             raise ValueError("at least one training scenario")
         if self.prior_bonus and not self.prior:
             raise ValueError("prior_bonus needs a prior")
+        if self.proposal_bonus and self.prior not in TWO_WAY:
+            raise ValueError(f"proposal_bonus needs a two-way prior ({', '.join(TWO_WAY)})")
 
     def mission(self, name: str) -> MissionConfig:
         base = scenario(name, fusion=self.fusion, **self.extra)
@@ -124,11 +130,19 @@ class TrainConfig:
 
 class QNetwork(nn.Module):
     """Observation -> Q value of each of the 8 headings (plus ``prior_bonus`` on the heading the
-    prior proposes: the observation's last 8 entries are its one-hot)."""
+    prior proposes: the observation's last 8 entries are its one-hot; and ``proposal_bonus`` on a
+    two-way prior's second heading, whose one-hot sits 8 + 2 entries before that)."""
 
-    def __init__(self, obs_dim: int, hidden: int = 256, n_actions: int = 8, prior_bonus: float = 0.0) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        hidden: int = 256,
+        n_actions: int = 8,
+        prior_bonus: float = 0.0,
+        proposal_bonus: float = 0.0,
+    ) -> None:
         super().__init__()
-        self.prior_bonus = prior_bonus
+        self.prior_bonus, self.proposal_bonus = prior_bonus, proposal_bonus
         self.net = nn.Sequential(
             nn.Linear(obs_dim, hidden),
             nn.ReLU(),
@@ -138,17 +152,25 @@ class QNetwork(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        q = self.net(x)
         if self.prior_bonus:
-            return self.net(x) + self.prior_bonus * x[:, -8:]
-        return self.net(x)
+            q = q + self.prior_bonus * x[:, -8:]
+        if self.proposal_bonus:
+            q = q + self.proposal_bonus * x[:, PROPOSAL]
+        return q
 
 
 class VehicleQ(nn.Module):
     """One QNetwork shared by all vehicles, or one per vehicle, behind one call."""
 
-    def __init__(self, obs_dim: int, hidden: int, n_nets: int, prior_bonus: float = 0.0) -> None:
+    def __init__(
+        self, obs_dim: int, hidden: int, n_nets: int, prior_bonus: float = 0.0, proposal_bonus: float = 0.0
+    ) -> None:
         super().__init__()
-        self.nets = nn.ModuleList(QNetwork(obs_dim, hidden, prior_bonus=prior_bonus) for _ in range(n_nets))
+        self.nets = nn.ModuleList(
+            QNetwork(obs_dim, hidden, prior_bonus=prior_bonus, proposal_bonus=proposal_bonus)
+            for _ in range(n_nets)
+        )
 
     def forward(self, x: torch.Tensor, vehicle: torch.Tensor | None = None) -> torch.Tensor:
         if len(self.nets) == 1:
@@ -257,7 +279,7 @@ def load_checkpoint(path: Path) -> tuple[TrainConfig, VehicleQ, dict]:
         raise ValueError(f"{path}: not a usv-swarm training checkpoint ({exc.__class__.__name__})") from None
     cfg = tc.mission(tc.scenarios[0])
     n_nets = 1 if tc.shared else max(tc.mission(n).n_vehicles for n in tc.scenarios)
-    q = VehicleQ(cfg.obs.size, tc.hidden, n_nets, tc.prior_bonus)
+    q = VehicleQ(cfg.obs.size, tc.hidden, n_nets, tc.prior_bonus, tc.proposal_bonus)
     q.load_state_dict(ck["q"])
     return tc, q, ck
 
@@ -275,8 +297,9 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
     rng = np.random.default_rng(tc.seed)
     cfgs = [tc.mission(n) for n in tc.scenarios]
     obs_dim = cfgs[0].obs.size
-    q = VehicleQ(obs_dim, tc.hidden, 1 if tc.shared else max(c.n_vehicles for c in cfgs), tc.prior_bonus)
-    target = VehicleQ(obs_dim, tc.hidden, len(q.nets), tc.prior_bonus)
+    n_nets = 1 if tc.shared else max(c.n_vehicles for c in cfgs)
+    q = VehicleQ(obs_dim, tc.hidden, n_nets, tc.prior_bonus, tc.proposal_bonus)
+    target = VehicleQ(obs_dim, tc.hidden, len(q.nets), tc.prior_bonus, tc.proposal_bonus)
     target.load_state_dict(q.state_dict())
     opt = torch.optim.Adam(q.parameters(), lr=tc.learning_rate)
     state = {"step": 0, "grad_steps": 0, "episode": TRAIN_EPISODES_FROM + 10_000_000 * tc.seed}

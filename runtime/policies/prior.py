@@ -42,7 +42,10 @@ from runtime.policies.lookagain import leaving_cells
 CONFIRM_R = 7
 # where the proposals sit in the observation's tail: [confirm one-hot, info (2), lawnmower one-hot]
 _LAWN = slice(-M, None)
-_CONFIRM = slice(-(2 * M + 2), -(M + 2))
+PROPOSAL = slice(-(2 * M + 2), -(M + 2))
+"""Where a two-way prior's second heading (confirm or look-again) sits, as a one-hot."""
+TWO_WAY = ("lawnmower-confirm", "lawnmower-exit")
+"""The priors whose policy chooses between the sweep and a second proposal."""
 
 
 def confirm_proposal(s: Situation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -113,7 +116,7 @@ class Prior:
         proposals only ('lawnmower-confirm'); ``obs`` is :func:`policy_input`'s output."""
         if self.name == "lawnmower":
             return mask
-        proposed = (obs[:, _LAWN] > 0) | (obs[:, _CONFIRM] > 0)
+        proposed = (obs[:, _LAWN] > 0) | (obs[:, PROPOSAL] > 0)
         return mask & proposed
 
 

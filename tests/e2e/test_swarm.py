@@ -73,7 +73,9 @@ def test_swarm_with_a_separate_router_completes(tmp_path):
 
 
 def test_kill_minus_nine_and_restart(tmp_path):
-    cfg = SwarmConfig(mission="k1", scenario="paper-c2", policy="lawnmower", episode=0, step_period=0.03,
+    # episode 24: the lawnmower needs 269 steps, so the mission is still on when the restarted
+    # agent is up (episode 0 ends at step 91, and under load the restart came after the end)
+    cfg = SwarmConfig(mission="k1", scenario="paper-c2", policy="lawnmower", episode=24, step_period=0.03,
                       overrides={"fusion": "evidence"}, net=NetConfig(lease_ms=1000))  # fmt: skip
     events = {}
     with LocalSwarm(cfg, tmp_path) as sw:
@@ -171,6 +173,24 @@ def test_agents_hold_and_exit_when_the_world_disappears(tmp_path):
     assert codes == [3] * 5
     assert 1.5 < waited < 15
     assert "no word from the world" in (tmp_path / "agent0.log").read_text()
+
+
+def test_agents_wait_while_the_world_waits_for_a_late_agent(tmp_path):
+    # one agent never comes up: the world waits start_timeout for it, longer than the others'
+    # world_timeout; the world's liveliness keeps them waiting, and the mission starts without it
+    cfg = SwarmConfig(mission="w2", scenario="paper-c2", policy="lawnmower", step_period=0.03, world_timeout=2.0,
+                      start_timeout=5.0, overrides={"fusion": "evidence"}, net=NetConfig(lease_ms=1000))  # fmt: skip
+    with LocalSwarm(cfg, tmp_path) as sw:
+        sw.agents[1].kill()
+        for line in sw.world.stdout:
+            if "agents alive" in line:
+                break
+        assert line.startswith("world: 4/5 agents alive")
+        for line in sw.world.stdout:
+            if line.startswith("world: step 20"):
+                break
+        assert all(sw.agents[i].poll() is None for i in (0, 2, 3, 4))
+    assert "no word from the world" not in (tmp_path / "agent0.log").read_text()
 
 
 def test_bad_config_is_one_clear_error(tmp_path):
