@@ -151,6 +151,25 @@ def test_untrained_network_with_a_prior_bonus_sweeps_like_the_lawnmower():
         TrainConfig(prior_bonus=1.0)
 
 
+def test_untrained_network_with_a_proposal_bonus_looks_again_like_the_rule():
+    from runtime.policies.lookagain import LookAgainPolicy
+
+    tc = TrainConfig(scenarios=("paper-c3",), prior="lawnmower-exit", confirm_t=3.0, proposal_bonus=0.5)
+    cfg = tc.mission("paper-c3")
+    torch.manual_seed(0)
+    q = VehicleQ(cfg.obs.size, tc.hidden, 1, 0.0, tc.proposal_bonus)
+    eps = list(range(900_000, 900_008))
+    a = run_episodes(cfg, QPolicy(q, tc.prior), eps, batch=8)
+    b = run_episodes(cfg, LookAgainPolicy(tau=3.0), eps, batch=8)
+    assert np.array_equal(a["search_time"], b["search_time"]) and np.array_equal(a["steps"], b["steps"])
+    q0 = VehicleQ(cfg.obs.size, tc.hidden, 1, 0.0, 0.0)
+    q0.load_state_dict(q.state_dict())
+    c = run_episodes(cfg, QPolicy(q0, tc.prior), eps, batch=8)
+    assert not np.array_equal(c["steps"], b["steps"])  # without it the network is not the rule
+    with pytest.raises(ValueError, match="two-way prior"):
+        TrainConfig(prior="lawnmower", proposal_bonus=0.5)
+
+
 @pytest.mark.parametrize(
     "prior,bonus", [("lawnmower", 0.2), ("lawnmower-confirm", 0.0), ("lawnmower-exit", 0.0)]
 )
