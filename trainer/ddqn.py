@@ -318,6 +318,9 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
 
     cores = [BatchCore(c, tc.num_envs) for c in cfgs]
     priors = [Prior(tc.prior) if tc.prior else None for _ in cores]
+    # each core's next (obs, mask), built once when no episode of it ended (then the next state
+    # is the next decision's state, and the planner commits there); None after a reset
+    ahead: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(cores)
     for core in cores:
         core.reset(new_episodes(core.B))
     returns = [np.zeros((core.B, core.N)) for core in cores]
@@ -340,9 +343,12 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
             eps = linear_schedule(
                 tc.start_e, tc.end_e, tc.exploration_fraction * tc.total_steps, state["step"]
             )
-            sit = core.situation()
-            obs = policy_input(sit, priors[c])
-            mask = policy_mask(sit, priors[c], obs)
+            if ahead[c] is None:
+                sit = core.situation()
+                obs = policy_input(sit, priors[c])
+                mask = policy_mask(sit, priors[c], obs)
+            else:
+                obs, mask = ahead[c]
             vid = np.tile(np.arange(core.N), core.B)
             with torch.no_grad():
                 greedy = masked_argmax(
@@ -352,13 +358,16 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
             rand = np.argmax(rng.random(mask.shape) * mask, axis=1)
             step_out = core.step(np.where(explore, rand, greedy).reshape(core.B, core.N))
             sit = core.situation()
-            next_obs = policy_input(sit, priors[c], peek=True)
+            reset = bool(step_out.ended.any())
+            next_obs = policy_input(sit, priors[c], peek=reset)
+            next_mask = policy_mask(sit, priors[c], next_obs)
+            ahead[c] = None if reset else (next_obs, next_mask)
             stepped = np.repeat(step_out.stepped, core.N)
             truncated = step_out.ended & (core.t >= core.cfg.k_max) & (core.found_step < 0) & ~core.collided
             terminal = np.repeat(step_out.ended & ~truncated, core.N).astype(np.float32)
             keep = stepped & ~step_out.overridden.ravel()
             rb.add(obs[keep], step_out.taken.ravel()[keep], step_out.reward.ravel()[keep], next_obs[keep],
-                   policy_mask(sit, priors[c], next_obs)[keep], terminal[keep], vid[keep])  # fmt: skip
+                   next_mask[keep], terminal[keep], vid[keep])  # fmt: skip
             returns[c] += step_out.reward
             ended = np.flatnonzero(step_out.ended)
             finished += returns[c][ended].mean(1).tolist()
