@@ -15,7 +15,7 @@ import json
 import queue
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import zenoh
@@ -26,7 +26,7 @@ from runtime.codec import DecodeError, MapKind, MsgType
 from runtime.fusion import fusable
 from runtime.grid import allowed_mask, nearest_allowed
 from runtime.mapstate import VehicleMap
-from runtime.net import session
+from runtime.net import Counters, session
 from runtime.observe import block_uncertainty, observe, pad_map
 from runtime.policies import Situation, make_policy
 from runtime.policies.onnx import model_layout
@@ -44,15 +44,6 @@ class Peer:
     t: np.ndarray | None = None  # consensus: its map
     map_step: int = -1
     alive: bool = False
-
-
-@dataclass
-class Counters:
-    received: int = 0
-    dropped: dict[str, int] = field(default_factory=dict)
-
-    def drop(self, reason: str) -> None:
-        self.dropped[reason] = self.dropped.get(reason, 0) + 1
 
 
 class Agent:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 
 import zenoh
 
@@ -58,3 +59,14 @@ def session(
         yield s
     finally:
         s.close()
+
+
+@dataclass
+class Counters:
+    """Messages a process received and, by reason, dropped: a bad message is counted, never fatal."""
+
+    received: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+
+    def drop(self, reason: str) -> None:
+        self.dropped[reason] = self.dropped.get(reason, 0) + 1

@@ -24,7 +24,7 @@ import zenoh
 from runtime import codec, keys
 from runtime.codec import DecodeError, MsgType
 from runtime.grid import allowed_mask, move, nearest_allowed
-from runtime.net import session
+from runtime.net import Counters, session
 from runtime.observe import disc_cells
 from runtime.swarm_config import SwarmConfig
 from sim_bridge.scenarios import episode_seed
@@ -46,7 +46,7 @@ class World:
         self.alive = np.zeros(n, dtype=bool)
         self.cmds: dict[int, dict] = {}
         self.inbox: queue.Queue = queue.Queue()
-        self.dropped: dict[str, int] = {}
+        self.counters = Counters()
         self.traj = [self.pos.copy()]
         self.found_step, self.complete_step, self.exact, self.collided = -1, -1, False, False
         self.field_success = False
@@ -72,12 +72,12 @@ class World:
             try:
                 msg = codec.decode(data, self.mid, (self.mc.height, self.mc.width), self.mc.n_vehicles)
             except DecodeError as exc:
-                self.dropped[exc.reason] = self.dropped.get(exc.reason, 0) + 1
+                self.counters.drop(exc.reason)
             else:
                 if msg.type == MsgType.CMD and msg.step == self.step + 1:
                     self.cmds[msg.vehicle] = msg.body
                 elif msg.type == MsgType.CMD:
-                    self.dropped["stale"] = self.dropped.get("stale", 0) + 1
+                    self.counters.drop("stale")
             try:
                 data = self.inbox.get_nowait()
             except queue.Empty:
@@ -137,7 +137,7 @@ class World:
             "search_time": self.found_step if found else mc.k_max, "success": found and not self.collided,
             "exact": found and self.exact and not self.collided, "complete": self.complete_step >= 0,
             "field_time": self.complete_step if self.complete_step >= 0 else mc.k_max,
-            "field_success": self.field_success, "dropped": self.dropped,
+            "field_success": self.field_success, "dropped": self.counters.dropped,
         }  # fmt: skip
 
     def run(self) -> int:
