@@ -237,7 +237,13 @@ def reproduce(
     "'lawnmower-confirm' also a confirm move, 'lawnmower-exit' also a look-again move; with "
     "those two the choice is between the sweep and that move.",
 )
-@click.option("--confirm-t", default=3.5, show_default=True, type=float, help="Confirm candidate threshold.")
+@click.option(
+    "--confirm-t",
+    default=3.5,
+    show_default=True,
+    type=float,
+    help="Confirm / look-again candidates need T < -t.",
+)
 @click.option("--confirm-edge", default=0, show_default=True, type=click.IntRange(min=0), help="Edge band.")
 @click.option("--prior-bonus", default=0.0, show_default=True, type=click.FloatRange(min=0), help="Q bonus.")
 @click.option(
