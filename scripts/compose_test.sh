@@ -57,6 +57,10 @@ rm -f docker/wheelhouse/*.whl
 "$PY" -m pip download -q -d docker/wheelhouse --only-binary=:all: --python-version 3.11 \
   numpy eclipse-zenoh onnxruntime pymavlink click zstandard pymap3d
 docker build -q -f docker/Dockerfile --build-arg BASE=usv-base:bookworm -t usv-swarm:latest . >/dev/null
+# the image each earlier run built is left untagged; with the vfs driver every layer is a full
+# copy, and the runs of one week had filled 60 GB of $WORK
+docker image prune -f >/dev/null
+docker builder prune -f >/dev/null 2>&1 || true
 echo "compose-test: image usv-swarm:latest $(docker image inspect usv-swarm:latest --format '{{.Size}}' | awk '{printf "%.0f MB", $1/1e6}')"
 
 docker compose -f docker/compose.yaml config -q
