@@ -24,6 +24,21 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def wait_listening(endpoint: str, proc: subprocess.Popen, timeout: float = 20.0) -> None:
+    """Return once something accepts TCP connections at ``endpoint`` (``tcp/HOST:PORT`` or
+    ``tls/HOST:PORT``), or once ``proc``, the process that should listen there, has exited."""
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    deadline = time.monotonic() + timeout
+    while proc.poll() is None:
+        try:
+            with socket.create_connection((host, int(port)), timeout=0.2):
+                return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"nothing listens at {endpoint} after {timeout:.0f} s") from None
+            time.sleep(0.05)
+
+
 def _cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "runtime.cli", *args]
 
@@ -80,14 +95,19 @@ class LocalSwarm:
 
     def __enter__(self) -> LocalSwarm:
         try:
+            # the agents start only once the router (or the world, as the router) listens: they
+            # connect at start-up, and the port must not be free for anyone else meanwhile
             if self.router:
                 self.procs.append(subprocess.Popen(_cmd("router", "--listen", self.endpoint, "--config", str(self.agent_cfg)),
                                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))  # fmt: skip
-                time.sleep(0.5)
+                wait_listening(self.endpoint, self.procs[-1])
             self.world = subprocess.Popen(_cmd("world", "--config", str(self.world_cfg)), stdout=subprocess.PIPE,
                                           stderr=subprocess.STDOUT, text=True, bufsize=1)  # fmt: skip
             self.procs.append(self.world)
-            time.sleep(0.3)
+            if self.router:
+                time.sleep(0.3)
+            else:
+                wait_listening(self.endpoint, self.world)
             for i in range(self.n):
                 self.start_agent(i)
         except BaseException:
