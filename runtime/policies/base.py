@@ -9,7 +9,7 @@ from typing import Protocol
 import numpy as np
 
 from runtime.belief import SensorModel
-from runtime.observe import ObsSpec
+from runtime.observe import ObsSpec, centre_index
 
 
 @dataclass
@@ -48,6 +48,14 @@ class Situation:
     @property
     def n_vehicles(self) -> int:
         return self.swarm_pos.shape[1]
+
+    def belief_around(self, dy: np.ndarray, dx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(V, K) each row's belief T at its own cell moved by the offsets ``(dy, dx)`` (K,), at
+        most ``spec.pad`` cells, and whether those cells lie in the area."""
+        wp = self.belief_p.shape[-1]
+        idx = centre_index(self.pos, self.spec.pad, wp)[:, None] + (dy * wp + dx)[None]
+        rows = np.arange(len(self.pos))[:, None]
+        return self.belief_p.reshape(len(self.pos), -1)[rows, idx], self.inside_p.ravel()[idx]
 
 
 class Policy(Protocol):

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from runtime.grid import DX, DY
-from runtime.observe import centre_index
+from runtime.observe import disc_cells
 from runtime.policies.base import Situation
 from runtime.policies.lawnmower import LawnmowerPolicy, steer_towards
 
@@ -39,21 +39,14 @@ def leaving_cells(
     """(has (V,) bool, cell (V, 2), its T (V,)): each row's leaving cell, given the lawnmower's
     ``heading`` (V,) and ``planner`` after it chose that heading."""
     r_s = s.spec.r_s
-    r = min(r_s, s.spec.pad)
-    k = np.arange(-r, r + 1)
-    dy, dx = (a.ravel() for a in np.meshgrid(k, k, indexing="ij"))
-    disc = dx**2 + dy**2 <= r_s**2
-    dy, dx = dy[disc], dx[disc]
-    nv = len(s.pos)
-    wp = s.belief_p.shape[-1]
-    idx = centre_index(s.pos, s.spec.pad, wp)[:, None] + (dy * wp + dx)[None]
-    rows = np.arange(nv)
-    t = s.belief_p.reshape(nv, -1)[rows[:, None], idx]
+    dy, dx = disc_cells(r_s)
+    t, inside = s.belief_around(dy, dx)
+    rows = np.arange(len(s.pos))
     cx, cy = s.pos[:, :1] + dx[None], s.pos[:, 1:] + dy[None]
     nx, ny = s.pos[:, :1] + DX[heading][:, None], s.pos[:, 1:] + DY[heading][:, None]
     leaves = (cx - nx) ** 2 + (cy - ny) ** 2 > r_s**2
     own = (cx >= planner.strip[:, :1]) & (cx < planner.strip[:, 1:])
-    cand = s.inside_p.ravel()[idx] & own & leaves & (t < -tau) & (t > -s.sensor.threshold)
+    cand = inside & own & leaves & (t < -tau) & (t > -s.sensor.threshold)
     v, c = np.nonzero(cand)
     if v.size:
         again = seen_again(planner, v, np.stack([cx[v, c], cy[v, c]], axis=-1), r_s - LOOK_MARGIN)

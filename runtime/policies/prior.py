@@ -34,7 +34,7 @@ import numpy as np
 
 from runtime.belief import scaled
 from runtime.grid import M
-from runtime.observe import PRIOR_SIZES, centre_index
+from runtime.observe import PRIOR_SIZES
 from runtime.policies.base import Situation
 from runtime.policies.lawnmower import LawnmowerPolicy, steer_towards
 from runtime.policies.lookagain import leaving_cells
@@ -53,11 +53,8 @@ def confirm_proposal(s: Situation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     r = min(CONFIRM_R, s.spec.pad)
     k = np.arange(-r, r + 1)
     dy, dx = np.meshgrid(k, k, indexing="ij")
-    wp = s.belief_p.shape[-1]
-    idx = centre_index(s.pos, s.spec.pad, wp)[:, None] + (dy * wp + dx).ravel()[None]
+    t, inside = s.belief_around(dy.ravel(), dx.ravel())
     rows = np.arange(len(s.pos))[:, None]
-    t = s.belief_p.reshape(len(s.pos), -1)[rows, idx]
-    inside = s.inside_p.ravel()[idx]
     cand = (t < -s.spec.confirm_t) & (t > -s.sensor.threshold) & inside
     if s.spec.confirm_edge:
         w, h = s.shape
