@@ -59,7 +59,10 @@ def scenarios() -> None:
 @main.command()
 @click.option("--scenario", "scenario_name", default="small", show_default=True, help="Named scenario.")
 @click.option(
-    "--policy", default="random", show_default=True, help="random, coverage, lawnmower, lookagain or ddqn."
+    "--policy",
+    default="random",
+    show_default=True,
+    help="random, coverage, lawnmower, lookagain, revisit or ddqn.",
 )
 @click.option(
     "--episode", default=0, show_default=True, type=click.IntRange(min=0), help="Episode index (seeds it)."
@@ -126,7 +129,10 @@ def sim(
 @main.command(name="eval")
 @click.option("--scenario", "scenario_name", default="paper-c2", show_default=True, help="Named scenario.")
 @click.option(
-    "--policy", default="coverage", show_default=True, help="random, coverage, lawnmower, lookagain or ddqn."
+    "--policy",
+    default="coverage",
+    show_default=True,
+    help="random, coverage, lawnmower, lookagain, revisit or ddqn.",
 )
 @click.option("--episodes", default=100, show_default=True, type=click.IntRange(min=1))
 @click.option(
@@ -234,8 +240,9 @@ def reproduce(
     default="none",
     show_default=True,
     help="Planner proposals the network sees: 'lawnmower' its heading (favoured by --prior-bonus), "
-    "'lawnmower-confirm' also a confirm move, 'lawnmower-exit' also a look-again move; with "
-    "those two the choice is between the sweep and that move.",
+    "'lawnmower-confirm' also a confirm move, 'lawnmower-exit' also a look-again move, "
+    "'lawnmower-revisit' also the revisit rule's move; with those three the choice is between "
+    "the sweep and that move.",
 )
 @click.option(
     "--confirm-t",
@@ -258,6 +265,13 @@ def reproduce(
     default=False,
     show_default=True,
     help="r_t1 pays only for declared cells that hold a target (the paper's also pays for false alarms).",
+)
+@click.option(
+    "--uncertainty-reward",
+    default=1.0,
+    show_default=True,
+    type=click.FloatRange(min=0),
+    help="Weight of r_g, the drop of the vehicle's global uncertainty (the paper's beta_4 = 1).",
 )
 @click.option(
     "--start-e", default=1.0, show_default=True, type=click.FloatRange(0, 1), help="Initial epsilon."
@@ -285,6 +299,7 @@ def train(
     prior_bonus: float,
     proposal_bonus: float,
     true_target_reward: bool,
+    uncertainty_reward: float,
     start_e: float,
     end_e: float,
     per_vehicle: bool,
@@ -308,7 +323,7 @@ def train(
     else:
         prior = "" if prior == "none" else prior
         tc = TrainConfig(scenarios=names, total_steps=steps, fusion=fusion, global_summary=global_summary,
-                         prior=prior, confirm_t=confirm_t, confirm_edge=confirm_edge, prior_bonus=prior_bonus, proposal_bonus=proposal_bonus, true_target_reward=true_target_reward, start_e=start_e, end_e=end_e,
+                         prior=prior, confirm_t=confirm_t, confirm_edge=confirm_edge, prior_bonus=prior_bonus, proposal_bonus=proposal_bonus, true_target_reward=true_target_reward, uncertainty_reward=uncertainty_reward, start_e=start_e, end_e=end_e,
                          shared=not per_vehicle, num_envs=num_envs, seed=seed, eval_every=eval_every,
                          eval_episodes=eval_episodes, threads=threads)  # fmt: skip
     for n in tc.scenarios:
@@ -449,7 +464,10 @@ def keys(out: Path, vehicles: int, hosts: tuple[str, ...]) -> None:
 )
 @click.option("--scenario", "scenario_name", default="small", show_default=True)
 @click.option(
-    "--policy", default="lawnmower", show_default=True, help="ddqn, coverage, lawnmower, lookagain or random."
+    "--policy",
+    default="lawnmower",
+    show_default=True,
+    help="ddqn, coverage, lawnmower, lookagain, revisit or random.",
 )
 @click.option("--model", type=click.Path(dir_okay=False), default=None, help="ONNX model for ddqn.")
 @click.option(

@@ -32,7 +32,8 @@ from runtime.belief import SensorModel, scaled, uncertainty
 from runtime.grid import M
 
 OBS_SPEC_VERSION = 1
-PRIOR_SIZES = {"": 0, "lawnmower": M, "lawnmower-confirm": 2 * M + 2, "lawnmower-exit": 2 * M + 2}
+PRIOR_SIZES = {"": 0, "lawnmower": M, "lawnmower-confirm": 2 * M + 2, "lawnmower-exit": 2 * M + 2,
+               "lawnmower-revisit": 2 * M + 2}  # fmt: skip
 """Length of the observation's prior part for each ``ObsSpec.prior``."""
 PRIORS = tuple(PRIOR_SIZES)
 LAYOUT_FIELDS = ("global_summary", "blocks", "prior", "confirm_t", "confirm_edge")
@@ -60,12 +61,13 @@ class ObsSpec:
     """G: the summary's blocks per side."""
     prior: str = ""
     """Planner proposals that end the observation ('' = none, 'lawnmower', 'lawnmower-confirm',
-    'lawnmower-exit'): the policy appends them (``runtime.policies.prior``), since the planner
+    'lawnmower-exit', 'lawnmower-revisit'): the policy appends them (``runtime.policies.prior``), since the planner
     keeps state."""
     confirm_t: float = 3.5
     """'lawnmower-confirm': a candidate is a cell with ``-ln(p_bar/(1-p_bar)) < T < -confirm_t``
     (3.5: one detection short of declared at d = 0.9, f = 0.3); 'lawnmower-exit': a leaving cell
-    needs ``T < -confirm_t`` (``runtime.policies.lookagain``)."""
+    needs ``T < -confirm_t`` (``runtime.policies.lookagain``); 'lawnmower-revisit' as
+    'lawnmower-exit' (its suspects use ``runtime.policies.revisit.REVISIT_TAU``)."""
     confirm_edge: int = 0
     """'lawnmower-confirm': within this many cells of the area's edge, where a sweep sees cells
     fewer times, any undeclared cell with ``T < 0`` (target more likely than not) is a candidate

@@ -45,9 +45,9 @@ class TrainConfig:
     """Add the coarse whole-map summary to the observation (off = paper-faithful input)."""
     prior: str = ""
     """Planner proposals the observation ends with ('' = none, 'lawnmower', 'lawnmower-confirm',
-    'lawnmower-exit'; see runtime/policies/prior.py)."""
+    'lawnmower-exit', 'lawnmower-revisit'; see runtime/policies/prior.py)."""
     confirm_t: float = 3.5
-    """Candidate threshold of the 'lawnmower-confirm' and 'lawnmower-exit' priors (ObsSpec.confirm_t)."""
+    """Candidate threshold of the 'lawnmower-confirm', '-exit' and '-revisit' priors (ObsSpec.confirm_t)."""
     confirm_edge: int = 0
     """Edge band of the 'lawnmower-confirm' prior (ObsSpec.confirm_edge)."""
     prior_bonus: float = 0.0
@@ -55,11 +55,15 @@ class TrainConfig:
     untrained network follows the planner and learns where leaving it pays."""
     proposal_bonus: float = 0.0
     """The same for the second heading of a two-way prior ('lawnmower-confirm' or
-    'lawnmower-exit': the confirm or look-again move): an untrained network takes that move
+    'lawnmower-exit' / 'lawnmower-revisit': the confirm, look-again or revisit move): an untrained network takes that move
     wherever it is offered, and learns where refusing it pays."""
     true_target_reward: bool = False
     """r_t1 pays only for declared cells that hold a target, not for false alarms
     (``RewardConfig.true_targets_only``; the paper's r_t1 pays for both)."""
+    uncertainty_reward: float = 1.0
+    """Weight of r_g, the relative drop of the vehicle's global uncertainty
+    (``RewardConfig.beta_4``; the paper's 1): it pays every step for sweeping new cells and
+    nothing for a revisit."""
     total_steps: int = 2_000_000
     """Vehicle transitions to collect."""
     num_envs: int = 16
@@ -112,6 +116,8 @@ class TrainConfig:
             raise ValueError("at least one training scenario")
         if self.prior_bonus and not self.prior:
             raise ValueError("prior_bonus needs a prior")
+        if self.uncertainty_reward < 0:
+            raise ValueError(f"uncertainty_reward must be >= 0, got {self.uncertainty_reward}")
         if self.proposal_bonus and self.prior not in TWO_WAY:
             raise ValueError(f"proposal_bonus needs a two-way prior ({', '.join(TWO_WAY)})")
 
@@ -124,7 +130,9 @@ class TrainConfig:
             confirm_t=self.confirm_t,
             confirm_edge=self.confirm_edge,
         )
-        rewards = dataclasses.replace(base.rewards, true_targets_only=self.true_target_reward)
+        rewards = dataclasses.replace(
+            base.rewards, true_targets_only=self.true_target_reward, beta_4=self.uncertainty_reward
+        )
         return base.replace(obs=obs, rewards=rewards)
 
 

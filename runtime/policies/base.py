@@ -81,12 +81,14 @@ def _registry() -> dict[str, Callable[..., Policy]]:
     from runtime.policies.lawnmower import LawnmowerPolicy
     from runtime.policies.lookagain import LookAgainPolicy
     from runtime.policies.onnx import OnnxPolicy
+    from runtime.policies.revisit import RevisitPolicy
 
     return {
         "random": RandomPolicy,
         "coverage": CoveragePolicy,
         "lawnmower": LawnmowerPolicy,
         "lookagain": LookAgainPolicy,
+        "revisit": RevisitPolicy,
         "ddqn": OnnxPolicy,
     }
 

@@ -17,6 +17,10 @@ keeps state, the pure observation builder does not):
 * ``"lawnmower-exit"``: the same layout and the same two-way choice, but the second move is the
   look-again move of ``runtime.policies.lookagain`` (towards a cell of the vehicle's strip that
   the sweep is about to leave undecided, ``T < -ObsSpec.confirm_t``; distance over ``R_s``).
+* ``"lawnmower-revisit"``: as ``"lawnmower-exit"``, and during the pass back the second move is
+  the revisit rule's (``runtime.policies.revisit``: towards the strip's most target-like
+  undecided cell; distance over ``R_s``, at most 1) wherever the vehicle has such a suspect.
+  Whether or not the network takes it, the sweep's stall clock is held while there is one.
 
 With ``ObsSpec.confirm_edge = k`` cells fewer than ``k`` cells from the area's edge are
 candidates as soon as ``T < 0``: a sweep sees them fewer times (docs/results.md: the
@@ -38,13 +42,14 @@ from runtime.observe import PRIOR_SIZES
 from runtime.policies.base import Situation
 from runtime.policies.lawnmower import LawnmowerPolicy, steer_towards
 from runtime.policies.lookagain import leaving_cells
+from runtime.policies.revisit import suspect_cells
 
 CONFIRM_R = 7
 # where the proposals sit in the observation's tail: [confirm one-hot, info (2), lawnmower one-hot]
 _LAWN = slice(-M, None)
 PROPOSAL = slice(-(2 * M + 2), -(M + 2))
 """Where a two-way prior's second heading (confirm or look-again) sits, as a one-hot."""
-TWO_WAY = ("lawnmower-confirm", "lawnmower-exit")
+TWO_WAY = ("lawnmower-confirm", "lawnmower-exit", "lawnmower-revisit")
 """The priors whose policy chooses between the sweep and a second proposal."""
 
 
@@ -82,6 +87,22 @@ def look_again_proposal(
     return has, move, np.where(has[:, None], info, 0.0).astype(np.float32)
 
 
+def revisit_proposal(
+    s: Situation, planner: LawnmowerPolicy, heading: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`look_again_proposal`'s triple, where the revisit rule (``runtime.policies.revisit``)
+    has a suspect its move instead, as :class:`~runtime.policies.revisit.RevisitPolicy` does."""
+    has, move, info = look_again_proposal(s, planner, heading)
+    back, cell, t = suspect_cells(s, planner)
+    if back.any():
+        dist = np.minimum(np.abs(cell - s.pos).max(-1) / s.spec.r_s, 1.0)
+        again = np.stack([scaled(t, s.sensor), dist], axis=-1).astype(np.float32)
+        move = np.where(back, steer_towards(s.pos, s.heading, s.mask, cell), move)
+        info = np.where(back[:, None], again, info)
+        has = has | back
+    return has, move, info
+
+
 class Prior:
     """One planner instance serving the rows of one Situation stream."""
 
@@ -98,6 +119,8 @@ class Prior:
         heading = self.planner.act(s)
         if self.name == "lawnmower-exit":  # needs the planner as it is after this step's choice
             has, confirm, info = look_again_proposal(s, self.planner, heading)
+        elif self.name == "lawnmower-revisit":
+            has, confirm, info = revisit_proposal(s, self.planner, heading)
         elif self.name == "lawnmower-confirm":
             has, confirm, info = confirm_proposal(s)
         if saved is not None:
@@ -110,7 +133,7 @@ class Prior:
 
     def restrict(self, mask: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """The headings the learned policy may take: all allowed ones ('lawnmower'), or the
-        proposals only ('lawnmower-confirm'); ``obs`` is :func:`policy_input`'s output."""
+        proposals only (the two-way priors); ``obs`` is :func:`policy_input`'s output."""
         if self.name == "lawnmower":
             return mask
         proposed = (obs[:, _LAWN] > 0) | (obs[:, PROPOSAL] > 0)

@@ -35,7 +35,13 @@ def swarm_traj(out):
 
 @pytest.mark.parametrize(
     "policy,episode,protocol",
-    [("lawnmower", 1, "paper"), ("coverage", 2, "paper"), ("lawnmower", 5, "field"), ("ddqn", 0, "paper")],
+    [
+        ("lawnmower", 1, "paper"),
+        ("coverage", 2, "paper"),
+        ("lawnmower", 5, "field"),
+        ("ddqn", 0, "paper"),
+        ("revisit", 56, "paper"),  # a pass-back revisit: 41 steps, 56 with the look-again rule alone
+    ],
 )
 def test_lockstep_swarm_reproduces_the_simulator_exactly(tmp_path, policy, episode, protocol):
     cfg = SwarmConfig(

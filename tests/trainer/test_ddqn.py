@@ -170,8 +170,28 @@ def test_untrained_network_with_a_proposal_bonus_looks_again_like_the_rule():
         TrainConfig(prior="lawnmower", proposal_bonus=0.5)
 
 
+def test_the_uncertainty_reward_weight_reaches_the_missions_and_their_rewards():
+    from sim_bridge.batch import BatchCore
+    from sim_bridge.scenarios import episode_seed
+
+    paid = []
+    for weight in (1.0, 0.0):
+        cfg = TrainConfig(scenarios=("paper-c3",), uncertainty_reward=weight).mission("paper-c3")
+        assert cfg.rewards.beta_4 == weight
+        core = BatchCore(cfg, 1)
+        core.reset([episode_seed(cfg.name, 0)])
+        # straight east for five steps: new cells every step, nothing declared yet
+        paid.append(
+            sum(core.step(np.zeros((1, cfg.n_vehicles), dtype=np.int64)).reward.sum() for _ in range(5))
+        )
+    assert paid[0] - paid[1] > 0.05, "r_g pays for sweeping new cells; without it that is gone"
+    with pytest.raises(ValueError, match="uncertainty_reward"):
+        TrainConfig(uncertainty_reward=-1.0)
+
+
 @pytest.mark.parametrize(
-    "prior,bonus", [("lawnmower", 0.2), ("lawnmower-confirm", 0.0), ("lawnmower-exit", 0.0)]
+    "prior,bonus",
+    [("lawnmower", 0.2), ("lawnmower-confirm", 0.0), ("lawnmower-exit", 0.0), ("lawnmower-revisit", 0.0)],
 )
 def test_a_prior_model_exports_and_plays_the_same_moves_under_onnxruntime(tmp_path, prior, bonus):
     tc = TrainConfig(

@@ -1,0 +1,88 @@
+"""Revisit: look again, and once the strip is swept, go back to the cells that lean to a target.
+
+Why: at the end of its first pass a vehicle's own map ranks a target it missed among the few
+most target-like undecided cells of its strip. On held-out episodes 900000..900199 under the
+look-again rule (``scripts/first_pass_ranks.py``) the missed target had the lowest ``T`` of the
+strip in 11 of 22 cases on paper-c3 and 5 of 14 on paper-t1, and was among the 14 lowest in 20
+and 13, while a strip holds on average 7.4 (c3) / 13.0 (t1) undecided cells with ``T < -1``.
+The lawnmower's pass back re-sweeps the whole strip instead (another 150-350 steps; at three
+boats it does not end within ``k_max``), so a first-pass miss was found late or not at all.
+
+During the pass back (the plan's waypoints after ``LawnmowerPolicy.pass_end``) a vehicle steers
+to its *suspect*: the undecided cell of its own strip with the lowest ``T`` below ``-tau``
+(``-ln(p_bar/(1-p_bar)) < T < -tau``; ties: nearest, then row-major), and sweeps on when it
+has none. Like the look-again rule it keeps no state: a target's ``T`` falls as the vehicle
+comes near, so it stays the suspect until declared; a false alarm's rises and drops out. While
+a vehicle has a suspect its planner's stall clock is held, so the pass back's waypoints are not
+skipped as unreachable during the detour. After the pass back the plan starts over and the
+rule rests until the next pass back.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from runtime.policies.base import Situation
+from runtime.policies.lawnmower import LawnmowerPolicy, steer_towards
+from runtime.policies.lookagain import LookAgainPolicy
+
+REVISIT_TAU = 1.0
+"""Suspects have ``T < -REVISIT_TAU``: leaning to a target. Not part of a model's contract. On
+held-out episodes ``T < -2``, ``< 0``, ``< +1`` and ``< +2`` did as well (docs/results.md)."""
+
+
+def suspect_cells(
+    s: Situation, planner: LawnmowerPolicy, tau: float = REVISIT_TAU
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(has (V,) bool, cell (V, 2), its T (V,)): each row's suspect, for rows in their pass
+    back; holds the stall clock of the rows that have one."""
+    has = np.zeros(len(s.pos), dtype=bool)
+    cell = np.zeros((len(s.pos), 2), dtype=np.int64)
+    belief = np.zeros(len(s.pos), dtype=np.float32)
+    rows = np.flatnonzero(planner.index >= planner.pass_end)
+    if rows.size == 0:
+        return has, cell, belief
+    pad, (_, h), wp = s.spec.pad, s.shape, s.belief_p.shape[-1]
+    x0, x1 = planner.strip[rows, 0], planner.strip[rows, 1]
+    # a narrower strip repeats its last column: the same cell twice does not change the argmin
+    cx = np.minimum(x0[:, None] + np.arange(int((x1 - x0).max()))[None], x1[:, None] - 1)
+    span = cx.shape[1]
+    cx = np.broadcast_to(cx[:, None, :], (rows.size, h, span)).reshape(rows.size, -1)
+    cy = np.repeat(np.arange(h), span)[None]
+    t = s.belief_p.reshape(len(s.pos), -1)[rows[:, None], (cy + pad) * wp + cx + pad]
+    cand = (t < -tau) & (t > -s.sensor.threshold)
+    d2 = (cx - s.pos[rows, :1]) ** 2 + (cy - s.pos[rows, 1:]) ** 2
+    # the distance term (< 0.02) breaks ties between equal beliefs (equal counts)
+    score = np.where(cand, t + 1e-4 * np.sqrt(d2), np.inf)
+    j = np.argmin(score, axis=1)
+    found = np.isfinite(score[np.arange(rows.size), j])
+    has[rows] = found
+    cell[rows] = np.stack([cx[np.arange(rows.size), j], cy[0, j]], axis=-1)
+    belief[rows] = t[np.arange(rows.size), j]
+    held = rows[found]
+    planner.since[held] = 0
+    planner.best[held] = np.inf
+    return has, cell, belief
+
+
+class RevisitPolicy(LookAgainPolicy):
+    """The look-again rule, plus the revisit of suspects during the pass back."""
+
+    name = "revisit"
+
+    def __init__(
+        self,
+        tau: float = 3.0,
+        revisit_tau: float = REVISIT_TAU,
+        lane_spacing: int | None = None,
+        stall: int = 25,
+    ) -> None:
+        if revisit_tau < 0:
+            raise ValueError(f"revisit_tau must be >= 0, got {revisit_tau}")
+        super().__init__(tau, lane_spacing, stall)
+        self.revisit_tau = revisit_tau
+
+    def act(self, s: Situation) -> np.ndarray:
+        heading = super().act(s)
+        has, cell, _ = suspect_cells(s, self, self.revisit_tau)
+        return np.where(has, steer_towards(s.pos, s.heading, s.mask, cell), heading)

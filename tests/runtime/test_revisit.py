@@ -1,0 +1,87 @@
+import numpy as np
+import pytest
+
+from runtime.grid import DX, DY
+from runtime.observe import ObsSpec
+from runtime.policies import make_policy
+from runtime.policies.prior import PROPOSAL, Prior, policy_input
+from runtime.policies.revisit import RevisitPolicy, suspect_cells
+from sim_bridge.batch import BatchCore
+from sim_bridge.scenarios import scenario
+from tests.runtime.test_policies import situation
+
+
+def _in_pass_back(belief, pos=(35, 50), heading=2):
+    """Vehicle 0 in the middle strip [30, 60) of a 90 x 60 area, its first pass done."""
+    s = situation(pos, heading, belief, others=[(5, 30), (75, 30)])
+    planner = RevisitPolicy()
+    planner.act(s)  # plans the strip
+    return s, planner
+
+
+def test_the_suspect_is_the_most_target_like_undecided_cell_of_the_own_strip():
+    t = np.zeros((60, 90), dtype=np.float32)
+    t[5, 50] = -2.2  # the suspect
+    t[40, 36] = -1.1  # nearer, but less target-like
+    t[30, 25] = -4.0  # more target-like, but in the western neighbour's strip
+    t[10, 40] = -5.0  # declared already
+    t[50, 55] = -0.5  # not below -tau
+    s, planner = _in_pass_back(t)
+    assert not suspect_cells(s, planner)[0][0], "no suspects during the first pass"
+    planner.index[0] = planner.pass_end[0]
+    has, cell, belief = suspect_cells(s, planner)
+    assert has[0] and tuple(cell[0]) == (50, 5) and belief[0] == pytest.approx(-2.2)
+    t[5, 50] = -1.1  # now a tie with (36, 40): the nearer one
+    s, _ = _in_pass_back(t)
+    assert tuple(suspect_cells(s, planner)[1][0]) == (36, 40)
+    assert not suspect_cells(s, planner, tau=1.5)[0][0]
+
+
+def test_a_vehicle_with_a_suspect_steers_to_it_and_keeps_its_waypoint():
+    t = np.zeros((60, 90), dtype=np.float32)
+    t[5, 50] = -2.2
+    s, planner = _in_pass_back(t, pos=(35, 50), heading=0)
+    planner.index[0] = waypoint = planner.pass_end[0]
+    move = planner.act(s)[0]
+    nxt = s.pos[0] + (DX[move], DY[move])
+    assert np.hypot(*(nxt - (50, 5))) < np.hypot(*(s.pos[0] - (50, 5)))
+    # standing still for longer than the stall limit (the detour, as the sweep sees it) does not
+    # skip the waypoint while the suspect is there; once it is gone, the stall rule acts again
+    for _ in range(planner.stall + 5):
+        planner.act(s)
+    assert planner.index[0] == waypoint
+    t[5, 50] = 0.0
+    s, _ = _in_pass_back(t, pos=(35, 50), heading=0)
+    for _ in range(planner.stall + 5):
+        planner.act(s)
+    assert planner.index[0] != waypoint
+
+
+def test_revisit_refuses_a_bad_threshold():
+    with pytest.raises(ValueError, match="revisit_tau"):
+        RevisitPolicy(revisit_tau=-1.0)
+
+
+def test_taking_the_revisit_proposal_whenever_offered_is_the_revisit_policy():
+    # a small area, so that the pass back starts within the test
+    cfg = scenario("paper-c3", fusion="evidence").replace(
+        width=50, height=50, n_targets=4, obs=ObsSpec(prior="lawnmower-revisit", confirm_t=3.0)
+    )
+    core = BatchCore(cfg, 4)
+    core.reset([np.random.SeedSequence(s) for s in (11, 12, 13, 14)])
+    prior, rule = Prior("lawnmower-revisit"), make_policy("revisit")
+    revisits = 0
+    for _ in range(150):
+        s = core.situation()
+        x = policy_input(s, prior)
+        proposal, lawn = x[:, PROPOSAL], x[:, -8:]
+        has = proposal.sum(1) > 0
+        revisits += int(
+            (has & (prior.planner.index >= prior.planner.pass_end) & ~core.done.repeat(core.N)).sum()
+        )
+        take = np.where(has, proposal.argmax(1), lawn.argmax(1))
+        assert np.array_equal(take, rule.act(s))
+        core.step(take.reshape(core.B, core.N))
+        if core.done.all():
+            break
+    assert revisits > 0, "no suspect offered during a pass back"
