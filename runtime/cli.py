@@ -16,6 +16,9 @@ import click
 
 from runtime.fusion import FUSION_MODES
 from runtime.observe import PRIORS
+from runtime.policies.base import POLICY_NAMES
+
+POLICY_HELP = ", ".join(POLICY_NAMES[:-1]) + " or " + POLICY_NAMES[-1] + "."
 
 
 def _clean_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -62,7 +65,7 @@ def scenarios() -> None:
     "--policy",
     default="random",
     show_default=True,
-    help="random, coverage, lawnmower, lookagain, revisit or ddqn.",
+    help=POLICY_HELP,
 )
 @click.option(
     "--episode", default=0, show_default=True, type=click.IntRange(min=0), help="Episode index (seeds it)."
@@ -132,7 +135,7 @@ def sim(
     "--policy",
     default="coverage",
     show_default=True,
-    help="random, coverage, lawnmower, lookagain, revisit or ddqn.",
+    help=POLICY_HELP,
 )
 @click.option("--episodes", default=100, show_default=True, type=click.IntRange(min=1))
 @click.option(
@@ -467,7 +470,7 @@ def keys(out: Path, vehicles: int, hosts: tuple[str, ...]) -> None:
     "--policy",
     default="lawnmower",
     show_default=True,
-    help="ddqn, coverage, lawnmower, lookagain, revisit or random.",
+    help=POLICY_HELP,
 )
 @click.option("--model", type=click.Path(dir_okay=False), default=None, help="ONNX model for ddqn.")
 @click.option(

@@ -94,6 +94,8 @@ def _registry() -> dict[str, Callable[..., Policy]]:
 
 
 BASELINES = ("random", "coverage", "lawnmower")
+POLICY_NAMES = ("random", "coverage", "lawnmower", "lookagain", "revisit", "ddqn")
+"""What ``make_policy`` knows, without importing the policies (for the CLI's help)."""
 
 
 def make_policy(name: str, **kwargs: object) -> Policy:

@@ -169,3 +169,9 @@ def test_steering_turns_towards_a_goal_behind_instead_of_running_away():
         if np.abs(p - [40, 50]).max() <= 1:
             break
     assert np.abs(p - [40, 50]).max() <= 1
+
+
+def test_the_policy_names_are_the_registry():
+    from runtime.policies.base import POLICY_NAMES, _registry
+
+    assert tuple(_registry()) == POLICY_NAMES
