@@ -61,8 +61,8 @@ class ObsSpec:
     """G: the summary's blocks per side."""
     prior: str = ""
     """Planner proposals that end the observation ('' = none, 'lawnmower', 'lawnmower-confirm',
-    'lawnmower-exit', 'lawnmower-revisit'): the policy appends them (``runtime.policies.prior``), since the planner
-    keeps state."""
+    'lawnmower-exit', 'lawnmower-revisit'): the policy appends them (``runtime.policies.prior``),
+    since the planner keeps state."""
     confirm_t: float = 3.5
     """'lawnmower-confirm': a candidate is a cell with ``-ln(p_bar/(1-p_bar)) < T < -confirm_t``
     (3.5: one detection short of declared at d = 0.9, f = 0.3); 'lawnmower-exit': a leaving cell

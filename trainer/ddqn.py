@@ -54,9 +54,9 @@ class TrainConfig:
     """Added to the Q value of the prior's heading, inside the network (and its ONNX graph): an
     untrained network follows the planner and learns where leaving it pays."""
     proposal_bonus: float = 0.0
-    """The same for the second heading of a two-way prior ('lawnmower-confirm' or
-    'lawnmower-exit' / 'lawnmower-revisit': the confirm, look-again or revisit move): an untrained network takes that move
-    wherever it is offered, and learns where refusing it pays."""
+    """The same for the second heading of a two-way prior ('lawnmower-confirm', 'lawnmower-exit',
+    'lawnmower-revisit': the confirm, look-again or revisit move): an untrained network takes that
+    move wherever it is offered, and learns where refusing it pays."""
     true_target_reward: bool = False
     """r_t1 pays only for declared cells that hold a target, not for false alarms
     (``RewardConfig.true_targets_only``; the paper's r_t1 pays for both)."""

@@ -8,7 +8,7 @@ from runtime.observe import ObsSpec
 from runtime.policies import make_policy
 from runtime.policies.lawnmower import LawnmowerPolicy, strip_passes
 from runtime.policies.lookagain import LookAgainPolicy, leaving_cells, seen_again
-from runtime.policies.prior import Prior, policy_input
+from runtime.policies.prior import PROPOSAL, Prior, policy_input
 from sim_bridge.batch import BatchCore
 from sim_bridge.scenarios import scenario
 from tests.runtime.test_policies import situation
@@ -78,20 +78,33 @@ def _core(prior: str) -> BatchCore:
     return core
 
 
-def test_taking_the_exit_proposal_whenever_offered_is_the_look_again_policy():
-    core = _core("lawnmower-exit")
-    prior, rule = Prior("lawnmower-exit"), make_policy("lookagain", tau=3.0)
-    offered = 0
-    for _ in range(200):
+def play_taking_proposals(core: BatchCore, prior: Prior, rule, steps: int) -> tuple[int, int]:
+    """Step ``core`` taking the prior's second heading wherever it is offered, the sweep's
+    elsewhere, checking each step that this is ``rule``'s move and that at most two headings are
+    allowed; return how often a second heading was offered, and how often to a running episode's
+    vehicle on its pass back."""
+    offered = offered_back = 0
+    for _ in range(steps):
         s = core.situation()
         x = policy_input(s, prior)
-        confirm, lawn = x[:, -(2 * 8 + 2) : -(8 + 2)], x[:, -8:]
-        has = confirm.sum(1) > 0
+        proposal, lawn = x[:, PROPOSAL], x[:, -8:]
+        has = proposal.sum(1) > 0
         offered += int(has.sum())
-        take = np.where(has, confirm.argmax(1), lawn.argmax(1))
+        back = (prior.planner.index >= prior.planner.pass_end) & ~core.done.repeat(core.N)
+        offered_back += int((has & back).sum())
+        take = np.where(has, proposal.argmax(1), lawn.argmax(1))
         assert (prior.restrict(s.mask, x).sum(1) <= 2).all()
         assert np.array_equal(take, rule.act(s))
         core.step(take.reshape(core.B, core.N))
+        if core.done.all():
+            break
+    return offered, offered_back
+
+
+def test_taking_the_exit_proposal_whenever_offered_is_the_look_again_policy():
+    core = _core("lawnmower-exit")
+    prior, rule = Prior("lawnmower-exit"), make_policy("lookagain", tau=3.0)
+    offered, _ = play_taking_proposals(core, prior, rule, 200)
     assert offered > 0, "no leaving cell in 200 steps of two episodes"
 
 

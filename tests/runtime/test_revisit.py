@@ -4,10 +4,11 @@ import pytest
 from runtime.grid import DX, DY
 from runtime.observe import ObsSpec
 from runtime.policies import make_policy
-from runtime.policies.prior import PROPOSAL, Prior, policy_input
+from runtime.policies.prior import Prior
 from runtime.policies.revisit import RevisitPolicy, suspect_cells
 from sim_bridge.batch import BatchCore
 from sim_bridge.scenarios import scenario
+from tests.runtime.test_lookagain import play_taking_proposals
 from tests.runtime.test_policies import situation
 
 
@@ -70,18 +71,5 @@ def test_taking_the_revisit_proposal_whenever_offered_is_the_revisit_policy():
     core = BatchCore(cfg, 4)
     core.reset([np.random.SeedSequence(s) for s in (11, 12, 13, 14)])
     prior, rule = Prior("lawnmower-revisit"), make_policy("revisit")
-    revisits = 0
-    for _ in range(150):
-        s = core.situation()
-        x = policy_input(s, prior)
-        proposal, lawn = x[:, PROPOSAL], x[:, -8:]
-        has = proposal.sum(1) > 0
-        revisits += int(
-            (has & (prior.planner.index >= prior.planner.pass_end) & ~core.done.repeat(core.N)).sum()
-        )
-        take = np.where(has, proposal.argmax(1), lawn.argmax(1))
-        assert np.array_equal(take, rule.act(s))
-        core.step(take.reshape(core.B, core.N))
-        if core.done.all():
-            break
+    _, revisits = play_taking_proposals(core, prior, rule, 150)
     assert revisits > 0, "no suspect offered during a pass back"
