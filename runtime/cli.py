@@ -255,6 +255,13 @@ def reproduce(
     help="Confirm / look-again candidates need T < -t.",
 )
 @click.option("--confirm-edge", default=0, show_default=True, type=click.IntRange(min=0), help="Edge band.")
+@click.option(
+    "--edge-lane",
+    default=0,
+    show_default=True,
+    type=click.IntRange(min=0),
+    help="The prior's first pass runs its edge lanes this many cells from the area's edge (0 = off).",
+)
 @click.option("--prior-bonus", default=0.0, show_default=True, type=click.FloatRange(min=0), help="Q bonus.")
 @click.option(
     "--proposal-bonus",
@@ -280,6 +287,13 @@ def reproduce(
     "--start-e", default=1.0, show_default=True, type=click.FloatRange(0, 1), help="Initial epsilon."
 )
 @click.option("--end-e", default=0.05, show_default=True, type=click.FloatRange(0, 1), help="Final epsilon.")
+@click.option(
+    "--gamma",
+    default=0.98,
+    show_default=True,
+    type=click.FloatRange(0, 1, max_open=True),
+    help="Discount factor.",
+)
 @click.option("--per-vehicle", is_flag=True, help="One network per vehicle (paper Algorithm 1).")
 @click.option("--num-envs", default=16, show_default=True, type=click.IntRange(min=1))
 @click.option("--seed", default=1, show_default=True, type=int)
@@ -299,12 +313,14 @@ def train(
     prior: str,
     confirm_t: float,
     confirm_edge: int,
+    edge_lane: int,
     prior_bonus: float,
     proposal_bonus: float,
     true_target_reward: bool,
     uncertainty_reward: float,
     start_e: float,
     end_e: float,
+    gamma: float,
     per_vehicle: bool,
     num_envs: int,
     seed: int,
@@ -326,7 +342,7 @@ def train(
     else:
         prior = "" if prior == "none" else prior
         tc = TrainConfig(scenarios=names, total_steps=steps, fusion=fusion, global_summary=global_summary,
-                         prior=prior, confirm_t=confirm_t, confirm_edge=confirm_edge, prior_bonus=prior_bonus, proposal_bonus=proposal_bonus, true_target_reward=true_target_reward, uncertainty_reward=uncertainty_reward, start_e=start_e, end_e=end_e,
+                         prior=prior, confirm_t=confirm_t, confirm_edge=confirm_edge, edge_lane=edge_lane, prior_bonus=prior_bonus, proposal_bonus=proposal_bonus, true_target_reward=true_target_reward, uncertainty_reward=uncertainty_reward, start_e=start_e, end_e=end_e, gamma=gamma,
                          shared=not per_vehicle, num_envs=num_envs, seed=seed, eval_every=eval_every,
                          eval_episodes=eval_episodes, threads=threads)  # fmt: skip
     for n in tc.scenarios:

@@ -36,7 +36,7 @@ PRIOR_SIZES = {"": 0, "lawnmower": M, "lawnmower-confirm": 2 * M + 2, "lawnmower
                "lawnmower-revisit": 2 * M + 2}  # fmt: skip
 """Length of the observation's prior part for each ``ObsSpec.prior``."""
 PRIORS = tuple(PRIOR_SIZES)
-LAYOUT_FIELDS = ("global_summary", "blocks", "prior", "confirm_t", "confirm_edge")
+LAYOUT_FIELDS = ("global_summary", "blocks", "prior", "confirm_t", "confirm_edge", "edge_lane")
 """The ObsSpec fields a model brings with it (``runtime.policies.onnx.model_layout``); the
 others (radii, sigma) belong to the mission and must agree with the model."""
 
@@ -72,6 +72,10 @@ class ObsSpec:
     """'lawnmower-confirm': within this many cells of the area's edge, where a sweep sees cells
     fewer times, any undeclared cell with ``T < 0`` (target more likely than not) is a candidate
     too (0 = off)."""
+    edge_lane: int = 0
+    """With a prior: its sweep's first pass runs the lane nearest the area's west (east) edge
+    at most this many cells from that edge (``LawnmowerPolicy.edge_lane``; 0 = off, the lane
+    half a spacing in)."""
 
     def __post_init__(self) -> None:
         for name in ("r_s", "r_c", "r_o", "r_d", "blocks"):
@@ -79,8 +83,9 @@ class ObsSpec:
                 raise ValueError(f"ObsSpec.{name} must be >= 1, got {getattr(self, name)}")
         if self.sigma_c <= 0:
             raise ValueError(f"ObsSpec.sigma_c must be positive, got {self.sigma_c}")
-        if self.confirm_edge < 0:
-            raise ValueError(f"ObsSpec.confirm_edge must be >= 0, got {self.confirm_edge}")
+        for name in ("confirm_edge", "edge_lane"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"ObsSpec.{name} must be >= 0, got {getattr(self, name)}")
         if self.confirm_t <= 0:
             raise ValueError(f"ObsSpec.confirm_t must be positive, got {self.confirm_t}")
         if self.prior not in PRIORS:

@@ -50,6 +50,8 @@ class TrainConfig:
     """Candidate threshold of the 'lawnmower-confirm', '-exit' and '-revisit' priors (ObsSpec.confirm_t)."""
     confirm_edge: int = 0
     """Edge band of the 'lawnmower-confirm' prior (ObsSpec.confirm_edge)."""
+    edge_lane: int = 0
+    """The prior sweep's first-pass edge lanes this many cells from the area's edge (ObsSpec.edge_lane; 0 = off)."""
     prior_bonus: float = 0.0
     """Added to the Q value of the prior's heading, inside the network (and its ONNX graph): an
     untrained network follows the planner and learns where leaving it pays."""
@@ -116,6 +118,10 @@ class TrainConfig:
             raise ValueError("at least one training scenario")
         if self.prior_bonus and not self.prior:
             raise ValueError("prior_bonus needs a prior")
+        if self.edge_lane and not self.prior:
+            raise ValueError("edge_lane needs a prior (it moves the prior's sweep)")
+        if not 0 <= self.gamma < 1:
+            raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
         if self.uncertainty_reward < 0:
             raise ValueError(f"uncertainty_reward must be >= 0, got {self.uncertainty_reward}")
         if self.proposal_bonus and self.prior not in TWO_WAY:
@@ -129,6 +135,7 @@ class TrainConfig:
             prior=self.prior,
             confirm_t=self.confirm_t,
             confirm_edge=self.confirm_edge,
+            edge_lane=self.edge_lane,
         )
         rewards = dataclasses.replace(
             base.rewards, true_targets_only=self.true_target_reward, beta_4=self.uncertainty_reward

@@ -16,6 +16,10 @@ to the nearer end, the other lane, then the rest of the first one, whenever that
 shorter than the run to the corner (on held-out episodes 900000..900499 it cut the mean search
 time by 3-11 steps on every two-lane scenario; docs/results.md). When a pass is done the vehicle
 sweeps back on lanes shifted by half a spacing, and so on, for as long as the mission lasts.
+With ``edge_lane = k > 0`` the first pass's lane nearest the area's west (east) edge runs at most
+``k`` cells from that edge instead of half a spacing in, so that the edge columns get about as
+many looks as the rest (off for the lawnmower baseline; the revisit rule's default is 3:
+``runtime.policies.revisit``).
 
 Steering respects the turn limit: each step the vehicle takes the allowed heading whose next cell
 is nearest the current waypoint (ties: smaller turn, then lower index), or, when no allowed move
@@ -48,9 +52,17 @@ def strip_plan(
 
 
 def strip_passes(
-    rank: int, n: int, start: np.ndarray, shape: tuple[int, int], spacing: int, r_s: int
+    rank: int,
+    n: int,
+    start: np.ndarray,
+    shape: tuple[int, int],
+    spacing: int,
+    r_s: int,
+    edge_lane: int = 0,
 ) -> tuple[np.ndarray, int]:
-    """:func:`strip_plan`'s waypoints and how many of them make up the first pass."""
+    """:func:`strip_plan`'s waypoints and how many of them make up the first pass; with
+    ``edge_lane = k > 0`` the first pass's lane nearest the west (east) edge of the area runs
+    at most ``k`` cells from it (see the module docstring)."""
     w, h = shape
     x0, x1 = strip_bounds(rank, n, w)
     width = max(x1 - x0, 1)
@@ -60,6 +72,11 @@ def strip_passes(
     lanes_n = max(1, int(np.floor(width / spacing + 0.5)), int(np.ceil(width / (2 * (r_s - 1)))))
     lanes = x0 + (np.arange(lanes_n) + 0.5) * width / lanes_n
     shifted = np.clip(lanes + 0.5 * width / lanes_n, x0, x1 - 1)[::-1]
+    if edge_lane:
+        if x0 == 0:
+            lanes[0] = min(lanes[0], edge_lane)
+        if x1 == w:
+            lanes[-1] = max(lanes[-1], w - 1 - edge_lane)
     # lane ends close enough to the north and south edges that the strip's corners, half a lane
     # off, stay within R_s even when a waypoint is reached a cell early
     half_gap = width / lanes_n / 2
@@ -104,10 +121,12 @@ class LawnmowerPolicy:
 
     name = "lawnmower"
 
-    def __init__(self, lane_spacing: int | None = None, stall: int = 25) -> None:
+    def __init__(self, lane_spacing: int | None = None, stall: int = 25, edge_lane: int = 0) -> None:
         if lane_spacing is not None and lane_spacing < 1:
             raise ValueError("lane_spacing must be >= 1")
-        self.lane_spacing, self.stall = lane_spacing, stall
+        if edge_lane < 0:
+            raise ValueError(f"edge_lane must be >= 0, got {edge_lane}")
+        self.lane_spacing, self.stall, self.edge_lane = lane_spacing, stall, edge_lane
         self.plan = np.zeros((0, 1, 2), dtype=np.int64)
         self.length = np.zeros(0, dtype=np.int64)
         self.index = np.zeros(0, dtype=np.int64)
@@ -125,7 +144,9 @@ class LawnmowerPolicy:
             xs = s.swarm_pos[v, :, 0]
             order = np.lexsort((np.arange(len(xs)), xs))
             rank = int(np.flatnonzero(order == s.vehicle[v])[0])
-            plans.append(strip_passes(rank, s.n_vehicles, s.pos[v], s.shape, spacing, s.spec.r_s))
+            plans.append(
+                strip_passes(rank, s.n_vehicles, s.pos[v], s.shape, spacing, s.spec.r_s, self.edge_lane)
+            )
             self.strip[v] = strip_bounds(rank, s.n_vehicles, s.shape[0])
         width = max(max(len(p) for p, _ in plans), self.plan.shape[1])
         if width > self.plan.shape[1]:

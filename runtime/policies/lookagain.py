@@ -78,10 +78,12 @@ class LookAgainPolicy(LawnmowerPolicy):
 
     name = "lookagain"
 
-    def __init__(self, tau: float = 3.0, lane_spacing: int | None = None, stall: int = 25) -> None:
+    def __init__(
+        self, tau: float = 3.0, lane_spacing: int | None = None, stall: int = 25, edge_lane: int = 0
+    ) -> None:
         if tau <= 0:
             raise ValueError(f"tau must be positive, got {tau}")
-        super().__init__(lane_spacing, stall)
+        super().__init__(lane_spacing, stall, edge_lane)
         self.tau = tau
 
     def act(self, s: Situation) -> np.ndarray:

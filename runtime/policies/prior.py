@@ -116,6 +116,7 @@ class Prior:
     def features(self, s: Situation, peek: bool = False) -> np.ndarray:
         """(V, size of the prior part) float32: the proposals for each row of ``s``."""
         saved = copy.deepcopy(self.planner.__dict__) if peek else None
+        self.planner.edge_lane = s.spec.edge_lane  # read when it plans a new mission
         heading = self.planner.act(s)
         if self.name == "lawnmower-exit":  # needs the planner as it is after this step's choice
             has, confirm, info = look_again_proposal(s, self.planner, heading)

@@ -16,6 +16,16 @@ comes near, so it stays the suspect until declared; a false alarm's rises and dr
 a vehicle has a suspect its planner's stall clock is held, so the pass back's waypoints are not
 skipped as unreachable during the detour. After the pass back the plan starts over and the
 rule rests until the next pass back.
+
+Edge lanes (``edge_lane = EDGE_LANE``): the first pass runs its lane nearest the west (east) edge
+of the area 3 cells from that edge instead of half a spacing in (5 cells at 5 boats), so that
+the edge columns are seen as often as the rest; the pass back is unchanged. Why: of the rule's
+failures, those on paper-c4 were mostly targets at ``x <= 1`` seen by one lane only. On
+episodes 0..499 of the nine scenarios failures fell from 28 to 20 of 4500 at a cost of
+-3.1..+2.9 steps per scenario (docs/results.md, "Edge lanes"); 2 cells cost more and bought
+nothing more (held-out 901000..901499). Widening the suspects' region by ``R_s`` beyond the
+strip, or letting a vehicle whose pass back is done chase suspects anywhere: no change beyond
+noise (held-out 903000..903499).
 """
 
 from __future__ import annotations
@@ -29,6 +39,9 @@ from runtime.policies.lookagain import LookAgainPolicy
 REVISIT_TAU = 1.0
 """Suspects have ``T < -REVISIT_TAU``: leaning to a target. Not part of a model's contract. On
 held-out episodes ``T < -2``, ``< 0``, ``< +1`` and ``< +2`` did as well (docs/results.md)."""
+EDGE_LANE = 3
+"""The rule's first-pass edge lanes, in cells from the area's edge (``LawnmowerPolicy.edge_lane``;
+a model's prior takes ``ObsSpec.edge_lane`` instead)."""
 
 
 def suspect_cells(
@@ -76,10 +89,11 @@ class RevisitPolicy(LookAgainPolicy):
         revisit_tau: float = REVISIT_TAU,
         lane_spacing: int | None = None,
         stall: int = 25,
+        edge_lane: int = EDGE_LANE,
     ) -> None:
         if revisit_tau < 0:
             raise ValueError(f"revisit_tau must be >= 0, got {revisit_tau}")
-        super().__init__(tau, lane_spacing, stall)
+        super().__init__(tau, lane_spacing, stall, edge_lane)
         self.revisit_tau = revisit_tau
 
     def act(self, s: Situation) -> np.ndarray:

@@ -124,3 +124,25 @@ def test_look_again_refuses_a_bad_threshold():
         LookAgainPolicy(tau=0)
     s = dataclasses.replace(situation((5, 5), 0, np.zeros((20, 20), np.float32)))
     assert LookAgainPolicy().act(s).shape == (1,)
+
+
+@pytest.mark.parametrize("n", [5, 3])
+def test_edge_lanes_move_only_the_first_pass_lanes_nearest_the_area_edges(n):
+    w = 100
+    for rank in range(n):
+        start = np.array([rank * w // n + 2, 50])
+        plain, k0 = strip_passes(rank, n, start, (w, 100), 10, 7)
+        moved, k = strip_passes(rank, n, start, (w, 100), 10, 7, edge_lane=3)
+        assert k == k0 and len(moved) == len(plain)
+        assert np.array_equal(moved[k:], plain[k:]), "the pass back stays where it was"
+        first, lanes = moved[:k, 0], np.unique(plain[:k0, 0])
+        if rank == 0:
+            assert first.min() == 3 and lanes.min() > 3
+            assert np.array_equal(np.unique(first)[1:], lanes[1:])
+        elif rank == n - 1:
+            assert first.max() == w - 4 and lanes.max() < w - 4
+            assert np.array_equal(np.unique(first)[:-1], lanes[:-1])
+        else:
+            assert np.array_equal(moved, plain), "an inner strip has no edge lane"
+    with pytest.raises(ValueError, match="edge_lane"):
+        LawnmowerPolicy(edge_lane=-1)

@@ -189,6 +189,17 @@ def test_the_uncertainty_reward_weight_reaches_the_missions_and_their_rewards():
         TrainConfig(uncertainty_reward=-1.0)
 
 
+def test_the_edge_lane_and_gamma_reach_the_missions_and_bad_values_are_refused():
+    cfg = TrainConfig(scenarios=("paper-c3",), prior="lawnmower-revisit", edge_lane=3).mission("paper-c3")
+    assert cfg.obs.edge_lane == 3 and TrainConfig().mission("paper-c3").obs.edge_lane == 0
+    with pytest.raises(ValueError, match="edge_lane"):
+        TrainConfig(prior="lawnmower-revisit", edge_lane=-2).mission("paper-c3")
+    with pytest.raises(ValueError, match="edge_lane needs a prior"):
+        TrainConfig(edge_lane=3)
+    with pytest.raises(ValueError, match="gamma"):
+        TrainConfig(gamma=1.0)
+
+
 @pytest.mark.parametrize(
     "prior,bonus",
     [("lawnmower", 0.2), ("lawnmower-confirm", 0.0), ("lawnmower-exit", 0.0), ("lawnmower-revisit", 0.0)],
