@@ -8,6 +8,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 PY=${PY:-$ROOT/.venv/bin/python}
+# a relative PY (the Makefile passes .venv/bin/python) would make the compose plugin link below dangle
+if [[ $PY == */* && $PY != /* ]]; then PY=$ROOT/$PY; fi
 WORK=${USV_DOCKER_WORK:-/tmp/usv-docker}
 NS=usvdock$$
 SOCK=$WORK/docker.sock
