@@ -20,12 +20,12 @@ rule rests until the next pass back.
 Edge lanes (``edge_lane = EDGE_LANE``): the first pass runs its lane nearest the west (east) edge
 of the area 3 cells from that edge instead of half a spacing in (5 cells at 5 boats), so that
 the edge columns are seen as often as the rest; the pass back is unchanged. Why: of the rule's
-failures, those on paper-c4 were mostly targets at ``x <= 1`` seen by one lane only. On
-episodes 0..499 of the nine scenarios failures fell from 28 to 20 of 4500 at a cost of
--3.1..+2.9 steps per scenario (docs/results.md, "Edge lanes"); 2 cells cost more and bought
-nothing more (held-out 901000..901499). Widening the suspects' region by ``R_s`` beyond the
-strip, or letting a vehicle whose pass back is done chase suspects anywhere: no change beyond
-noise (held-out 903000..903499).
+failures, those on paper-c4 were mostly targets at ``x <= 1`` seen by one lane only. Over four
+sets of 9 x 500 episodes (0..499, held-out 901000.., 903000.., further 902000..) failures fell from
+110 to 87 for about 1.2 steps more per scenario mean (docs/results.md, "Edge lanes"): a trade of
+a little time for accuracy. 2 cells cost more and bought nothing more (901000..901499). Widening
+the suspects' region by ``R_s`` beyond the strip, or letting a vehicle whose pass back is done
+chase suspects anywhere: no change beyond noise (903000..903499).
 """
 
 from __future__ import annotations
