@@ -18,8 +18,9 @@ keeps state, the pure observation builder does not):
   look-again move of ``runtime.policies.lookagain`` (towards a cell of the vehicle's strip that
   the sweep is about to leave undecided, ``T < -ObsSpec.confirm_t``; distance over ``R_s``).
 * ``"lawnmower-revisit"``: as ``"lawnmower-exit"``, and during the pass back the second move is
-  the revisit rule's (``runtime.policies.revisit``: towards the strip's most target-like
-  undecided cell; distance over ``R_s``, at most 1) wherever the vehicle has such a suspect.
+  the revisit rule's (``runtime.policies.revisit``: towards the undecided cell of the strip
+  with the lowest ``T + REVISIT_DISTANCE * d``; distance over ``R_s``, at most 1) wherever the
+  vehicle has such a suspect.
   Whether or not the network takes it, the sweep's stall clock is held while there is one.
 
 With ``ObsSpec.confirm_edge = k`` cells fewer than ``k`` cells from the area's edge are

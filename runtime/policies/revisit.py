@@ -9,12 +9,17 @@ The lawnmower's pass back re-sweeps the whole strip instead (another 150-350 ste
 boats it does not end within ``k_max``), so a first-pass miss was found late or not at all.
 
 During the pass back (the plan's waypoints after ``LawnmowerPolicy.pass_end``) a vehicle steers
-to its *suspect*: the undecided cell of its own strip with the lowest ``T`` below ``-tau``
-(``-ln(p_bar/(1-p_bar)) < T < -tau``; ties: nearest, then row-major), and sweeps on when it
-has none. Like the look-again rule it keeps no state: a target's ``T`` falls as the vehicle
-comes near, so it stays the suspect until declared; a false alarm's rises and drops out. While
-a vehicle has a suspect its planner's stall clock is held, so the pass back's waypoints are not
-skipped as unreachable during the detour. After the pass back the plan starts over and the
+to its *suspect*: among the undecided cells of its own strip that lean to a target
+(``-ln(p_bar/(1-p_bar)) < T < -tau``), the one with the lowest ``T + REVISIT_DISTANCE * d``,
+``d`` its distance in cells (ties: row-major), and sweeps on when it has none. The distance term
+makes the tour of a strip's suspects a near-first one: by ``T`` alone (the rule until
+2026-12-15) a vehicle crossed a 33 x 100 strip for a suspect a little lower than the one beside
+it, and on paper-t1 (three boats, the pass back starts near step 340) missed targets it had
+ranked as suspects were left unvisited at ``k_max``. Like the look-again rule it keeps no
+state: a target's ``T`` falls as the vehicle comes near, so it stays the suspect until
+declared; a false alarm's rises and drops out. While a vehicle has a suspect its planner's
+stall clock is held, so the pass back's waypoints are not skipped as unreachable during the
+detour. After the pass back the plan starts over and the
 rule rests until the next pass back.
 
 Edge lanes (``edge_lane = EDGE_LANE``): the first pass runs its lane nearest the west (east) edge
@@ -36,6 +41,12 @@ from runtime.policies.base import Situation
 from runtime.policies.lawnmower import LawnmowerPolicy, steer_towards
 from runtime.policies.lookagain import LookAgainPolicy
 
+REVISIT_DISTANCE = 0.2
+"""``T`` units per cell of distance in the suspect's choice: one 10 cells further must lean 2 more
+(about two more hits) to come first. On held-out episodes (9 x 500, paired against ``T`` alone)
+903000..903499: sum of the nine mean search times 1580.4 -> 1567.9, failures 33 -> 19;
+901000..901499: 1573.8 -> 1567.1, 15 -> 9; 0.1 and 0.5 did as well (docs/results.md). Not part
+of a model's contract: the shipped model, trained with ``T`` alone, also scores better with it."""
 REVISIT_TAU = 1.0
 """Suspects have ``T < -REVISIT_TAU``: leaning to a target. Not part of a model's contract. On
 held-out episodes ``T < -2``, ``< 0``, ``< +1`` and ``< +2`` did as well (docs/results.md)."""
@@ -64,9 +75,8 @@ def suspect_cells(
     cy = np.repeat(np.arange(h), span)[None]
     t = s.belief_p.reshape(len(s.pos), -1)[rows[:, None], (cy + pad) * wp + cx + pad]
     cand = (t < -tau) & (t > -s.sensor.threshold)
-    d2 = (cx - s.pos[rows, :1]) ** 2 + (cy - s.pos[rows, 1:]) ** 2
-    # the distance term (< 0.02) breaks ties between equal beliefs (equal counts)
-    score = np.where(cand, t + 1e-4 * np.sqrt(d2), np.inf)
+    d = np.sqrt((cx - s.pos[rows, :1]) ** 2 + (cy - s.pos[rows, 1:]) ** 2)
+    score = np.where(cand, t + REVISIT_DISTANCE * d, np.inf)
     j = np.argmin(score, axis=1)
     found = np.isfinite(score[np.arange(rows.size), j])
     has[rows] = found

@@ -5,7 +5,7 @@ from runtime.grid import DX, DY
 from runtime.observe import ObsSpec
 from runtime.policies import make_policy
 from runtime.policies.prior import Prior
-from runtime.policies.revisit import EDGE_LANE, RevisitPolicy, suspect_cells
+from runtime.policies.revisit import EDGE_LANE, REVISIT_DISTANCE, RevisitPolicy, suspect_cells
 from sim_bridge.batch import BatchCore
 from sim_bridge.scenarios import scenario
 from tests.runtime.test_lookagain import play_taking_proposals
@@ -20,22 +20,33 @@ def _in_pass_back(belief, pos=(35, 50), heading=2):
     return s, planner
 
 
-def test_the_suspect_is_the_most_target_like_undecided_cell_of_the_own_strip():
+def test_the_suspect_is_an_undecided_target_like_cell_of_the_own_strip():
     t = np.zeros((60, 90), dtype=np.float32)
     t[5, 50] = -2.2  # the suspect
-    t[40, 36] = -1.1  # nearer, but less target-like
-    t[30, 25] = -4.0  # more target-like, but in the western neighbour's strip
+    t[40, 36] = -0.9  # nearer, but not below -tau
+    t[30, 25] = -4.0  # more target-like and nearer, but in the western neighbour's strip
     t[10, 40] = -5.0  # declared already
-    t[50, 55] = -0.5  # not below -tau
     s, planner = _in_pass_back(t)
     assert not suspect_cells(s, planner)[0][0], "no suspects during the first pass"
     planner.index[0] = planner.pass_end[0]
     has, cell, belief = suspect_cells(s, planner)
     assert has[0] and tuple(cell[0]) == (50, 5) and belief[0] == pytest.approx(-2.2)
-    t[5, 50] = -1.1  # now a tie with (36, 40): the nearer one
-    s, _ = _in_pass_back(t)
+    assert not suspect_cells(s, planner, tau=2.5)[0][0]
+
+
+def test_a_nearer_suspect_comes_first_unless_a_farther_one_leans_much_more():
+    # the vehicle is at (35, 50); scores are T + REVISIT_DISTANCE * distance
+    t = np.zeros((60, 90), dtype=np.float32)
+    t[40, 36] = -1.2  # 10.0 cells off: -1.2 + 2.0 = 0.8
+    t[5, 50] = -2.5  # 47.4 cells off: -2.5 + 9.5 = 7.0 (by T alone it came first)
+    t[20, 45] = -4.4  # 31.6 cells off: -4.4 + 6.3 = 1.9
+    s, planner = _in_pass_back(t)
+    planner.index[0] = planner.pass_end[0]
+    assert pytest.approx(0.2) == REVISIT_DISTANCE  # the scores above are worked for it
     assert tuple(suspect_cells(s, planner)[1][0]) == (36, 40)
-    assert not suspect_cells(s, planner, tau=1.5)[0][0]
+    t[30, 40] = -4.4  # 20.6 cells off: -4.4 + 4.1 = -0.3, leaning 3.2 more than the nearest
+    s, _ = _in_pass_back(t)
+    assert tuple(suspect_cells(s, planner)[1][0]) == (40, 30)
 
 
 def test_a_vehicle_with_a_suspect_steers_to_it_and_keeps_its_waypoint():
