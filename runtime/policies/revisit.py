@@ -19,8 +19,7 @@ ranked as suspects were left unvisited at ``k_max``. Like the look-again rule it
 state: a target's ``T`` falls as the vehicle comes near, so it stays the suspect until
 declared; a false alarm's rises and drops out. While a vehicle has a suspect its planner's
 stall clock is held, so the pass back's waypoints are not skipped as unreachable during the
-detour. After the pass back the plan starts over and the
-rule rests until the next pass back.
+detour. After the pass back the plan starts over and the rule rests until the next pass back.
 
 Edge lanes (``edge_lane = EDGE_LANE``): the first pass runs its lane nearest the west (east) edge
 of the area 3 cells from that edge instead of half a spacing in (5 cells at 5 boats), so that
