@@ -183,9 +183,11 @@ def test_agents_hold_and_exit_when_the_world_disappears(tmp_path):
 
 def test_agents_wait_while_the_world_waits_for_a_late_agent(tmp_path):
     # one agent never comes up: the world waits start_timeout for it, longer than the others'
-    # world_timeout; the world's liveliness keeps them waiting, and the mission starts without it
+    # world_timeout; the world's liveliness keeps them waiting, and the mission starts without it.
+    # start_timeout leaves room for four agents to come up on a loaded 2-core machine: at 5 s one
+    # CI run counted 3/5 (an agent still importing when the world stopped waiting)
     cfg = SwarmConfig(mission="w2", scenario="paper-c2", policy="lawnmower", step_period=0.03, world_timeout=2.0,
-                      start_timeout=5.0, overrides={"fusion": "evidence"}, net=NetConfig(lease_ms=1000))  # fmt: skip
+                      start_timeout=15.0, overrides={"fusion": "evidence"}, net=NetConfig(lease_ms=1000))  # fmt: skip
     with LocalSwarm(cfg, tmp_path) as sw:
         sw.agents[1].kill()
         for line in sw.world.stdout:
