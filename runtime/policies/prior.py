@@ -19,8 +19,9 @@ keeps state, the pure observation builder does not):
   the sweep is about to leave undecided, ``T < -ObsSpec.confirm_t``; distance over ``R_s``).
 * ``"lawnmower-revisit"``: as ``"lawnmower-exit"``, and during the pass back the second move is
   the revisit rule's (``runtime.policies.revisit``: towards the undecided cell of the strip
-  with the lowest ``T + REVISIT_DISTANCE * d``; distance over ``R_s``, at most 1) wherever the
-  vehicle has such a suspect.
+  with the lowest ``T + REVISIT_DISTANCE * d`` among those below ``-REVISIT_TAU``, or, when
+  there is none, among those below ``REVISIT_WEAK``; distance over ``R_s``, at most 1)
+  wherever the vehicle has such a suspect.
   Whether or not the network takes it, the sweep's stall clock is held while there is one.
 
 With ``ObsSpec.confirm_edge = k`` cells fewer than ``k`` cells from the area's edge are

@@ -11,7 +11,16 @@ boats it does not end within ``k_max``), so a first-pass miss was found late or 
 During the pass back (the plan's waypoints after ``LawnmowerPolicy.pass_end``) a vehicle steers
 to its *suspect*: among the undecided cells of its own strip that lean to a target
 (``-ln(p_bar/(1-p_bar)) < T < -tau``), the one with the lowest ``T + REVISIT_DISTANCE * d``,
-``d`` its distance in cells (ties: row-major), and sweeps on when it has none. The distance term
+``d`` its distance in cells (ties: row-major); when it has none, to a *weak suspect* chosen the
+same way among the undecided cells with ``T < REVISIT_WEAK``; and it sweeps on when it has
+neither. Why weak ones: at ``k_max`` a missed target was most often among the few lowest ``T``
+of its owner's strip but above ``-tau`` (episodes 0..499 of paper-c3, t1, t5, t6: 11 of 14 among
+the ten lowest, 12 of 14 above ``-tau``, mostly ``T`` -0.7 .. +2 after 5-22 looks: passes with
+4-6 misses), often on the edge rows and columns that the pass back sees little or not at all.
+Why only
+when no suspect is left: at three boats (paper-t1) the pass back does not end within ``k_max``,
+and a strip swept once holds dozens of such cells; chasing them before the suspects doubled
+t1's failures (docs/results.md, "Weak suspects"). The distance term
 makes the tour of a strip's suspects a near-first one: by ``T`` alone (the rule until
 2026-12-15) a vehicle crossed a 33 x 100 strip for a suspect a little lower than the one beside
 it, and on paper-t1 (three boats, the pass back starts near step 340) missed targets it had
@@ -49,16 +58,22 @@ of a model's contract: the shipped model, trained with ``T`` alone, also scores 
 REVISIT_TAU = 1.0
 """Suspects have ``T < -REVISIT_TAU``: leaning to a target. Not part of a model's contract. On
 held-out episodes ``T < -2``, ``< 0``, ``< +1`` and ``< +2`` did as well (docs/results.md)."""
+REVISIT_WEAK = 2.0
+"""Weak suspects, visited when a strip has no suspect left, have ``T < REVISIT_WEAK``. On held-out
+episodes (9 x 500, paired) 901000.. and 903000.. together: failures 28 -> 17 for a 3.8-step
+lower sum of the nine mean search times; +1 and +3 did about as well (docs/results.md). Not part
+of a model's contract."""
 EDGE_LANE = 3
 """The rule's first-pass edge lanes, in cells from the area's edge (``LawnmowerPolicy.edge_lane``;
 a model's prior takes ``ObsSpec.edge_lane`` instead)."""
 
 
 def suspect_cells(
-    s: Situation, planner: LawnmowerPolicy, tau: float = REVISIT_TAU
+    s: Situation, planner: LawnmowerPolicy, tau: float = REVISIT_TAU, weak: float = REVISIT_WEAK
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(has (V,) bool, cell (V, 2), its T (V,)): each row's suspect, for rows in their pass
-    back; holds the stall clock of the rows that have one."""
+    """(has (V,) bool, cell (V, 2), its T (V,)): each row's suspect (``T < -tau``) or, where it
+    has none, weak suspect (``T < weak``), for rows in their pass back; holds the stall clock
+    of the rows that have one."""
     has = np.zeros(len(s.pos), dtype=bool)
     cell = np.zeros((len(s.pos), 2), dtype=np.int64)
     belief = np.zeros(len(s.pos), dtype=np.float32)
@@ -73,7 +88,9 @@ def suspect_cells(
     cx = np.broadcast_to(cx[:, None, :], (rows.size, h, span)).reshape(rows.size, -1)
     cy = np.repeat(np.arange(h), span)[None]
     t = s.belief_p.reshape(len(s.pos), -1)[rows[:, None], (cy + pad) * wp + cx + pad]
-    cand = (t < -tau) & (t > -s.sensor.threshold)
+    undecided = t > -s.sensor.threshold
+    strong = undecided & (t < -tau)
+    cand = np.where(strong.any(axis=1, keepdims=True), strong, undecided & (t < weak))
     d = np.sqrt((cx - s.pos[rows, :1]) ** 2 + (cy - s.pos[rows, 1:]) ** 2)
     score = np.where(cand, t + REVISIT_DISTANCE * d, np.inf)
     j = np.argmin(score, axis=1)
@@ -99,13 +116,16 @@ class RevisitPolicy(LookAgainPolicy):
         lane_spacing: int | None = None,
         stall: int = 25,
         edge_lane: int = EDGE_LANE,
+        revisit_weak: float = REVISIT_WEAK,
     ) -> None:
         if revisit_tau < 0:
             raise ValueError(f"revisit_tau must be >= 0, got {revisit_tau}")
+        if revisit_weak < -revisit_tau:
+            raise ValueError(f"revisit_weak must be >= -revisit_tau, got {revisit_weak}")
         super().__init__(tau, lane_spacing, stall, edge_lane)
-        self.revisit_tau = revisit_tau
+        self.revisit_tau, self.revisit_weak = revisit_tau, revisit_weak
 
     def act(self, s: Situation) -> np.ndarray:
         heading = super().act(s)
-        has, cell, _ = suspect_cells(s, self, self.revisit_tau)
+        has, cell, _ = suspect_cells(s, self, self.revisit_tau, self.revisit_weak)
         return np.where(has, steer_towards(s.pos, s.heading, s.mask, cell), heading)

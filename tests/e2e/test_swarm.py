@@ -40,7 +40,7 @@ def swarm_traj(out):
         ("coverage", 2, "paper"),
         ("lawnmower", 5, "field"),
         ("ddqn", 0, "paper"),
-        ("revisit", 56, "paper"),  # pass-back revisits (54 vehicle-steps with a suspect), 66 steps
+        ("revisit", 56, "paper"),  # pass-back revisits (81 vehicle-steps with a suspect), 76 steps
     ],
 )
 def test_lockstep_swarm_reproduces_the_simulator_exactly(tmp_path, policy, episode, protocol):
