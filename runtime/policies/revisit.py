@@ -17,11 +17,10 @@ neither. Why weak ones: at ``k_max`` a missed target was most often among the fe
 of its owner's strip but above ``-tau`` (episodes 0..499 of paper-c3, t1, t5, t6: 11 of 14 among
 the ten lowest, 12 of 14 above ``-tau``, mostly ``T`` -0.7 .. +2 after 5-22 looks: passes with
 4-6 misses), often on the edge rows and columns that the pass back sees little or not at all.
-Why only
-when no suspect is left: at three boats (paper-t1) the pass back does not end within ``k_max``,
-and a strip swept once holds dozens of such cells; chasing them before the suspects doubled
-t1's failures (docs/results.md, "Weak suspects"). The distance term
-makes the tour of a strip's suspects a near-first one: by ``T`` alone (the rule until
+Why only when no suspect is left: at three boats (paper-t1) the pass back does not end within
+``k_max``, and a strip swept once holds dozens of such cells; chasing them before the suspects
+doubled t1's failures (docs/results.md, "Weak suspects"). The distance term makes the tour of a
+strip's suspects a near-first one: by ``T`` alone (the rule until
 2026-12-15) a vehicle crossed a 33 x 100 strip for a suspect a little lower than the one beside
 it, and on paper-t1 (three boats, the pass back starts near step 340) missed targets it had
 ranked as suspects were left unvisited at ``k_max``. Like the look-again rule it keeps no
