@@ -294,6 +294,30 @@ def reproduce(
     type=click.FloatRange(0, 1, max_open=True),
     help="Discount factor.",
 )
+@click.option(
+    "--timeout-terminal",
+    is_flag=True,
+    help="A mission that reaches k_max unfinished ends as a failure (no bootstrap), not a truncation.",
+)
+@click.option(
+    "--decision-steps",
+    is_flag=True,
+    help="Learn from the steps with a choice only, each running to the vehicle's next choice (semi-MDP).",
+)
+@click.option(
+    "--learning-starts",
+    default=20_000,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="Transitions in the replay buffer before learning starts.",
+)
+@click.option(
+    "--train-frequency",
+    default=1,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="Batched environment steps between gradient updates.",
+)
 @click.option("--per-vehicle", is_flag=True, help="One network per vehicle (paper Algorithm 1).")
 @click.option("--num-envs", default=16, show_default=True, type=click.IntRange(min=1))
 @click.option("--seed", default=1, show_default=True, type=int)
@@ -321,6 +345,10 @@ def train(
     start_e: float,
     end_e: float,
     gamma: float,
+    timeout_terminal: bool,
+    decision_steps: bool,
+    learning_starts: int,
+    train_frequency: int,
     per_vehicle: bool,
     num_envs: int,
     seed: int,
@@ -342,7 +370,8 @@ def train(
     else:
         prior = "" if prior == "none" else prior
         tc = TrainConfig(scenarios=names, total_steps=steps, fusion=fusion, global_summary=global_summary,
-                         prior=prior, confirm_t=confirm_t, confirm_edge=confirm_edge, edge_lane=edge_lane, prior_bonus=prior_bonus, proposal_bonus=proposal_bonus, true_target_reward=true_target_reward, uncertainty_reward=uncertainty_reward, start_e=start_e, end_e=end_e, gamma=gamma,
+                         prior=prior, confirm_t=confirm_t, confirm_edge=confirm_edge, edge_lane=edge_lane, prior_bonus=prior_bonus, proposal_bonus=proposal_bonus, true_target_reward=true_target_reward, uncertainty_reward=uncertainty_reward, start_e=start_e, end_e=end_e, gamma=gamma, decision_steps=decision_steps, timeout_terminal=timeout_terminal,
+                         learning_starts=learning_starts, train_frequency=train_frequency,
                          shared=not per_vehicle, num_envs=num_envs, seed=seed, eval_every=eval_every,
                          eval_episodes=eval_episodes, threads=threads)  # fmt: skip
     for n in tc.scenarios:

@@ -6,7 +6,9 @@ vehicles (``shared=True``, the default) or each vehicle has its own network (the
 Algorithm 1). Actions are masked everywhere: in epsilon-greedy choice (random actions are
 uniform over the allowed headings) and in the Double-DQN target's argmax. Steps the collision
 rule took over are not stored: the policy did not choose them. Time-limit ends bootstrap
-(truncation is not termination); success and collision ends do not.
+(truncation is not termination) unless ``timeout_terminal``; success and collision ends do
+not. With ``decision_steps`` a transition runs from one step with a choice to the next
+(``trainer.replay``).
 
 Resume restores networks, optimiser, step counter and random state; the replay buffer is not
 checkpointed (it refills within ``learning_starts`` steps).
@@ -28,6 +30,7 @@ from torch import nn
 from runtime.policies.prior import PROPOSAL, TWO_WAY, Prior, policy_input, policy_mask
 from sim_bridge.batch import BatchCore
 from sim_bridge.scenarios import MissionConfig, episode_seed, scenario
+from trainer.replay import ReplayBuffer, Transitions
 
 TRAIN_EPISODES_FROM = 1_000_000  # training episodes never overlap evaluation's 0..K-1
 HELD_OUT_FROM = 900_000  # held-out episodes for the evaluations during training
@@ -76,6 +79,14 @@ class TrainConfig:
     """Replay buffer capacity (transitions)."""
     gamma: float = 0.98
     """Discount factor."""
+    timeout_terminal: bool = False
+    """End a mission that reaches k_max with targets left as a termination (no bootstrap): the
+    mission does end there, a failure. Off = a time-limit truncation, which bootstraps, as the
+    observation holds no clock (the paper's k_max then costs the policy nothing)."""
+    decision_steps: bool = False
+    """Store only the steps where the policy had a choice (two or more allowed headings), each
+    running to the vehicle's next choice with the discounted reward summed and gamma^k as its
+    discount (semi-MDP Q-learning, trainer/replay.py); off = every step the policy chose."""
     tau: float = 1.0
     """Target network update rate (1 = hard copy)."""
     target_network_frequency: int = 1_000
@@ -83,7 +94,10 @@ class TrainConfig:
     batch_size: int = 256
     """Transitions per gradient step."""
     gradient_steps: int = 2
-    """Gradient steps per batched environment step."""
+    """Gradient steps per update."""
+    train_frequency: int = 1
+    """Batched environment steps (of one core) between updates (with ``decision_steps`` far fewer
+    transitions arrive per step: a larger value keeps the replay ratio down)."""
     start_e: float = 1.0
     """Initial exploration rate."""
     end_e: float = 0.05
@@ -91,7 +105,7 @@ class TrainConfig:
     exploration_fraction: float = 0.4
     """Fraction of total_steps over which epsilon decays linearly."""
     learning_starts: int = 20_000
-    """Transitions collected before learning starts."""
+    """Transitions in the buffer before learning starts."""
     hidden: int = 256
     """Width of the two hidden layers."""
     shared: bool = True
@@ -110,8 +124,8 @@ class TrainConfig:
     """MissionConfig overrides for the training missions (e.g. {"k_max": 300})."""
 
     def __post_init__(self) -> None:
-        if self.total_steps < 1 or self.num_envs < 1 or self.batch_size < 1:
-            raise ValueError("total_steps, num_envs and batch_size must be >= 1")
+        if min(self.total_steps, self.num_envs, self.batch_size, self.train_frequency) < 1:
+            raise ValueError("total_steps, num_envs, batch_size and train_frequency must be >= 1")
         if not 0 <= self.end_e <= self.start_e <= 1:
             raise ValueError("need 0 <= end_e <= start_e <= 1")
         if not self.scenarios:
@@ -209,48 +223,22 @@ def ddqn_target(
     next_mask: torch.Tensor,
     reward: torch.Tensor,
     done: torch.Tensor,
-    gamma: float,
+    discount: float | torch.Tensor,
 ) -> torch.Tensor:
-    """Double DQN: the online network picks the next action, the target network values it."""
+    """Double DQN: the online network picks the next action, the target network values it.
+    ``discount`` is gamma, or each transition's gamma^k (``trainer.replay``)."""
     return (
         reward
-        + gamma
+        + discount
         * (1.0 - done)
         * q_target_next.gather(1, masked_argmax(q_online_next, next_mask)[:, None])[:, 0]
     )
 
 
-class ReplayBuffer:
-    """A ring of transitions (obs, action, reward, next_obs, next_mask, done, vehicle)."""
-
-    def __init__(self, capacity: int, obs_dim: int) -> None:
-        self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
-        self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
-        self.action = np.zeros(capacity, dtype=np.int64)
-        self.reward = np.zeros(capacity, dtype=np.float32)
-        self.next_mask = np.zeros((capacity, 8), dtype=bool)
-        self.done = np.zeros(capacity, dtype=np.float32)
-        self.vehicle = np.zeros(capacity, dtype=np.int64)
-        self.capacity, self.size, self.pos = capacity, 0, 0
-
-    def add(self, obs, action, reward, next_obs, next_mask, done, vehicle) -> None:
-        n = len(action)
-        idx = (self.pos + np.arange(n)) % self.capacity
-        for name, val in zip(
-            ("obs", "action", "reward", "next_obs", "next_mask", "done", "vehicle"),
-            (obs, action, reward, next_obs, next_mask, done, vehicle),
-            strict=True,
-        ):
-            getattr(self, name)[idx] = val
-        self.pos = (self.pos + n) % self.capacity
-        self.size = min(self.size + n, self.capacity)
-
-    def sample(self, batch: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
-        i = rng.integers(0, self.size, size=batch)
-        return {
-            k: torch.from_numpy(getattr(self, k)[i])
-            for k in ("obs", "action", "reward", "next_obs", "next_mask", "done", "vehicle")
-        }
+def terminal_ends(ended: np.ndarray, timed_out: np.ndarray, timeout_terminal: bool) -> np.ndarray:
+    """Which ended episodes stop the bootstrap: success and collision ends always; an end at
+    k_max with targets left only with ``timeout_terminal`` (otherwise a truncation)."""
+    return ended & (timeout_terminal | ~timed_out)
 
 
 def linear_schedule(start_e: float, end_e: float, duration: float, t: int) -> float:
@@ -317,13 +305,18 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
     target = VehicleQ(obs_dim, tc.hidden, len(q.nets), tc.prior_bonus, tc.proposal_bonus)
     target.load_state_dict(q.state_dict())
     opt = torch.optim.Adam(q.parameters(), lr=tc.learning_rate)
-    state = {"step": 0, "grad_steps": 0, "episode": TRAIN_EPISODES_FROM + 10_000_000 * tc.seed}
+    state = {
+        "step": 0,
+        "grad_steps": 0,
+        "core_steps": 0,
+        "episode": TRAIN_EPISODES_FROM + 10_000_000 * tc.seed,
+    }
     if resume is not None:
         _, _, ck = load_checkpoint(resume)
         q.load_state_dict(ck["q"])
         target.load_state_dict(ck["target"])
         opt.load_state_dict(ck["optimizer"])
-        state = ck["state"]
+        state = {"core_steps": 0, **ck["state"]}
         rng = np.random.default_rng([tc.seed, state["step"]])
 
     def new_episodes(k: int) -> list[np.random.SeedSequence]:
@@ -339,6 +332,7 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
     for core in cores:
         core.reset(new_episodes(core.B))
     returns = [np.zeros((core.B, core.N)) for core in cores]
+    open_rows = [Transitions(core.B * core.N, obs_dim, tc.gamma, tc.decision_steps) for core in cores]
     finished: list[float] = []
     rb = ReplayBuffer(tc.buffer_size, obs_dim)
     log_path = out / "log.csv"
@@ -347,7 +341,17 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
     writer = csv.writer(log)
     if new_log:
         writer.writerow(
-            ["step", "episodes", "epsilon", "return_mean", "loss", "sps", "eval_search_time", "eval_accuracy"]
+            [
+                "step",
+                "episodes",
+                "epsilon",
+                "return_mean",
+                "loss",
+                "sps",
+                "eval_search_time",
+                "eval_accuracy",
+                "transitions",
+            ]
         )
     bar = tqdm(total=tc.total_steps, initial=state["step"], unit="step", disable=not progress, smoothing=0.05)
     t0, s0, loss_v = time.perf_counter(), state["step"], float("nan")
@@ -378,11 +382,12 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
             next_mask = policy_mask(sit, priors[c], next_obs)
             ahead[c] = None if reset else (next_obs, next_mask)
             stepped = np.repeat(step_out.stepped, core.N)
-            truncated = step_out.ended & (core.t >= core.cfg.k_max) & (core.found_step < 0) & ~core.collided
-            terminal = np.repeat(step_out.ended & ~truncated, core.N).astype(np.float32)
-            keep = stepped & ~step_out.overridden.ravel()
-            rb.add(obs[keep], step_out.taken.ravel()[keep], step_out.reward.ravel()[keep], next_obs[keep],
-                   next_mask[keep], terminal[keep], vid[keep])  # fmt: skip
+            timed_out = (core.t >= core.cfg.k_max) & (core.found_step < 0) & ~core.collided
+            terminal = np.repeat(terminal_ends(step_out.ended, timed_out, tc.timeout_terminal), core.N)
+            rb.add(open_rows[c].step(
+                obs, mask, step_out.taken.ravel(), ~step_out.overridden.ravel(), step_out.reward.ravel(),
+                stepped, next_obs, next_mask, np.repeat(step_out.ended, core.N), terminal, vid,
+            ))  # fmt: skip
             returns[c] += step_out.reward
             ended = np.flatnonzero(step_out.ended)
             finished += returns[c][ended].mean(1).tolist()
@@ -392,12 +397,13 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
             n_new = int(stepped.sum())
             state["step"] += n_new
             bar.update(n_new)
-            if rb.size >= tc.learning_starts:
+            state["core_steps"] += 1
+            if rb.size >= tc.learning_starts and state["core_steps"] % tc.train_frequency == 0:
                 for _ in range(tc.gradient_steps):
                     b = rb.sample(tc.batch_size, rng)
                     with torch.no_grad():
                         y = ddqn_target(q(b["next_obs"], b["vehicle"]), target(b["next_obs"], b["vehicle"]),
-                                        b["next_mask"], b["reward"], b["done"], tc.gamma)  # fmt: skip
+                                        b["next_mask"], b["reward"], b["done"], b["discount"])  # fmt: skip
                     q_taken = q(b["obs"], b["vehicle"]).gather(1, b["action"][:, None])[:, 0]
                     loss = F.smooth_l1_loss(q_taken, y)
                     opt.zero_grad()
@@ -435,6 +441,7 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
                     f"{sps:.0f}",
                     ev_time,
                     ev_acc,
+                    rb.size,
                 ]
             )
             log.flush()

@@ -10,7 +10,16 @@ import torch
 from runtime.observe import ObsSpec
 from runtime.policies.onnx import OnnxPolicy, check_contract
 from sim_bridge.rollout import run_episodes
-from trainer.ddqn import QPolicy, TrainConfig, VehicleQ, ddqn_target, load_checkpoint, masked_argmax, train
+from trainer.ddqn import (
+    QPolicy,
+    TrainConfig,
+    VehicleQ,
+    ddqn_target,
+    load_checkpoint,
+    masked_argmax,
+    terminal_ends,
+    train,
+)
 from trainer.export import export
 
 
@@ -22,17 +31,27 @@ def test_double_dqn_target_by_hand():
     mask[:, :3] = True
     reward = torch.tensor([1.0, -1.0])
     done = torch.tensor([0.0, 1.0])
-    y = ddqn_target(q_online_next, q_target_next, mask, reward, done, gamma=0.5)
+    y = ddqn_target(q_online_next, q_target_next, mask, reward, done, discount=0.5)
     # row 0: online picks action 1, target values it at 20 -> 1 + 0.5 * 20 (not max 30: double DQN)
     # row 1: terminal -> just the reward
     assert torch.allclose(y, torch.tensor([11.0, -1.0]))
+    # a decision-step transition brings its own gamma^k: row 0 ran 3 steps at gamma 0.5
+    y = ddqn_target(q_online_next, q_target_next, mask, reward, done, discount=torch.tensor([0.125, 0.5]))
+    assert torch.allclose(y, torch.tensor([1.0 + 0.125 * 20, -1.0]))
+
+
+def test_a_k_max_failure_bootstraps_unless_timeout_terminal():
+    ended = np.array([True, True, False])
+    timed_out = np.array([False, True, True])  # a success or collision, a k_max failure, running
+    assert terminal_ends(ended, timed_out, timeout_terminal=False).tolist() == [True, False, False]
+    assert terminal_ends(ended, timed_out, timeout_terminal=True).tolist() == [True, True, False]
 
 
 def test_masks_respected_in_choice_and_target():
     q = torch.tensor([[9.0, 1.0, 2.0, 0, 0, 0, 0, 0]])
     mask = torch.tensor([[False, True, True, False, False, False, False, False]])
     assert masked_argmax(q, mask).item() == 2
-    y = ddqn_target(q, torch.arange(8.0)[None] * 10, mask, torch.zeros(1), torch.zeros(1), gamma=1.0)
+    y = ddqn_target(q, torch.arange(8.0)[None] * 10, mask, torch.zeros(1), torch.zeros(1), discount=1.0)
     assert y.item() == 20.0  # the masked best (action 0) is never the target's argmax
 
 
@@ -237,3 +256,24 @@ def test_metadata_from_before_a_field_existed_reads_as_its_default(trained, tmp_
     check_contract(older, ObsSpec(), None, None)  # an old model: no prior, as before
     with pytest.raises(ValueError, match="prior"):
         check_contract(older, ObsSpec(prior="lawnmower"), None, None)
+
+
+def test_decision_steps_store_only_the_choices_of_a_two_way_prior(tmp_path):
+    import csv
+
+    runs = {}
+    for decision_steps in (False, True):
+        tc = TrainConfig(
+            scenarios=("small",), total_steps=4_000, num_envs=4, learning_starts=200, eval_every=0,
+            threads=1, seed=4, buffer_size=10_000, prior="lawnmower-revisit", proposal_bonus=1.0,
+            decision_steps=decision_steps, timeout_terminal=True, train_frequency=4, extra=SMALL,
+        )  # fmt: skip
+        out = tmp_path / str(decision_steps)
+        ck = torch.load(train(tc, out, progress=False), weights_only=False)
+        rows = list(csv.DictReader((out / "log.csv").open()))
+        runs[decision_steps] = (ck["state"]["step"], int(rows[-1]["transitions"]))
+    (steps0, stored0), (steps1, stored1) = runs[False], runs[True]
+    assert steps1 == steps0
+    assert 0.95 * steps0 < stored0 <= steps0  # every step the policy chose, not the collision rule's
+    # most steps of a two-way prior are forced (no proposal: the sweep only); they are not stored
+    assert 0 < stored1 < stored0 / 3, runs

@@ -1,0 +1,60 @@
+import numpy as np
+
+from trainer.replay import FIELDS, ReplayBuffer, Transitions
+
+CHOICE = np.array([True, True] + [False] * 6)  # two allowed headings: the policy chooses
+FORCED = np.array([True] + [False] * 7)  # one: the step is forced
+
+
+def _step(tr, t, mask, next_mask, reward, chosen=True, ended=False, terminal=False, taken=1):
+    one = np.ones(1, dtype=bool)
+    return tr.step(
+        obs=np.full((1, 2), t, dtype=np.float32), mask=mask[None], taken=np.array([taken]),
+        chosen=one & chosen, reward=np.array([reward]), stepped=one,
+        next_obs=np.full((1, 2), t + 1, dtype=np.float32), next_mask=next_mask[None],
+        ended=one & ended, terminal=np.array([float(terminal)]), vehicle=np.zeros(1, dtype=np.int64),
+    )  # fmt: skip
+
+
+def test_decision_steps_run_from_choice_to_choice():
+    tr = Transitions(1, 2, gamma=0.5, decision_steps=True)
+    assert len(_step(tr, 0, CHOICE, FORCED, 1.0, taken=3)["action"]) == 0
+    assert len(_step(tr, 1, FORCED, FORCED, 2.0)["action"]) == 0
+    out = _step(tr, 2, FORCED, CHOICE, 4.0)
+    # one transition: from the choice at t = 0 to the next at t = 3
+    assert out["action"].tolist() == [3] and out["obs"][0, 0] == 0 and out["next_obs"][0, 0] == 3
+    assert np.isclose(out["reward"][0], 1.0 + 0.5 * 2.0 + 0.25 * 4.0)
+    assert np.isclose(out["discount"][0], 0.125) and out["done"][0] == 0
+    # forced steps that follow no choice make no transition
+    tr = Transitions(1, 2, gamma=0.5, decision_steps=True)
+    assert len(_step(tr, 0, FORCED, CHOICE, 1.0)["action"]) == 0
+
+
+def test_episode_end_closes_and_an_overridden_choice_is_dropped():
+    tr = Transitions(1, 2, gamma=0.5, decision_steps=True)
+    _step(tr, 0, CHOICE, FORCED, 1.0)
+    out = _step(tr, 1, FORCED, FORCED, 3.0, ended=True, terminal=True)
+    assert np.isclose(out["reward"][0], 2.5) and out["done"][0] == 1 and np.isclose(out["discount"][0], 0.25)
+    # the collision rule took the choice: nothing is stored, the forced steps after it neither
+    tr = Transitions(1, 2, gamma=0.5, decision_steps=True)
+    _step(tr, 0, CHOICE, FORCED, 1.0, chosen=False)
+    assert len(_step(tr, 1, FORCED, CHOICE, 1.0)["action"]) == 0
+
+
+def test_every_step_mode_is_one_step_transitions():
+    tr = Transitions(1, 2, gamma=0.9, decision_steps=False)
+    for t, mask in enumerate([FORCED, CHOICE, FORCED]):
+        out = _step(tr, t, mask, FORCED, 2.0)
+        assert out["obs"][0, 0] == t and out["next_obs"][0, 0] == t + 1
+        assert np.isclose(out["reward"][0], 2.0) and np.isclose(out["discount"][0], 0.9)
+    assert len(_step(tr, 3, FORCED, FORCED, 2.0, chosen=False)["action"]) == 0
+
+
+def test_replay_buffer_ring_keeps_the_newest():
+    rb = ReplayBuffer(3, 2)
+    for t in range(5):
+        tr = Transitions(1, 2, gamma=0.5, decision_steps=False)
+        rb.add(_step(tr, t, CHOICE, CHOICE, float(t)))
+    assert rb.size == 3 and sorted(rb.reward.tolist()) == [2.0, 3.0, 4.0]
+    b = rb.sample(16, np.random.default_rng(0))
+    assert set(b) == set(FIELDS) and b["obs"].shape == (16, 2)

@@ -1,0 +1,99 @@
+"""The replay buffer, and how the trainer's per-step rows become its transitions.
+
+With ``decision_steps`` off every step a vehicle's policy chose is one transition (reward ``r``,
+discount ``gamma``). With it on (semi-MDP Q-learning, the options view) only the steps where
+the policy had a choice (two or more allowed headings) start a transition; it runs over the
+forced steps that follow until the vehicle's next choice or the episode's end, with the
+discounted sum ``r_0 + gamma r_1 + ... + gamma^(k-1) r_(k-1)`` as its reward and ``gamma^k`` as
+its discount. A two-way prior (runtime/policies/prior.py) makes most steps forced (no
+proposal: the sweep's heading only), so the value of a choice then reaches it in one backup
+instead of through a chain of forced steps, each of them a bootstrap on a noisy estimate.
+
+A transition whose first step the collision rule took over is dropped, as the policy did not
+choose it; a later forced step the rule took over stays inside the transition (the policy's
+move led there).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+FIELDS = ("obs", "action", "reward", "next_obs", "next_mask", "done", "discount", "vehicle")
+
+
+class ReplayBuffer:
+    """A ring of transitions (obs, action, reward, next_obs, next_mask, done, discount, vehicle)."""
+
+    def __init__(self, capacity: int, obs_dim: int) -> None:
+        self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self.action = np.zeros(capacity, dtype=np.int64)
+        self.reward = np.zeros(capacity, dtype=np.float32)
+        self.next_mask = np.zeros((capacity, 8), dtype=bool)
+        self.done = np.zeros(capacity, dtype=np.float32)
+        self.discount = np.zeros(capacity, dtype=np.float32)
+        self.vehicle = np.zeros(capacity, dtype=np.int64)
+        self.capacity, self.size, self.pos = capacity, 0, 0
+
+    def add(self, batch: dict[str, np.ndarray]) -> None:
+        n = len(batch["action"])
+        idx = (self.pos + np.arange(n)) % self.capacity
+        for name in FIELDS:
+            getattr(self, name)[idx] = batch[name]
+        self.pos = (self.pos + n) % self.capacity
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, batch: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        i = rng.integers(0, self.size, size=batch)
+        return {k: torch.from_numpy(getattr(self, k)[i]) for k in FIELDS}
+
+
+class Transitions:
+    """Open transitions of R rows (one per vehicle of a batched core), closed into buffer rows."""
+
+    def __init__(self, rows: int, obs_dim: int, gamma: float, decision_steps: bool) -> None:
+        self.gamma, self.decision_steps = gamma, decision_steps
+        self.obs = np.zeros((rows, obs_dim), dtype=np.float32)
+        self.action = np.zeros(rows, dtype=np.int64)
+        self.reward = np.zeros(rows, dtype=np.float64)
+        self.discount = np.ones(rows, dtype=np.float64)
+        self.open = np.zeros(rows, dtype=bool)
+
+    def _choice(self, mask: np.ndarray) -> np.ndarray:
+        return mask.sum(1) >= 2 if self.decision_steps else np.ones(len(mask), dtype=bool)
+
+    def step(
+        self,
+        obs: np.ndarray,
+        mask: np.ndarray,
+        taken: np.ndarray,
+        chosen: np.ndarray,
+        reward: np.ndarray,
+        stepped: np.ndarray,
+        next_obs: np.ndarray,
+        next_mask: np.ndarray,
+        ended: np.ndarray,
+        terminal: np.ndarray,
+        vehicle: np.ndarray,
+    ) -> dict[str, np.ndarray]:
+        """One step of every row (all arrays over the R rows): ``obs``/``mask`` before it,
+        ``taken`` headings, ``chosen`` = the policy's heading was taken (not the collision
+        rule's), ``stepped`` = the row's episode ran this step, ``ended``/``terminal`` = it
+        ended here / without bootstrapping. Returns the transitions that closed, as
+        :meth:`ReplayBuffer.add` takes them."""
+        start = stepped & self._choice(mask)
+        self.open[start] = chosen[start]
+        self.obs[start], self.action[start] = obs[start], taken[start]
+        self.reward[start], self.discount[start] = 0.0, 1.0
+        run = self.open & stepped
+        self.reward[run] += self.discount[run] * reward[run]
+        self.discount[run] *= self.gamma
+        close = run & (ended | self._choice(next_mask))
+        self.open[close] = False
+        return {
+            "obs": self.obs[close], "action": self.action[close],
+            "reward": self.reward[close].astype(np.float32), "next_obs": next_obs[close],
+            "next_mask": next_mask[close], "done": terminal[close].astype(np.float32),
+            "discount": self.discount[close].astype(np.float32), "vehicle": vehicle[close],
+        }  # fmt: skip
