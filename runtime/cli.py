@@ -390,12 +390,19 @@ def train(
     type=click.IntRange(min=0),
     help="Network to export (per-vehicle runs).",
 )
+@click.option(
+    "--proposal-bonus",
+    type=float,
+    default=None,
+    help="Bonus of a two-way prior's second move in the exported graph (default: the trained one); "
+    "larger: the network overrides the rule's move only where it prefers the sweep by more.",
+)
 @_clean_errors
-def export(ckpt: Path, onnx_out: Path, vehicle: int) -> None:
+def export(ckpt: Path, onnx_out: Path, vehicle: int, proposal_bonus: float | None) -> None:
     """Export a checkpoint to ONNX, checking parity with torch."""
     from trainer.export import export as run_export
 
-    meta = run_export(ckpt, onnx_out, vehicle=vehicle)
+    meta = run_export(ckpt, onnx_out, vehicle=vehicle, proposal_bonus=proposal_bonus)
     onnx_out.with_suffix(".json").write_text(json.dumps(meta, indent=2))
     click.echo(
         f"{onnx_out}: obs {meta['obs_size']}, fusion {meta['fusion']}, parity max |dQ| {meta['parity_max_abs_dq']}"

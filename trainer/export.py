@@ -5,6 +5,18 @@ and returns ``q`` (batch, 8) and ``action`` (batch,) int64 -- the best *allowed*
 boat cannot pick a masked move even if its caller forgets the mask. The batch is dynamic.
 Export fails loudly (and leaves no file) unless onnxruntime reproduces torch's Q values within
 ``tolerance`` on random inputs.
+
+``proposal_bonus`` sets the bonus a two-way prior's second move (look-again, revisit) gets inside
+the exported graph, instead of the one the network was trained with (``TrainConfig.proposal_bonus``,
+still in the ``train_config`` metadata; the graph's own is the ``proposal_bonus`` entry). The
+network then overrides the rule's move only where its learned preference for the sweep exceeds
+the larger bonus: a veto margin chosen after training, on held-out episodes. Why: nearly all of
+the shipped network's refusals were within 0.4 of its trained bonus and mostly wrong; exported
+at 1.25 instead of 1.0 its sum of the nine mean search times on the held-out 901000..901199 /
+903000..903199 fell from 1559.0 / 1557.8 to 1548.9 / 1540.0 and its failures from 4 + 9 to 1 + 2
+of 1800 each, level with the revisit rule (docs/results.md, "This round (fifth session)"); from
+about 1.4 up the graph always takes the proposal and plays the revisit rule's moves (without
+edge lanes, as the model's prior sweeps).
 """
 
 from __future__ import annotations
@@ -19,6 +31,7 @@ from torch import nn
 
 from runtime.grid import HEADING_NAMES
 from runtime.observe import OBS_SPEC_VERSION
+from runtime.policies.prior import TWO_WAY
 from trainer.ddqn import QNetwork, load_checkpoint
 
 
@@ -48,17 +61,32 @@ def metadata(tc_dict: dict, spec: object, sensor: object, fusion: str) -> dict[s
 
 
 def export(
-    ckpt: Path, out: Path, vehicle: int = 0, tolerance: float = 1e-5, samples: int = 512
+    ckpt: Path,
+    out: Path,
+    vehicle: int = 0,
+    tolerance: float = 1e-5,
+    samples: int = 512,
+    proposal_bonus: float | None = None,
 ) -> dict[str, str]:
-    """Export ``ckpt`` (the network of ``vehicle`` when each vehicle has its own) to ``out``."""
+    """Export ``ckpt`` (the network of ``vehicle`` when each vehicle has its own) to ``out``,
+    with ``proposal_bonus`` in the graph when given (see the module docstring)."""
     import onnx
     import onnxruntime as ort
 
     tc, q, _ = load_checkpoint(ckpt)
     if not 0 <= vehicle < len(q.nets):
         raise ValueError(f"vehicle {vehicle} out of range: the checkpoint has {len(q.nets)} network(s)")
+    net = q.nets[vehicle]
+    if proposal_bonus is not None:
+        if tc.prior not in TWO_WAY:
+            raise ValueError(
+                f"proposal_bonus needs a two-way prior ({', '.join(TWO_WAY)}); the checkpoint has {tc.prior or 'none'!r}"
+            )
+        if not 0 <= proposal_bonus < 1e6:
+            raise ValueError(f"proposal_bonus must be in [0, 1e6), got {proposal_bonus}")
+        net.proposal_bonus = float(proposal_bonus)
     cfg = tc.mission(tc.scenarios[0])
-    model = _Exported(q.nets[vehicle]).eval()
+    model = _Exported(net).eval()
     dim = cfg.obs.size
     ex_obs, ex_mask = torch.zeros(2, dim), torch.ones(2, 8, dtype=torch.bool)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -70,6 +98,7 @@ def export(
     program.save(str(out), external_data=False)
     proto = onnx.load(str(out))
     meta = metadata(dataclasses.asdict(tc), cfg.obs, cfg.sensor, tc.fusion)
+    meta["proposal_bonus"] = f"{net.proposal_bonus:g}"
     for k, v in meta.items():
         proto.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
     onnx.save(proto, str(out))

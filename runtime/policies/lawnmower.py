@@ -18,8 +18,8 @@ time by 3-11 steps on every two-lane scenario; docs/results.md). When a pass is 
 sweeps back on lanes shifted by half a spacing, and so on, for as long as the mission lasts.
 With ``edge_lane = k > 0`` the first pass's lane nearest the area's west (east) edge runs at most
 ``k`` cells from that edge instead of half a spacing in, so that the edge columns get about as
-many looks as the rest (off for the lawnmower baseline; the revisit rule's default is 3:
-``runtime.policies.revisit``).
+many looks as the rest (off for the lawnmower baseline, and since the fifth 2026-12-15 session
+for the revisit rule too: ``runtime.policies.revisit``).
 
 Steering respects the turn limit: each step the vehicle takes the allowed heading whose next cell
 is nearest the current waypoint (ties: smaller turn, then lower index), or, when no allowed move

@@ -29,15 +29,19 @@ declared; a false alarm's rises and drops out. While a vehicle has a suspect its
 stall clock is held, so the pass back's waypoints are not skipped as unreachable during the
 detour. After the pass back the plan starts over and the rule rests until the next pass back.
 
-Edge lanes (``edge_lane = EDGE_LANE``): the first pass runs its lane nearest the west (east) edge
-of the area 3 cells from that edge instead of half a spacing in (5 cells at 5 boats), so that
-the edge columns are seen as often as the rest; the pass back is unchanged. Why: of the rule's
-failures, those on paper-c4 were mostly targets at ``x <= 1`` seen by one lane only. Over four
-sets of 9 x 500 episodes (0..499, held-out 901000.., 903000.., further 902000..) failures fell from
-110 to 87 for about 1.2 steps more per scenario mean (docs/results.md, "Edge lanes"): a trade of
-a little time for accuracy. 2 cells cost more and bought nothing more (901000..901499). Widening
-the suspects' region by ``R_s`` beyond the strip, or letting a vehicle whose pass back is done
-chase suspects anywhere: no change beyond noise (903000..903499).
+Edge lanes (``edge_lane = k``, off by default since the fifth 2026-12-15 session): the first pass
+runs its lane nearest the west (east) edge of the area ``k`` cells from that edge instead of half
+a spacing in, so that the edge columns are seen as often as the rest; the pass back is
+unchanged. They were the default (``k = 3``) from the first 2026-12-15 session, when, before the
+near-first and the weak suspects, they cut the rule's failures over four sets of 9 x 500
+episodes from 110 to 87 for about 1.2 steps more per scenario mean. With both in place they buy
+nothing: on the same four sets (0..499, 901000.., 902000.., 903000..; sums of the nine mean
+search times, failures of 4500) off against 3 gave 1548.3 / 5 against 1559.3 / 5, 1558.9 / 3
+against 1575.2 / 5, 1552.5 / 7 against 1566.4 / 9 and 1553.6 / 6 against 1564.8 / 8: 11-16 steps
+lower sums and 21 failures of 18 000 against 27 (docs/results.md, "Edge lanes"). The weak suspects now
+send the pass back to the edge cells the first pass saw little, where the edge lanes spent time
+on every episode. Off, the rule's sweep is also the one a model's prior plans by default
+(``ObsSpec.edge_lane = 0``), so a network that always takes the proposal plays this rule.
 """
 
 from __future__ import annotations
@@ -62,9 +66,9 @@ REVISIT_WEAK = 2.0
 episodes (9 x 500, paired) 901000.. and 903000.. together: failures 28 -> 17 for a 3.8-step
 lower sum of the nine mean search times; +1 and +3 did about as well (docs/results.md). Not part
 of a model's contract."""
-EDGE_LANE = 3
+EDGE_LANE = 0
 """The rule's first-pass edge lanes, in cells from the area's edge (``LawnmowerPolicy.edge_lane``;
-a model's prior takes ``ObsSpec.edge_lane`` instead)."""
+0 = off; a model's prior takes ``ObsSpec.edge_lane`` instead)."""
 
 
 def suspect_cells(

@@ -5,7 +5,7 @@ from runtime.grid import DX, DY
 from runtime.observe import ObsSpec
 from runtime.policies import make_policy
 from runtime.policies.prior import Prior
-from runtime.policies.revisit import EDGE_LANE, REVISIT_DISTANCE, REVISIT_WEAK, RevisitPolicy, suspect_cells
+from runtime.policies.revisit import REVISIT_DISTANCE, REVISIT_WEAK, RevisitPolicy, suspect_cells
 from sim_bridge.batch import BatchCore
 from sim_bridge.scenarios import scenario
 from tests.runtime.test_lookagain import play_taking_proposals
@@ -102,14 +102,14 @@ def test_revisit_refuses_a_bad_threshold():
 
 def test_taking_the_revisit_proposal_whenever_offered_is_the_revisit_policy():
     # a small area, so that the pass back starts within the test; the prior sweeps the edge
-    # lanes its observation spec names, the rule its own default
-    spec = ObsSpec(prior="lawnmower-revisit", confirm_t=3.0, edge_lane=EDGE_LANE)
+    # lanes its observation spec names, the rule those it is given
+    spec = ObsSpec(prior="lawnmower-revisit", confirm_t=3.0, edge_lane=3)
     cfg = scenario("paper-c3", fusion="evidence").replace(width=50, height=50, n_targets=4, obs=spec)
     core = BatchCore(cfg, 4)
     core.reset([np.random.SeedSequence(s) for s in (11, 12, 13, 14)])
-    prior, rule = Prior("lawnmower-revisit"), make_policy("revisit")
+    prior, rule = Prior("lawnmower-revisit"), make_policy("revisit", edge_lane=3)
     _, revisits = play_taking_proposals(core, prior, rule, 150)
     assert revisits > 0, "no suspect offered during a pass back"
-    assert prior.planner.edge_lane == EDGE_LANE and prior.planner.plan[..., 0].min() == EDGE_LANE
+    assert prior.planner.edge_lane == 3 and prior.planner.plan[..., 0].min() == 3
     with pytest.raises(ValueError, match="edge_lane"):
         ObsSpec(edge_lane=-1)

@@ -277,3 +277,35 @@ def test_decision_steps_store_only_the_choices_of_a_two_way_prior(tmp_path):
     assert 0.95 * steps0 < stored0 <= steps0  # every step the policy chose, not the collision rule's
     # most steps of a two-way prior are forced (no proposal: the sweep only); they are not stored
     assert 0 < stored1 < stored0 / 3, runs
+
+
+def test_export_puts_the_proposal_bonus_asked_for_in_the_graph(tmp_path):
+    import json
+
+    from runtime.policies.revisit import RevisitPolicy
+
+    tc = TrainConfig(scenarios=("paper-c3",), prior="lawnmower-revisit", confirm_t=3.0)
+    cfg = tc.mission("paper-c3")
+    torch.manual_seed(0)
+    ck = tmp_path / "untrained.pt"
+    torch.save({"config": dataclasses.asdict(tc), "q": VehicleQ(cfg.obs.size, tc.hidden, 1).state_dict()}, ck)
+    meta = export(ck, tmp_path / "b.onnx", proposal_bonus=50.0)
+    assert meta["proposal_bonus"] == "50" and json.loads(meta["train_config"])["proposal_bonus"] == 0.0
+    eps = list(range(900_000, 900_006))
+    rule = run_episodes(cfg, RevisitPolicy(tau=3.0, edge_lane=0), eps, batch=6)
+    big = run_episodes(cfg, OnnxPolicy(tmp_path / "b.onnx"), eps, batch=6)
+    # a bonus no network output can beat: the graph takes the proposal wherever there is one
+    assert np.array_equal(big["steps"], rule["steps"]) and np.array_equal(
+        big["search_time"], rule["search_time"]
+    )
+    assert export(ck, tmp_path / "p.onnx")["proposal_bonus"] == "0"
+    plain = run_episodes(cfg, OnnxPolicy(tmp_path / "p.onnx"), eps, batch=6)
+    assert not np.array_equal(plain["steps"], rule["steps"])  # the trained bonus (none): not the rule
+    with pytest.raises(ValueError, match="proposal_bonus must be"):
+        export(ck, tmp_path / "n.onnx", proposal_bonus=-1.0)
+    lawn = tmp_path / "lawn.pt"
+    torch.save({"config": dataclasses.asdict(dataclasses.replace(tc, prior="lawnmower")),
+                "q": VehicleQ(cfg.obs.size - 10, tc.hidden, 1).state_dict()}, lawn)  # fmt: skip
+    with pytest.raises(ValueError, match="two-way prior"):
+        export(lawn, tmp_path / "l.onnx", proposal_bonus=1.0)
+    assert not (tmp_path / "n.onnx").exists() and not (tmp_path / "l.onnx").exists()
