@@ -19,7 +19,11 @@ sweeps back on lanes shifted by half a spacing, and so on, for as long as the mi
 With ``edge_lane = k > 0`` the first pass's lane nearest the area's west (east) edge runs at most
 ``k`` cells from that edge instead of half a spacing in, so that the edge columns get about as
 many looks as the rest (off for the lawnmower baseline, and since the fifth 2026-12-15 session
-for the revisit rule too: ``runtime.policies.revisit``).
+for the revisit rule too: ``runtime.policies.revisit``). With ``fewest_lanes`` a strip gets the
+fewest lanes at most ``2 R_s - 1.5`` apart instead (12.5 at ``R_s = 7``; every cell still
+within ``R_s`` of a lane after rounding): a first pass that sees every cell at least a few
+times, for a planner whose pass back goes back for the doubtful ones (the revisit rule). On 100
+cells it changes only four boats' strips: two lanes of 12.5 instead of three of 8.3.
 
 Steering respects the turn limit: each step the vehicle takes the allowed heading whose next cell
 is nearest the current waypoint (ties: smaller turn, then lower index), or, when no allowed move
@@ -59,17 +63,25 @@ def strip_passes(
     spacing: int,
     r_s: int,
     edge_lane: int = 0,
+    fewest_lanes: bool = False,
 ) -> tuple[np.ndarray, int]:
     """:func:`strip_plan`'s waypoints and how many of them make up the first pass; with
     ``edge_lane = k > 0`` the first pass's lane nearest the west (east) edge of the area runs
-    at most ``k`` cells from it (see the module docstring)."""
+    at most ``k`` cells from it; with ``fewest_lanes`` the strip gets the fewest lanes that
+    leave no cell unseen instead of the nearest whole number at ``spacing`` (see the module
+    docstring)."""
     w, h = shape
     x0, x1 = strip_bounds(rank, n, w)
     width = max(x1 - x0, 1)
-    # the nearest whole number of lanes (a ceiling would add a lane, a tenth of the mission at
-    # three boats, to close a third of a gap), but never so few that a cell midway between lanes
-    # falls outside both discs
-    lanes_n = max(1, int(np.floor(width / spacing + 0.5)), int(np.ceil(width / (2 * (r_s - 1)))))
+    if fewest_lanes:
+        # lanes at most 2 R_s - 1.5 apart: after rounding to cells a cell midway between two
+        # lanes is still within R_s of both (seen a few times by each)
+        lanes_n = max(1, int(np.ceil(width / (2 * r_s - 1.5))))
+    else:
+        # the nearest whole number of lanes (a ceiling would add a lane, a tenth of the mission
+        # at three boats, to close a third of a gap), but never so few that a cell midway
+        # between lanes falls outside both discs
+        lanes_n = max(1, int(np.floor(width / spacing + 0.5)), int(np.ceil(width / (2 * (r_s - 1)))))
     lanes = x0 + (np.arange(lanes_n) + 0.5) * width / lanes_n
     shifted = np.clip(lanes + 0.5 * width / lanes_n, x0, x1 - 1)[::-1]
     if edge_lane:
@@ -121,12 +133,15 @@ class LawnmowerPolicy:
 
     name = "lawnmower"
 
-    def __init__(self, lane_spacing: int | None = None, stall: int = 25, edge_lane: int = 0) -> None:
+    def __init__(
+        self, lane_spacing: int | None = None, stall: int = 25, edge_lane: int = 0, fewest_lanes: bool = False
+    ) -> None:
         if lane_spacing is not None and lane_spacing < 1:
             raise ValueError("lane_spacing must be >= 1")
         if edge_lane < 0:
             raise ValueError(f"edge_lane must be >= 0, got {edge_lane}")
         self.lane_spacing, self.stall, self.edge_lane = lane_spacing, stall, edge_lane
+        self.fewest_lanes = fewest_lanes
         self.plan = np.zeros((0, 1, 2), dtype=np.int64)
         self.length = np.zeros(0, dtype=np.int64)
         self.index = np.zeros(0, dtype=np.int64)
@@ -145,7 +160,16 @@ class LawnmowerPolicy:
             order = np.lexsort((np.arange(len(xs)), xs))
             rank = int(np.flatnonzero(order == s.vehicle[v])[0])
             plans.append(
-                strip_passes(rank, s.n_vehicles, s.pos[v], s.shape, spacing, s.spec.r_s, self.edge_lane)
+                strip_passes(
+                    rank,
+                    s.n_vehicles,
+                    s.pos[v],
+                    s.shape,
+                    spacing,
+                    s.spec.r_s,
+                    self.edge_lane,
+                    self.fewest_lanes,
+                )
             )
             self.strip[v] = strip_bounds(rank, s.n_vehicles, s.shape[0])
         width = max(max(len(p) for p, _ in plans), self.plan.shape[1])

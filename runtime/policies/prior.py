@@ -44,7 +44,7 @@ from runtime.observe import PRIOR_SIZES
 from runtime.policies.base import Situation
 from runtime.policies.lawnmower import LawnmowerPolicy, steer_towards
 from runtime.policies.lookagain import leaving_cells
-from runtime.policies.revisit import suspect_cells
+from runtime.policies.revisit import FEWEST_LANES, suspect_cells
 
 CONFIRM_R = 7
 # where the proposals sit in the observation's tail: [confirm one-hot, info (2), lawnmower one-hot]
@@ -113,7 +113,9 @@ class Prior:
         if name not in known:
             raise ValueError(f"unknown prior planner {name!r} (known: {', '.join(known)})")
         self.name = name
-        self.planner = LawnmowerPolicy()
+        # the revisit prior plans the revisit rule's sweep, so that a network that always takes
+        # the proposal plays that rule
+        self.planner = LawnmowerPolicy(fewest_lanes=name == "lawnmower-revisit" and FEWEST_LANES)
 
     def features(self, s: Situation, peek: bool = False) -> np.ndarray:
         """(V, size of the prior part) float32: the proposals for each row of ``s``."""

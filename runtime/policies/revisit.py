@@ -42,6 +42,12 @@ lower sums and 21 failures of 18 000 against 27 (docs/results.md, "Edge lanes").
 send the pass back to the edge cells the first pass saw little, where the edge lanes spent time
 on every episode. Off, the rule's sweep is also the one a model's prior plans by default
 (``ObsSpec.edge_lane = 0``), so a network that always takes the proposal plays this rule.
+
+Fewest lanes (since the sixth 2026-12-15 session, ``FEWEST_LANES``): the first pass has the fewest
+lanes that see every cell, not the lawnmower's nearest whole number at its nominal spacing. The
+pass back goes back for what the wider lanes leave doubtful, so a first pass that only has to see
+every cell pays: at four boats on 100 cells two lanes of 12.5 per strip instead of three of 8.3
+(paper-t2 28-33 steps faster on four sets of 500); three and five boats plan the same lanes.
 """
 
 from __future__ import annotations
@@ -69,6 +75,15 @@ of a model's contract."""
 EDGE_LANE = 0
 """The rule's first-pass edge lanes, in cells from the area's edge (``LawnmowerPolicy.edge_lane``;
 0 = off; a model's prior takes ``ObsSpec.edge_lane`` instead)."""
+FEWEST_LANES = True
+"""The rule's first pass has the fewest lanes that leave no cell unseen (``LawnmowerPolicy``'s
+``fewest_lanes``: at most ``2 R_s - 1.5`` apart) instead of the lawnmower's nearest whole number
+at its nominal spacing; the ``lawnmower-revisit`` prior plans the same sweep. On 100 cells only
+four boats differ (paper-t2: two lanes of 12.5 per strip instead of three of 8.3, a third less
+first pass; the pass back goes back for what the wider lanes leave doubtful): paper-t2 mean
+search time 194.5 -> 166.3 (0..499), 197.8 -> 169.7 (902000..), 196.6 -> 167.3 (901000..),
+at 100 / 99.6 / 99.6 % accuracy (docs/results.md, "Fewest lanes"). Not part of a model's
+contract."""
 
 
 def suspect_cells(
@@ -120,6 +135,7 @@ class RevisitPolicy(LookAgainPolicy):
         stall: int = 25,
         edge_lane: int = EDGE_LANE,
         revisit_weak: float = REVISIT_WEAK,
+        fewest_lanes: bool = FEWEST_LANES,
     ) -> None:
         if revisit_tau < 0:
             raise ValueError(f"revisit_tau must be >= 0, got {revisit_tau}")
@@ -127,6 +143,7 @@ class RevisitPolicy(LookAgainPolicy):
             raise ValueError(f"revisit_weak must be >= -revisit_tau, got {revisit_weak}")
         super().__init__(tau, lane_spacing, stall, edge_lane)
         self.revisit_tau, self.revisit_weak = revisit_tau, revisit_weak
+        self.fewest_lanes = fewest_lanes
 
     def act(self, s: Situation) -> np.ndarray:
         heading = super().act(s)

@@ -6,10 +6,10 @@ from runtime.grid import DX, DY, M, allowed_mask
 from runtime.observe import ObsSpec, pad_map
 from runtime.policies import make_policy
 from runtime.policies.base import Situation
-from runtime.policies.lawnmower import steer_towards, strip_plan
+from runtime.policies.lawnmower import LawnmowerPolicy, steer_towards, strip_passes, strip_plan
 from sim_bridge.batch import BatchCore
 from sim_bridge.rollout import run_batch
-from sim_bridge.scenarios import scenario
+from sim_bridge.scenarios import episode_seed, scenario
 
 
 def situation(pos, heading, belief, others=(), vehicle=0, step=1):
@@ -133,6 +133,43 @@ def test_strip_lanes_round_to_the_spacing_but_leave_no_column_unseen():
             assert np.abs(cols[:, None] - lanes[None]).min(axis=1).max() <= r_s - 1, (n, rank, lanes)
     # three boats on 100 cells: 33.3 / 10 rounds to 3 lanes (a ceiling would give 4)
     assert len(np.unique(strip_plan(0, 3, np.array([0, 0]), (100, 100), 10, r_s)[:6, 0])) == 3
+
+
+def test_fewest_lanes_leave_no_column_unseen_and_give_four_boats_two_lanes():
+    r_s = 7
+    for n in range(1, 13):
+        for rank in range(n):
+            plan, first = strip_passes(rank, n, np.array([0, 0]), (100, 100), 10, r_s, fewest_lanes=True)
+            lanes = np.unique(plan[:first, 0])
+            x0, x1 = rank * 100 // n, (rank + 1) * 100 // n
+            cols = np.arange(x0, x1)
+            assert np.abs(cols[:, None] - lanes[None]).min(axis=1).max() <= r_s - 1, (n, rank, lanes)
+            assert len(lanes) == int(np.ceil((x1 - x0) / (2 * r_s - 1.5)))
+    lanes = {
+        (n, few): len(np.unique(p[:f, 0]))
+        for n in (3, 4, 5)
+        for few in (False, True)
+        for p, f in [strip_passes(0, n, np.array([0, 0]), (100, 100), 10, r_s, fewest_lanes=few)]
+    }
+    # three and five boats sweep as the lawnmower does; four get two lanes of 12.5, not three
+    assert lanes == {(3, False): 3, (3, True): 3, (4, False): 3, (4, True): 2, (5, False): 2, (5, True): 2}
+
+
+def test_the_revisit_rule_and_its_prior_sweep_with_the_fewest_lanes_the_lawnmower_does_not():
+    from runtime.policies.prior import Prior
+    from runtime.policies.revisit import RevisitPolicy
+
+    assert RevisitPolicy().fewest_lanes and not LawnmowerPolicy().fewest_lanes
+    assert (
+        Prior("lawnmower-revisit").planner.fewest_lanes and not Prior("lawnmower-exit").planner.fewest_lanes
+    )
+    core = BatchCore(scenario("paper-t2"), 1)
+    core.reset([episode_seed("paper-t2", 0)])
+    for policy, n_lanes in ((make_policy("lawnmower"), 3), (make_policy("revisit"), 2)):
+        policy.act(core.situation())
+        for v in range(4):
+            first = policy.plan[v, : policy.pass_end[v], 0]
+            assert len(np.unique(first)) == n_lanes, (policy.name, v, first)
 
 
 def test_two_lane_strip_is_joined_mid_lane_when_that_is_shorter():

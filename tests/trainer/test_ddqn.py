@@ -298,6 +298,13 @@ def test_export_puts_the_proposal_bonus_asked_for_in_the_graph(tmp_path):
     assert np.array_equal(big["steps"], rule["steps"]) and np.array_equal(
         big["search_time"], rule["search_time"]
     )
+    # four boats: the revisit rule's sweep (fewest lanes) is not the lawnmower's, and the prior
+    # plans the rule's
+    t2, few = tc.mission("paper-t2"), [900_000, 900_001]
+    rule_t2 = run_episodes(t2, RevisitPolicy(tau=3.0, edge_lane=0), few, batch=2)
+    assert np.array_equal(
+        run_episodes(t2, OnnxPolicy(tmp_path / "b.onnx"), few, batch=2)["steps"], rule_t2["steps"]
+    )
     assert export(ck, tmp_path / "p.onnx")["proposal_bonus"] == "0"
     plain = run_episodes(cfg, OnnxPolicy(tmp_path / "p.onnx"), eps, batch=6)
     assert not np.array_equal(plain["steps"], rule["steps"])  # the trained bonus (none): not the rule
