@@ -23,7 +23,8 @@ for the revisit rule too: ``runtime.policies.revisit``). With ``fewest_lanes`` a
 fewest lanes at most ``2 R_s - 1.5`` apart instead (12.5 at ``R_s = 7``; every cell still
 within ``R_s`` of a lane after rounding): a first pass that sees every cell at least a few
 times, for a planner whose pass back goes back for the doubtful ones (the revisit rule). On 100
-cells it changes only four boats' strips: two lanes of 12.5 instead of three of 8.3.
+cells, of 1-12 boats, it changes one, two and four boats' strips (four: two lanes of 12.5
+instead of three of 8.3).
 
 Steering respects the turn limit: each step the vehicle takes the allowed heading whose next cell
 is nearest the current waypoint (ties: smaller turn, then lower index), or, when no allowed move

@@ -78,12 +78,12 @@ EDGE_LANE = 0
 FEWEST_LANES = True
 """The rule's first pass has the fewest lanes that leave no cell unseen (``LawnmowerPolicy``'s
 ``fewest_lanes``: at most ``2 R_s - 1.5`` apart) instead of the lawnmower's nearest whole number
-at its nominal spacing; the ``lawnmower-revisit`` prior plans the same sweep. On 100 cells only
-four boats differ (paper-t2: two lanes of 12.5 per strip instead of three of 8.3, a third less
-first pass; the pass back goes back for what the wider lanes leave doubtful): paper-t2 mean
-search time 194.5 -> 166.3 (0..499), 197.8 -> 169.7 (902000..), 196.6 -> 167.3 (901000..),
-at 100 / 99.6 / 99.6 % accuracy (docs/results.md, "Fewest lanes"). Not part of a model's
-contract."""
+at its nominal spacing; the ``lawnmower-revisit`` prior plans the same sweep. Of the paper's
+scenarios only four boats differ (paper-t2: two lanes of 12.5 per strip instead of three of 8.3,
+a third less first pass; the pass back goes back for what the wider lanes leave doubtful):
+paper-t2 mean search time 194.5 -> 166.3 (0..499), 196.6 -> 167.3 (901000..), 197.8 -> 169.7
+(902000..), 203.3 -> 170.4 (903000..), at 100 / 99.6 / 99.6 / 100 % accuracy (docs/results.md,
+"Fewest lanes"). Not part of a model's contract."""
 
 
 def suspect_cells(
