@@ -20,10 +20,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from paired_eval import SCENARIOS  # the files' own scenario list (scripts/ is on sys.path)
 
 from trainer.reproduce import PAPER_T1, PAPER_T2
-
-SCENARIOS = ["paper-c2", "paper-c3", "paper-c4"] + [f"paper-t{i}" for i in range(1, 7)]
 
 
 def csbdrl(name: str) -> float:

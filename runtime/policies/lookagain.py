@@ -79,11 +79,16 @@ class LookAgainPolicy(LawnmowerPolicy):
     name = "lookagain"
 
     def __init__(
-        self, tau: float = 3.0, lane_spacing: int | None = None, stall: int = 25, edge_lane: int = 0
+        self,
+        tau: float = 3.0,
+        lane_spacing: int | None = None,
+        stall: int = 25,
+        edge_lane: int = 0,
+        fewest_lanes: bool = False,
     ) -> None:
         if tau <= 0:
             raise ValueError(f"tau must be positive, got {tau}")
-        super().__init__(lane_spacing, stall, edge_lane)
+        super().__init__(lane_spacing, stall, edge_lane, fewest_lanes)
         self.tau = tau
 
     def act(self, s: Situation) -> np.ndarray:

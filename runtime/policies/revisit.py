@@ -141,9 +141,8 @@ class RevisitPolicy(LookAgainPolicy):
             raise ValueError(f"revisit_tau must be >= 0, got {revisit_tau}")
         if revisit_weak < -revisit_tau:
             raise ValueError(f"revisit_weak must be >= -revisit_tau, got {revisit_weak}")
-        super().__init__(tau, lane_spacing, stall, edge_lane)
+        super().__init__(tau, lane_spacing, stall, edge_lane, fewest_lanes)
         self.revisit_tau, self.revisit_weak = revisit_tau, revisit_weak
-        self.fewest_lanes = fewest_lanes
 
     def act(self, s: Situation) -> np.ndarray:
         heading = super().act(s)
