@@ -224,6 +224,8 @@ class Agent:
                           for j in range(mc.n_vehicles)])  # fmt: skip
         swarm[self.me] = self.pos
         known = np.array([j == self.me or self.peers[j].pose_step == step for j in range(mc.n_vehicles)])
+        # a dead agent's vehicle is still known (the world holds it in place), but no longer alive
+        alive = np.array([j == self.me or self.peers[j].alive for j in range(mc.n_vehicles)])
         pad = mc.obs.pad
         belief_p = pad_map(self.map.t[None], pad, 0.0)
         inside_p = self.inside_p
@@ -242,7 +244,7 @@ class Agent:
         s = Situation(pos=pos, heading=head, mask=mask, vehicle=np.array([self.me]), step=np.array([step]),
                       swarm_pos=swarm[None], swarm_known=known[None], belief_p=belief_p, inside_p=inside_p,
                       shape=(mc.width, mc.height), spec=mc.obs, sensor=mc.sensor, rngs=[self.rng],
-                      observation=observation)  # fmt: skip
+                      observation=observation, swarm_alive=alive[None])  # fmt: skip
         a = nearest_allowed(self.policy.act(s), mask, head)
         if mc.avoidance:
             # the rule sees the vehicles whose poses of this step are known (all, in lock-step)

@@ -44,6 +44,9 @@ class Situation:
     """One Generator per row (the rows of one simulated episode share its policy stream)."""
     observation: Callable[[], np.ndarray] | None = None
     """Builds the (V, obs_size) policy inputs on demand (learned policies need them)."""
+    swarm_alive: np.ndarray | None = None
+    """(V, N) which vehicles' agents hold their liveliness token, as each row last heard (the
+    own entry always True); ``None``, as in the simulator, where no agent is ever lost."""
 
     @property
     def n_vehicles(self) -> int:

@@ -26,6 +26,15 @@ times, for a planner whose pass back goes back for the doubtful ones (the revisi
 cells, of 1-12 boats, it changes one, two and four boats' strips (four: two lanes of 12.5
 instead of three of 8.3).
 
+A lost vehicle's strip is handed over (SPEC §3, "the others carry on and finish the mission"):
+once a vehicle has been without its liveliness token for ``LOST_AFTER`` steps
+(``Situation.swarm_alive``; the simulator loses none), the live vehicle whose strip is nearest
+the lost one's (ties: the lower strip) sweeps that strip's first pass after its own, or at once if
+it is already on its pass back, and its revisits then range over both strips. Each vehicle works
+this out from its own view of who is alive, so the heir needs no message; a vehicle that comes
+back plans its own strip again, and the heir carries on (the strip is swept twice, nothing is
+left unswept).
+
 Steering respects the turn limit: each step the vehicle takes the allowed heading whose next cell
 is nearest the current waypoint (ties: smaller turn, then lower index), or, when no allowed move
 gets nearer (the waypoint is behind), the allowed heading closest in angle to the waypoint, so
@@ -42,6 +51,10 @@ import numpy as np
 
 from runtime.grid import CIRC, DX, DY, M
 from runtime.policies.base import Situation
+
+LOST_AFTER = 5
+"""Steps without a vehicle's liveliness token before its strip is handed over: the token already
+outlives a short radio gap by the Zenoh lease; this only keeps a flapping token from re-planning."""
 
 
 def strip_bounds(rank: int, n: int, width: int) -> tuple[int, int]:
@@ -152,6 +165,12 @@ class LawnmowerPolicy:
         """(V, 2) each row's strip, columns [x0, x1)."""
         self.pass_end = np.zeros(0, dtype=np.int64)
         """(V,) waypoints in each row's first pass (the rest is the shifted pass back)."""
+        self.ranks = np.zeros((0, 1), dtype=np.int64)
+        """(V, N) the strip of every vehicle of the swarm, as each row planned them."""
+        self.gone = np.zeros((0, 1), dtype=np.int64)
+        """(V, N) steps each vehicle has been without its liveliness token, as each row saw it."""
+        self.taken = np.zeros((0, 1), dtype=bool)
+        """(V, N) the lost vehicles whose strips each row has taken over."""
 
     def _replan(self, s: Situation, rows: np.ndarray) -> None:
         spacing = self.lane_spacing or s.spec.r_s + s.spec.r_s // 2
@@ -160,6 +179,8 @@ class LawnmowerPolicy:
             xs = s.swarm_pos[v, :, 0]
             order = np.lexsort((np.arange(len(xs)), xs))
             rank = int(np.flatnonzero(order == s.vehicle[v])[0])
+            self.ranks[v, order] = np.arange(len(xs))
+            self.gone[v], self.taken[v] = 0, False
             plans.append(
                 strip_passes(
                     rank,
@@ -173,11 +194,7 @@ class LawnmowerPolicy:
                 )
             )
             self.strip[v] = strip_bounds(rank, s.n_vehicles, s.shape[0])
-        width = max(max(len(p) for p, _ in plans), self.plan.shape[1])
-        if width > self.plan.shape[1]:
-            grown = np.zeros((self.plan.shape[0], width, 2), dtype=np.int64)
-            grown[:, : self.plan.shape[1]] = self.plan
-            self.plan = grown
+        self._widen(max(len(p) for p, _ in plans))
         for v, (p, first) in zip(rows, plans, strict=True):
             self.plan[v, : len(p)] = p
             self.length[v] = len(p)
@@ -185,6 +202,44 @@ class LawnmowerPolicy:
             self.index[v] = 0
             self.best[v] = np.inf
             self.since[v] = 0
+
+    def _widen(self, width: int) -> None:
+        if width > self.plan.shape[1]:
+            grown = np.zeros((self.plan.shape[0], width, 2), dtype=np.int64)
+            grown[:, : self.plan.shape[1]] = self.plan
+            self.plan = grown
+
+    def _hand_over(self, s: Situation) -> None:
+        """Take over the strips of the lost vehicles this row is the heir of (module docstring)."""
+        self.gone = np.where(s.swarm_alive, 0, self.gone + 1)
+        lost = self.gone >= LOST_AFTER
+        lost[np.arange(len(s.pos)), s.vehicle] = False
+        for v in np.flatnonzero((lost & ~self.taken).any(axis=1)):
+            ranks, live = self.ranks[v], np.flatnonzero(~lost[v])
+            for j in np.flatnonzero(lost[v] & ~self.taken[v]):
+                heir = live[np.lexsort((ranks[live], np.abs(ranks[live] - ranks[j])))[0]]
+                if heir == s.vehicle[v]:
+                    self._take(s, v, int(ranks[j]))
+                    self.taken[v, j] = True
+
+    def _take(self, s: Situation, v: int, rank: int) -> None:
+        """Row ``v`` sweeps strip ``rank``'s first pass after its own (at once if past it)."""
+        spacing = self.lane_spacing or s.spec.r_s + s.spec.r_s // 2
+        end = int(self.pass_end[v])
+        # it starts from where its own first pass ends, or from here when that is behind it
+        start = s.pos[v] if self.index[v] >= end else self.plan[v, end - 1]
+        points, first = strip_passes(rank, s.n_vehicles, start, s.shape, spacing, s.spec.r_s,
+                                     self.edge_lane, self.fewest_lanes)  # fmt: skip
+        seg = points[:first]
+        plan = np.vstack([self.plan[v, :end], seg, self.plan[v, end : self.length[v]]])
+        self._widen(len(plan))
+        self.plan[v, : len(plan)] = plan
+        self.length[v] = len(plan)
+        if self.index[v] >= end:
+            self.index[v], self.best[v], self.since[v] = end, np.inf, 0
+        self.pass_end[v] = end + len(seg)
+        x0, x1 = strip_bounds(rank, s.n_vehicles, s.shape[0])
+        self.strip[v] = min(self.strip[v, 0], x0), max(self.strip[v, 1], x1)
 
     def act(self, s: Situation) -> np.ndarray:
         nv = len(s.pos)
@@ -196,11 +251,17 @@ class LawnmowerPolicy:
             self.since = np.zeros(nv, dtype=np.int64)
             self.strip = np.zeros((nv, 2), dtype=np.int64)
             self.pass_end = np.ones(nv, dtype=np.int64)
+            n = s.n_vehicles
+            self.ranks = np.zeros((nv, n), dtype=np.int64)
+            self.gone = np.zeros((nv, n), dtype=np.int64)
+            self.taken = np.zeros((nv, n), dtype=bool)
             self._replan(s, np.arange(nv))
         else:
             new = np.flatnonzero(s.step == 0)
             if new.size:
                 self._replan(s, new)
+        if s.swarm_alive is not None:
+            self._hand_over(s)
         rows = np.arange(nv)
         for _ in range(2):  # advance past reached (or stalled) waypoints
             wp = self.plan[rows, self.index]

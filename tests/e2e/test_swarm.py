@@ -18,6 +18,7 @@ from runtime.policies import make_policy
 from runtime.swarm_config import NetConfig, SwarmConfig
 from sim_bridge.batch import BatchCore
 from sim_bridge.rollout import run_batch
+from sim_bridge.scenarios import episode_seed
 from sim_bridge.swarm import LocalSwarm, launch
 from trainer.evaluate import for_policy
 
@@ -78,26 +79,33 @@ def test_swarm_with_a_separate_router_completes(tmp_path):
     assert result["search_time"] == int(sim["search_time"][0])
 
 
+def _kill_agent_2(cfg, out, at, restart_at=None):
+    """Run the swarm; SIGKILL agent 2 at step ``at`` and, if asked, start it again later. The
+    world's result, and the steps at which both happened."""
+    events = {}
+    with LocalSwarm(cfg, out) as sw:
+
+        def on_step(k):
+            if k >= at and "killed" not in events:
+                os.kill(sw.agents[2].pid, signal.SIGKILL)
+                events["killed"] = k
+            if restart_at is not None and k >= restart_at and "restarted" not in events:
+                sw.start_agent(2, tag="-restart")
+                events["restarted"] = k
+
+        return sw.follow(on_step), events
+
+
 def test_kill_minus_nine_and_restart(tmp_path):
     # episode 24: the lawnmower needs 269 steps, so the mission is still on when the restarted
     # agent is up (episode 0 ends at step 91, and under load the restart came after the end)
     cfg = SwarmConfig(mission="k1", scenario="paper-c2", policy="lawnmower", episode=24, step_period=0.03,
                       overrides={"fusion": "evidence"}, net=NetConfig(lease_ms=1000))  # fmt: skip
-    events = {}
-    with LocalSwarm(cfg, tmp_path) as sw:
-
-        def on_step(k):
-            if k >= 40 and "killed" not in events:
-                os.kill(sw.agents[2].pid, signal.SIGKILL)
-                events["killed"] = k
-            if k >= 80 and "restarted" not in events:
-                sw.start_agent(2, tag="-restart")
-                events["restarted"] = k
-
-        result = sw.follow(on_step)
+    result, events = _kill_agent_2(cfg, tmp_path, at=40, restart_at=80)
     assert events["killed"] and events["restarted"]
     # the others carried the mission on to its end without it (whether the targets are found in
-    # time depends on how long the vehicle was gone: the lawnmower does not hand a lost strip over)
+    # time depends on how long the vehicle was gone; a strip lost for good is handed over, the
+    # test below)
     assert not result["collided"] and (result["found"] or result["steps"] == 500), result
     log = (tmp_path / "agent2-restart.log").read_text()
     m = re.search(r"recovered (\d+) map\(s\) from the swarm, own evidence on (\d+) cells", log)
@@ -111,6 +119,31 @@ def test_kill_minus_nine_and_restart(tmp_path):
     # the killed vehicle held its position while its agent was gone, and moved again once back
     assert (traj[k0 + 5 : k1 - 5, 2] == traj[k0 + 5, 2]).all()
     assert (traj[-1, 2] != traj[k1, 2]).any()
+
+
+def test_a_killed_agents_strip_is_handed_over_and_the_mission_finishes(tmp_path):
+    # 60 x 40, three boats, strips [0, 20), [20, 40), [40, 60); episode 2 puts both targets in
+    # the middle strip at (28, 19) and (34, 19), out of reach of the other two strips' lanes and
+    # pass backs (x <= 26 and x >= 38). Its boat (vehicle 2, the middle one by start x) loses its
+    # agent at once: only a hand-over can find them.
+    cfg = SwarmConfig(mission="h2", scenario="small", policy="lawnmower", episode=2, step_period=0.02,
+                      overrides={"fusion": "evidence", "width": 60, "height": 40, "n_obstacles": 0,
+                                 "k_max": 400},
+                      net=NetConfig(lease_ms=1000))  # fmt: skip
+    mc = cfg.mission_config()
+    core = BatchCore(mc, 1)
+    core.reset([episode_seed(mc.name, 2)], index=[0])
+    assert int(np.argsort(core.pos[0, :, 0], kind="stable")[1]) == 2
+    assert sorted(map(tuple, core.targets[0].tolist())) == [(28, 19), (34, 19)]
+    result, events = _kill_agent_2(cfg, tmp_path, at=1)
+    assert result["found"] and not result["collided"], result
+    traj = swarm_traj(tmp_path)
+    k0 = events["killed"]
+    assert (traj[k0 + 5 :, 2] == traj[k0 + 5, 2]).all()  # the lost boat stayed where it was
+    # the heir is the lower neighbour, vehicle 1 (strip 0), which went into the middle strip
+    assert ((traj[:, 1, 0] >= 27) & (traj[:, 1, 0] <= 37)).any()
+    assert (traj[k0 + 5 :, 0, 0] >= 38).all()
+    assert result["agent_exit_codes"][0] == 0 and result["agent_exit_codes"][1] == 0
 
 
 def _garbage(endpoint, mission, stop):

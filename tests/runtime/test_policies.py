@@ -187,6 +187,44 @@ def test_two_lane_strip_is_joined_mid_lane_when_that_is_shorter():
     assert corner[0, 0] == 25 and corner[0, 1] < 5 and len(corner) == 8
 
 
+def _fly_three_with_one_lost(report_loss: bool, steps: int = 400) -> tuple[np.ndarray, list]:
+    """Three vehicles on 60 x 40, one planner each (as the agents run them); vehicle 1's agent
+    dies at step 3 and its vehicle stays put. The cells the survivors' discs covered, and each
+    vehicle's track."""
+    w, h, spec, sensor = 60, 40, ObsSpec(), SensorModel()
+    pos, head = np.array([[5, 20], [30, 20], [55, 20]]), np.array([6, 6, 6])
+    planners = [LawnmowerPolicy() for _ in range(3)]
+    yy, xx = np.mgrid[:h, :w]
+    seen, tracks = np.zeros((h, w), dtype=bool), [[], [], []]
+    for k in range(steps):
+        for i in (0, 2) if k >= 3 else (0, 1, 2):
+            alive = np.array([True, k < 3, True])
+            s = Situation(pos=pos[i : i + 1], heading=head[i : i + 1],
+                          mask=allowed_mask(pos[i : i + 1], head[i : i + 1], w, h), vehicle=np.array([i]),
+                          step=np.array([k]), swarm_pos=pos[None].copy(), swarm_known=np.ones((1, 3), dtype=bool),
+                          belief_p=pad_map(np.zeros((1, h, w), dtype=np.float32), spec.pad, 0.0),
+                          inside_p=pad_map(np.ones((h, w), dtype=bool), spec.pad, False), shape=(w, h), spec=spec,
+                          sensor=sensor, rngs=[np.random.default_rng(0)],
+                          swarm_alive=alive[None] if report_loss else None)  # fmt: skip
+            head[i] = planners[i].act(s)[0]
+            pos[i] += (DX[head[i]], DY[head[i]])
+            tracks[i].append(pos[i].copy())
+            if i != 1:
+                seen |= (xx - pos[i, 0]) ** 2 + (yy - pos[i, 1]) ** 2 <= spec.r_s**2
+    return seen, [np.array(t) for t in tracks]
+
+
+def test_a_lost_vehicles_strip_is_swept_by_its_heir():
+    seen, tracks = _fly_three_with_one_lost(report_loss=True)
+    assert seen.all(), f"{(~seen).sum()} cells never seen by the survivors"
+    # the heir is the lower neighbour (vehicle 0, strip 0); vehicle 2 keeps to its own strip
+    assert (tracks[0][:, 0] >= 27).any() and (tracks[0][:, 0] <= 37).any()
+    assert (tracks[2][:, 0] >= 38).all()
+    # with the loss unreported (the simulator's view) the middle of strip 1 stays unseen
+    seen, _ = _fly_three_with_one_lost(report_loss=False)
+    assert not seen[:, 27:38].any()
+
+
 def test_steering_turns_towards_a_goal_behind_instead_of_running_away():
     pos = np.array([[50, 50], [50, 50]])
     heading = np.array([0, 0])  # east
