@@ -54,7 +54,10 @@ from runtime.policies.base import Situation
 
 LOST_AFTER = 5
 """Steps without a vehicle's liveliness token before its strip is handed over: the token already
-outlives a short radio gap by the Zenoh lease; this only keeps a flapping token from re-planning."""
+outlives a short radio gap by the Zenoh lease; this only keeps a flapping token from re-planning.
+A vehicle whose token this one has never heard waits ten times as long: at start-up a peer's
+token may reach one agent a few steps after the world saw it (steps can be milliseconds apart),
+and an agent that never came up still has its strip swept."""
 
 
 def strip_bounds(rank: int, n: int, width: int) -> tuple[int, int]:
@@ -171,6 +174,8 @@ class LawnmowerPolicy:
         """(V, N) steps each vehicle has been without its liveliness token, as each row saw it."""
         self.taken = np.zeros((0, 1), dtype=bool)
         """(V, N) the lost vehicles whose strips each row has taken over."""
+        self.heard = np.zeros((0, 1), dtype=bool)
+        """(V, N) the vehicles whose liveliness token each row has heard since it planned."""
 
     def _replan(self, s: Situation, rows: np.ndarray) -> None:
         spacing = self.lane_spacing or s.spec.r_s + s.spec.r_s // 2
@@ -180,7 +185,7 @@ class LawnmowerPolicy:
             order = np.lexsort((np.arange(len(xs)), xs))
             rank = int(np.flatnonzero(order == s.vehicle[v])[0])
             self.ranks[v, order] = np.arange(len(xs))
-            self.gone[v], self.taken[v] = 0, False
+            self.gone[v], self.taken[v], self.heard[v] = 0, False, False
             plans.append(
                 strip_passes(
                     rank,
@@ -212,7 +217,8 @@ class LawnmowerPolicy:
     def _hand_over(self, s: Situation) -> None:
         """Take over the strips of the lost vehicles this row is the heir of (module docstring)."""
         self.gone = np.where(s.swarm_alive, 0, self.gone + 1)
-        lost = self.gone >= LOST_AFTER
+        self.heard |= s.swarm_alive
+        lost = self.gone >= np.where(self.heard, LOST_AFTER, 10 * LOST_AFTER)
         lost[np.arange(len(s.pos)), s.vehicle] = False
         for v in np.flatnonzero((lost & ~self.taken).any(axis=1)):
             ranks, live = self.ranks[v], np.flatnonzero(~lost[v])
@@ -255,6 +261,7 @@ class LawnmowerPolicy:
             self.ranks = np.zeros((nv, n), dtype=np.int64)
             self.gone = np.zeros((nv, n), dtype=np.int64)
             self.taken = np.zeros((nv, n), dtype=bool)
+            self.heard = np.zeros((nv, n), dtype=bool)
             self._replan(s, np.arange(nv))
         else:
             new = np.flatnonzero(s.step == 0)

@@ -187,18 +187,20 @@ def test_two_lane_strip_is_joined_mid_lane_when_that_is_shorter():
     assert corner[0, 0] == 25 and corner[0, 1] < 5 and len(corner) == 8
 
 
-def _fly_three_with_one_lost(report_loss: bool, steps: int = 400) -> tuple[np.ndarray, list]:
+def _fly_three_with_one_lost(
+    report_loss: bool, steps: int = 400, lost_at: int = 3
+) -> tuple[np.ndarray, list, list]:
     """Three vehicles on 60 x 40, one planner each (as the agents run them); vehicle 1's agent
-    dies at step 3 and its vehicle stays put. The cells the survivors' discs covered, and each
-    vehicle's track."""
+    dies at step ``lost_at`` and its vehicle stays put. The cells the survivors' discs covered,
+    each vehicle's track, and the planners."""
     w, h, spec, sensor = 60, 40, ObsSpec(), SensorModel()
     pos, head = np.array([[5, 20], [30, 20], [55, 20]]), np.array([6, 6, 6])
     planners = [LawnmowerPolicy() for _ in range(3)]
     yy, xx = np.mgrid[:h, :w]
     seen, tracks = np.zeros((h, w), dtype=bool), [[], [], []]
     for k in range(steps):
-        for i in (0, 2) if k >= 3 else (0, 1, 2):
-            alive = np.array([True, k < 3, True])
+        for i in (0, 2) if k >= lost_at else (0, 1, 2):
+            alive = np.array([True, k < lost_at, True])
             s = Situation(pos=pos[i : i + 1], heading=head[i : i + 1],
                           mask=allowed_mask(pos[i : i + 1], head[i : i + 1], w, h), vehicle=np.array([i]),
                           step=np.array([k]), swarm_pos=pos[None].copy(), swarm_known=np.ones((1, 3), dtype=bool),
@@ -211,18 +213,26 @@ def _fly_three_with_one_lost(report_loss: bool, steps: int = 400) -> tuple[np.nd
             tracks[i].append(pos[i].copy())
             if i != 1:
                 seen |= (xx - pos[i, 0]) ** 2 + (yy - pos[i, 1]) ** 2 <= spec.r_s**2
-    return seen, [np.array(t) for t in tracks]
+    return seen, [np.array(t) for t in tracks], planners
 
 
 def test_a_lost_vehicles_strip_is_swept_by_its_heir():
-    seen, tracks = _fly_three_with_one_lost(report_loss=True)
+    seen, tracks, planners = _fly_three_with_one_lost(report_loss=True)
     assert seen.all(), f"{(~seen).sum()} cells never seen by the survivors"
     # the heir is the lower neighbour (vehicle 0, strip 0); vehicle 2 keeps to its own strip
+    assert planners[0].taken[0, 1] and not planners[2].taken[0].any()
     assert (tracks[0][:, 0] >= 27).any() and (tracks[0][:, 0] <= 37).any()
     assert (tracks[2][:, 0] >= 38).all()
     # with the loss unreported (the simulator's view) the middle of strip 1 stays unseen
-    seen, _ = _fly_three_with_one_lost(report_loss=False)
+    seen, _, _ = _fly_three_with_one_lost(report_loss=False)
     assert not seen[:, 27:38].any()
+    # a vehicle never heard from (its token not yet through at start-up) is lost only after ten
+    # times as long: not within 40 steps, where one heard from is taken over after 5
+    _, _, heard = _fly_three_with_one_lost(report_loss=True, steps=40, lost_at=3)
+    _, _, never = _fly_three_with_one_lost(report_loss=True, steps=40, lost_at=0)
+    assert heard[0].taken[0, 1] and not never[0].taken[0, 1]
+    seen, _, _ = _fly_three_with_one_lost(report_loss=True, lost_at=0)
+    assert seen.all()
 
 
 def test_steering_turns_towards_a_goal_behind_instead_of_running_away():
