@@ -28,12 +28,12 @@ instead of three of 8.3).
 
 A lost vehicle's strip is handed over (SPEC §3, "the others carry on and finish the mission"):
 once a vehicle has been without its liveliness token for ``LOST_AFTER`` steps
-(``Situation.swarm_alive``; the simulator loses none), the live vehicle whose strip is nearest
-the lost one's (ties: the lower strip) sweeps that strip's first pass after its own, or at once if
-it is already on its pass back, and its revisits then range over both strips. Each vehicle works
-this out from its own view of who is alive, so the heir needs no message; a vehicle that comes
-back plans its own strip again, and the heir carries on (the strip is swept twice, nothing is
-left unswept).
+(``Situation.swarm_alive``; the simulator loses none), the nearest live strips on either side
+each sweep the first pass of the lost strip's near half (an edge strip's one live side sweeps all
+of it), after their own first pass, or at once if already on the pass back, and their revisits
+then range over what they took too. Each vehicle works this out from its own view of who is
+alive, so no message is needed; a vehicle that comes back plans its own strip again, and the
+heirs carry on (the strip is swept twice, nothing is left unswept).
 
 Steering respects the turn limit: each step the vehicle takes the allowed heading whose next cell
 is nearest the current waypoint (ties: smaller turn, then lower index), or, when no allowed move
@@ -173,7 +173,7 @@ class LawnmowerPolicy:
         self.gone = np.zeros((0, 1), dtype=np.int64)
         """(V, N) steps each vehicle has been without its liveliness token, as each row saw it."""
         self.taken = np.zeros((0, 1), dtype=bool)
-        """(V, N) the lost vehicles whose strips each row has taken over."""
+        """(V, N) the lost vehicles whose strips (or half of one) each row has taken over."""
         self.heard = np.zeros((0, 1), dtype=bool)
         """(V, N) the vehicles whose liveliness token each row has heard since it planned."""
 
@@ -220,21 +220,29 @@ class LawnmowerPolicy:
         self.heard |= s.swarm_alive
         lost = self.gone >= np.where(self.heard, LOST_AFTER, 10 * LOST_AFTER)
         lost[np.arange(len(s.pos)), s.vehicle] = False
+        n = s.n_vehicles
         for v in np.flatnonzero((lost & ~self.taken).any(axis=1)):
             ranks, live = self.ranks[v], np.flatnonzero(~lost[v])
+            me = int(ranks[s.vehicle[v]])
             for j in np.flatnonzero(lost[v] & ~self.taken[v]):
-                heir = live[np.lexsort((ranks[live], np.abs(ranks[live] - ranks[j])))[0]]
-                if heir == s.vehicle[v]:
-                    self._take(s, v, int(ranks[j]))
+                r = int(ranks[j])
+                below, above = ranks[live][ranks[live] < r], ranks[live][ranks[live] > r]
+                if below.size and above.size:  # the live strips on either side: the near half each
+                    part = (2 * r + int(me > r), 2 * n) if me in (below.max(), above.min()) else None
+                else:  # an edge strip: its one live side, all of it
+                    part = (r, n) if me == (below.max() if below.size else above.min()) else None
+                if part is not None:
+                    self._take(s, v, *part)
                     self.taken[v, j] = True
 
-    def _take(self, s: Situation, v: int, rank: int) -> None:
-        """Row ``v`` sweeps strip ``rank``'s first pass after its own (at once if past it)."""
+    def _take(self, s: Situation, v: int, rank: int, n: int) -> None:
+        """Row ``v`` sweeps the first pass of strip ``rank`` of ``n`` after its own (at once if
+        it is past it)."""
         spacing = self.lane_spacing or s.spec.r_s + s.spec.r_s // 2
         end = int(self.pass_end[v])
         # it starts from where its own first pass ends, or from here when that is behind it
         start = s.pos[v] if self.index[v] >= end else self.plan[v, end - 1]
-        points, first = strip_passes(rank, s.n_vehicles, start, s.shape, spacing, s.spec.r_s,
+        points, first = strip_passes(rank, n, start, s.shape, spacing, s.spec.r_s,
                                      self.edge_lane, self.fewest_lanes)  # fmt: skip
         seg = points[:first]
         plan = np.vstack([self.plan[v, :end], seg, self.plan[v, end : self.length[v]]])
@@ -244,7 +252,7 @@ class LawnmowerPolicy:
         if self.index[v] >= end:
             self.index[v], self.best[v], self.since[v] = end, np.inf, 0
         self.pass_end[v] = end + len(seg)
-        x0, x1 = strip_bounds(rank, s.n_vehicles, s.shape[0])
+        x0, x1 = strip_bounds(rank, n, s.shape[0])
         self.strip[v] = min(self.strip[v, 0], x0), max(self.strip[v, 1], x1)
 
     def act(self, s: Situation) -> np.ndarray:

@@ -140,9 +140,10 @@ def test_a_killed_agents_strip_is_handed_over_and_the_mission_finishes(tmp_path)
     traj = swarm_traj(tmp_path)
     k0 = events["killed"]
     assert (traj[k0 + 5 :, 2] == traj[k0 + 5, 2]).all()  # the lost boat stayed where it was
-    # the heir is the lower neighbour, vehicle 1 (strip 0), which went into the middle strip
-    assert ((traj[:, 1, 0] >= 27) & (traj[:, 1, 0] <= 37)).any()
-    assert (traj[k0 + 5 :, 0, 0] >= 38).all()
+    # the neighbours (vehicle 1 in strip 0, vehicle 0 in strip 2) each sweep the near half after
+    # their own strips; vehicle 0's lane in the right half, 7 from (28, 19), found both
+    late = traj[result["search_time"] // 2 :]
+    assert late[:, 0, 0].min() in range(29, 38) and late[:, 1, 0].max() < 40
     assert result["agent_exit_codes"][0] == 0 and result["agent_exit_codes"][1] == 0
 
 

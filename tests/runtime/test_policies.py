@@ -219,10 +219,9 @@ def _fly_three_with_one_lost(
 def test_a_lost_vehicles_strip_is_swept_by_its_heir():
     seen, tracks, planners = _fly_three_with_one_lost(report_loss=True)
     assert seen.all(), f"{(~seen).sum()} cells never seen by the survivors"
-    # the heir is the lower neighbour (vehicle 0, strip 0); vehicle 2 keeps to its own strip
-    assert planners[0].taken[0, 1] and not planners[2].taken[0].any()
-    assert (tracks[0][:, 0] >= 27).any() and (tracks[0][:, 0] <= 37).any()
-    assert (tracks[2][:, 0] >= 38).all()
+    # both neighbours take it over, each sweeping the half next to its own strip
+    assert planners[0].taken[0, 1] and planners[2].taken[0, 1]
+    assert tracks[0][:, 0].max() in range(20, 31) and tracks[2][:, 0].min() in range(29, 40)
     # with the loss unreported (the simulator's view) the middle of strip 1 stays unseen
     seen, _, _ = _fly_three_with_one_lost(report_loss=False)
     assert not seen[:, 27:38].any()
