@@ -117,7 +117,7 @@ def test_kill_minus_nine_and_restart(tmp_path):
     traj = swarm_traj(tmp_path)
     k0, k1 = events["killed"], events["restarted"]
     # the killed vehicle held its position while its agent was gone, and moved again once back
-    assert (traj[k0 + 5 : k1 - 5, 2] == traj[k0 + 5, 2]).all()
+    assert (traj[k0 + 20 : k1 - 5, 2] == traj[k0 + 20, 2]).all()  # 20: the world can run ahead of its log
     assert (traj[-1, 2] != traj[k1, 2]).any()
 
 
