@@ -386,6 +386,7 @@ class Agent:
                 "delta": s.declare_publisher(keys.vehicle_key(m, me, "map/delta"), congestion_control=block),
                 "status": s.declare_publisher(keys.vehicle_key(m, me, "status")),
             }
+            print(f"agent {me}: session open; asking the swarm for maps", flush=True)
             used = self.recover(s)
             token = s.liveliness().declare_token(keys.alive(m, me))
             seen = int((self.map.own.sum(0) > 0).sum())

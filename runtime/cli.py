@@ -423,8 +423,15 @@ def _load_config(path: Path) -> Any:
 @_clean_errors
 def agent(vehicle: int, config: Path) -> None:
     """One vehicle's agent process (numpy, eclipse-zenoh, onnxruntime; never torch)."""
+    import faulthandler
+    import signal
+
     from runtime.agent import Agent
 
+    # SIGUSR1 writes every thread's stack to the log and carries on (LocalSwarm sends it to an
+    # agent still running when it stops the swarm): agents have hung at start-up, rarely, before
+    # they came up, and nothing said where
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     sys.exit(Agent(_load_config(config), vehicle).run())
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import signal
 import socket
 import subprocess
 import sys
@@ -155,6 +156,13 @@ class LocalSwarm:
                 raise RuntimeError(f"agent {i} could not start: {lines[-1] if lines else 'no output'}")
 
     def __exit__(self, *exc: object) -> None:
+        # an agent still running here has its threads' stacks written to its log first (SIGUSR1,
+        # runtime/cli.py): agents have hung at start-up, rarely, and nothing said where
+        running = [p for p in self.agents if p is not None and p.poll() is None]
+        for p in running:
+            p.send_signal(signal.SIGUSR1)
+        if running:
+            time.sleep(0.3)
         stop(self.procs)
         for log in self.logs:
             log.close()
