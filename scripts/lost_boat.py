@@ -25,6 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from machine import machine
 
+from runtime.policies.lawnmower import strip_ranks
 from runtime.swarm_config import NetConfig, SwarmConfig
 from sim_bridge.batch import BatchCore
 from sim_bridge.scenarios import episode_seed
@@ -32,12 +33,12 @@ from sim_bridge.swarm import LocalSwarm
 
 
 def middle_vehicle(cfg: SwarmConfig) -> int:
-    """The vehicle that plans the middle strip: the median start ``x`` (ties: vehicle index)."""
+    """The vehicle that plans the middle strip."""
     mc = cfg.mission_config()
     core = BatchCore(mc, 1)
     core.reset([episode_seed(mc.name, cfg.episode)], index=[0])
-    order = np.argsort(core.pos[0, :, 0], kind="stable")
-    return int(order[len(order) // 2])
+    ranks = strip_ranks(core.pos[0, :, 0])
+    return int(np.flatnonzero(ranks == len(ranks) // 2)[0])
 
 
 def one(cfg: SwarmConfig, kill_at: int, out: Path) -> dict:

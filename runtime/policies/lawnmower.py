@@ -60,6 +60,14 @@ token may reach one agent a few steps after the world saw it (steps can be milli
 and an agent that never came up still has its strip swept."""
 
 
+def strip_ranks(xs: np.ndarray) -> np.ndarray:
+    """(N,) each vehicle's strip, from the vehicles' start ``x`` (N,): west to east, ties by
+    vehicle index, so nobody crosses the area first."""
+    ranks = np.empty(len(xs), dtype=np.int64)
+    ranks[np.lexsort((np.arange(len(xs)), xs))] = np.arange(len(xs))
+    return ranks
+
+
 def strip_bounds(rank: int, n: int, width: int) -> tuple[int, int]:
     """Columns ``[x0, x1)`` of strip ``rank`` of ``n`` on an area ``width`` cells wide."""
     return rank * width // n, (rank + 1) * width // n
@@ -177,27 +185,19 @@ class LawnmowerPolicy:
         self.heard = np.zeros((0, 1), dtype=bool)
         """(V, N) the vehicles whose liveliness token each row has heard since it planned."""
 
-    def _replan(self, s: Situation, rows: np.ndarray) -> None:
+    def _passes(self, s: Situation, rank: int, n: int, start: np.ndarray) -> tuple[np.ndarray, int]:
+        """:func:`strip_passes` of strip ``rank`` of ``n`` from ``start``, with this planner's
+        lanes."""
         spacing = self.lane_spacing or s.spec.r_s + s.spec.r_s // 2
+        return strip_passes(rank, n, start, s.shape, spacing, s.spec.r_s, self.edge_lane, self.fewest_lanes)
+
+    def _replan(self, s: Situation, rows: np.ndarray) -> None:
         plans = []
         for v in rows:
-            xs = s.swarm_pos[v, :, 0]
-            order = np.lexsort((np.arange(len(xs)), xs))
-            rank = int(np.flatnonzero(order == s.vehicle[v])[0])
-            self.ranks[v, order] = np.arange(len(xs))
+            self.ranks[v] = strip_ranks(s.swarm_pos[v, :, 0])
+            rank = int(self.ranks[v, s.vehicle[v]])
             self.gone[v], self.taken[v], self.heard[v] = 0, False, False
-            plans.append(
-                strip_passes(
-                    rank,
-                    s.n_vehicles,
-                    s.pos[v],
-                    s.shape,
-                    spacing,
-                    s.spec.r_s,
-                    self.edge_lane,
-                    self.fewest_lanes,
-                )
-            )
+            plans.append(self._passes(s, rank, s.n_vehicles, s.pos[v]))
             self.strip[v] = strip_bounds(rank, s.n_vehicles, s.shape[0])
         self._widen(max(len(p) for p, _ in plans))
         for v, (p, first) in zip(rows, plans, strict=True):
@@ -225,8 +225,8 @@ class LawnmowerPolicy:
             ranks, live = self.ranks[v], np.flatnonzero(~lost[v])
             me = int(ranks[s.vehicle[v]])
             for j in np.flatnonzero(lost[v] & ~self.taken[v]):
-                r = int(ranks[j])
-                below, above = ranks[live][ranks[live] < r], ranks[live][ranks[live] > r]
+                r, others = int(ranks[j]), ranks[live]
+                below, above = others[others < r], others[others > r]
                 if below.size and above.size:  # the live strips on either side: the near half each
                     part = (2 * r + int(me > r), 2 * n) if me in (below.max(), above.min()) else None
                 else:  # an edge strip: its one live side, all of it
@@ -238,12 +238,10 @@ class LawnmowerPolicy:
     def _take(self, s: Situation, v: int, rank: int, n: int) -> None:
         """Row ``v`` sweeps the first pass of strip ``rank`` of ``n`` after its own (at once if
         it is past it)."""
-        spacing = self.lane_spacing or s.spec.r_s + s.spec.r_s // 2
         end = int(self.pass_end[v])
         # it starts from where its own first pass ends, or from here when that is behind it
         start = s.pos[v] if self.index[v] >= end else self.plan[v, end - 1]
-        points, first = strip_passes(rank, n, start, s.shape, spacing, s.spec.r_s,
-                                     self.edge_lane, self.fewest_lanes)  # fmt: skip
+        points, first = self._passes(s, rank, n, start)
         seg = points[:first]
         plan = np.vstack([self.plan[v, :end], seg, self.plan[v, end : self.length[v]]])
         self._widen(len(plan))

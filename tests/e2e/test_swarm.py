@@ -15,6 +15,7 @@ from runtime import codec, keys
 from runtime.codec import MapKind
 from runtime.net import session
 from runtime.policies import make_policy
+from runtime.policies.lawnmower import strip_ranks
 from runtime.swarm_config import NetConfig, SwarmConfig
 from sim_bridge.batch import BatchCore
 from sim_bridge.rollout import run_batch
@@ -133,7 +134,7 @@ def test_a_killed_agents_strip_is_handed_over_and_the_mission_finishes(tmp_path)
     mc = cfg.mission_config()
     core = BatchCore(mc, 1)
     core.reset([episode_seed(mc.name, 2)], index=[0])
-    assert int(np.argsort(core.pos[0, :, 0], kind="stable")[1]) == 2
+    assert strip_ranks(core.pos[0, :, 0])[2] == 1
     assert sorted(map(tuple, core.targets[0].tolist())) == [(28, 19), (34, 19)]
     result, events = _kill_agent_2(cfg, tmp_path, at=1)
     assert result["found"] and not result["collided"], result
