@@ -78,7 +78,7 @@ def bench_tick(ticks: int) -> dict[str, list[float]]:
         block = block_uncertainty(vm.t[None], mc.sensor, mc.obs.blocks) if mc.obs.global_summary else None
         obs = observe(belief_p, inside_p, pad_map(vm.obstacles, pad, True), pos, head, (swarm - pos)[None],
                       np.array([[False, True, True, True, True]]), mc.obs, mc.sensor, block_eta=block,
-                      shape=(mc.width, mc.height))  # fmt: skip
+                      shape=(mc.width, mc.height), progress=np.array([k / mc.k_max]))  # fmt: skip
         t4 = time.perf_counter()
         s = Situation(pos=pos, heading=head, mask=mask, vehicle=np.array([0]), step=np.array([k]),
                       swarm_pos=swarm[None], swarm_known=np.ones((1, 5), dtype=bool), belief_p=belief_p,

@@ -11,7 +11,8 @@ It prints both rates, gradient steps/s, the hours 1e7 transitions would take at 
 and the machine. The batched core's step is compiled where numba is installed;
 ``USV_SWARM_JIT=0`` measures the numpy path. Never fails on time.
 
-    python bench/train_throughput.py [--steps 60000] [--scenario paper-c2] [--threads 2] [--json out.json]
+    python bench/train_throughput.py [--steps 60000] [--scenario paper-c3,paper-t5,paper-t1]
+        [--paper-windows] [--threads 2] [--json out.json]
 """
 
 from __future__ import annotations
@@ -44,17 +45,22 @@ def run(tc: TrainConfig) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=60_000, help="vehicle transitions per run")
-    ap.add_argument("--scenario", default="paper-c2")
+    ap.add_argument("--scenario", default="paper-c3,paper-t5,paper-t1", help="comma-separated, as train's")
+    ap.add_argument(
+        "--paper-windows", action="store_true", help="the paper's windows only (no multi-scale view)"
+    )
     ap.add_argument("--num-envs", type=int, default=16)
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     ap.add_argument("--learning-starts", type=int, default=5_000)
+    ap.add_argument("--gradient-steps", type=int, default=1, help="per core step (the shipped recipe's 1)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     step_path = f"compiled (numba {kernel.numba.__version__})" if kernel.ENABLED else "numpy"
     print(f"machine: {machine()}\nbatched-core step: {step_path}; torch threads {args.threads}")
     base = TrainConfig(
-        scenarios=(args.scenario,), fusion="evidence", total_steps=args.steps, num_envs=args.num_envs,
+        scenarios=tuple(args.scenario.split(",")), fusion="evidence", multiscale=not args.paper_windows, total_steps=args.steps, num_envs=args.num_envs,
         threads=args.threads, eval_every=0, checkpoint_every=10**12, learning_starts=args.learning_starts,
+        gradient_steps=args.gradient_steps,
     )  # fmt: skip
     # a first short run compiles the core and warms torch, so neither counts below
     run(dataclasses.replace(base, total_steps=2_000, learning_starts=1_000))
@@ -62,7 +68,8 @@ def main() -> None:
         "rollouts": run(dataclasses.replace(base, gradient_steps=0)),
         "full": run(base),
     }
-    print(f"\n{args.scenario}, evidence fusion, {args.num_envs} episodes per core step, {args.steps} transitions, "
+    view = "paper windows" if args.paper_windows else "multi-scale view"
+    print(f"\n{args.scenario}, evidence fusion, {view}, obs {base.mission(base.scenarios[0]).obs.size}, {args.num_envs} episodes per core step, {args.steps} transitions, "
           f"batch {base.batch_size} x {base.gradient_steps} gradient steps per core step")  # fmt: skip
     print(f"{'loop':10s} {'transitions/s':>14s} {'grad steps/s':>13s} {'1e7 transitions':>16s}")
     for name, r in rows.items():

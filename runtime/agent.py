@@ -274,7 +274,8 @@ class Agent(MapExchange):
             )
             return observe(belief_p, inside_p, pad_map(self.map.obstacles, pad, True), pos, head, rel,
                            (known & (np.arange(mc.n_vehicles) != self.me))[None], mc.obs, mc.sensor,
-                           block_eta=block, shape=(mc.width, mc.height))  # fmt: skip
+                           block_eta=block, shape=(mc.width, mc.height),
+                           progress=np.array([step / mc.k_max]))  # fmt: skip
 
         s = Situation(pos=pos, heading=head, mask=mask, vehicle=np.array([self.me]), step=np.array([step]),
                       swarm_pos=swarm[None], swarm_known=known[None], belief_p=belief_p, inside_p=inside_p,

@@ -51,6 +51,10 @@ class RewardConfig:
     """r_t1 counts only declared cells that hold a target (training knows the truth): the
     paper's r_t1 pays for false alarms as well, so a detour to a doubtful cell earns the same
     whether or not anything is there."""
+    guide_own: bool = False
+    """r_g on the drop the vehicle's own sensing makes this step, not what fusion brings: under
+    evidence fusion a boat within R_c of others takes in their scans every step, so the paper's
+    r_g pays for staying near them (``train --own-uncertainty-reward``)."""
 
 
 @dataclass(frozen=True)

@@ -13,10 +13,9 @@ For vehicle ``i`` at ``(x_i, y_i)``, square windows centred on it, each side ``2
 
 With ``global_summary`` on (a flag, off by default: the paper-faithful input stays the
 default) two ``G x G`` planes follow: the block-averaged uncertainty of the vehicle's whole
-map and a one-hot of the block the vehicle is in. With ``prior`` set, a one-hot of the heading
-that planner proposes comes last; :func:`observe` leaves it out (the planner is stateful: the
-policy appends it, ``runtime.policies.prior.policy_input``), so it returns
-``spec.size - spec.parts.get("prior", 0)`` columns.
+map and a one-hot of the block the vehicle is in. With ``multiscale`` on, the multi-scale
+egocentric view of the whole map, the nearest neighbours' offsets and the mission's progress
+``k / k_max`` come last (``runtime.multiscale``): the shipped network's input.
 
 Maps are passed *padded* by ``pad`` cells on every side so that no window leaves the array;
 ``flat`` indices address the padded (Hp, Wp) plane.
@@ -31,13 +30,11 @@ import numpy as np
 
 from runtime.belief import SensorModel, scaled, uncertainty
 from runtime.grid import M
+from runtime.multiscale import SIZE as MULTISCALE_SIZE
+from runtime.multiscale import multiscale
 
 OBS_SPEC_VERSION = 1
-PRIOR_SIZES = {"": 0, "lawnmower": M, "lawnmower-confirm": 2 * M + 2, "lawnmower-exit": 2 * M + 2,
-               "lawnmower-revisit": 2 * M + 2}  # fmt: skip
-"""Length of the observation's prior part for each ``ObsSpec.prior``."""
-PRIORS = tuple(PRIOR_SIZES)
-LAYOUT_FIELDS = ("global_summary", "blocks", "prior", "confirm_t", "confirm_edge", "edge_lane")
+LAYOUT_FIELDS = ("global_summary", "blocks", "multiscale")
 """The ObsSpec fields a model brings with it (``runtime.policies.onnx.model_layout``); the
 others (radii, sigma) belong to the mission and must agree with the model."""
 
@@ -58,25 +55,11 @@ class ObsSpec:
     """Standard deviation, in cells, of each neighbour's Gaussian in the c-map."""
     global_summary: bool = False
     """Append the coarse whole-map summary (block uncertainty + own block)."""
+    multiscale: bool = False
+    """Append the multi-scale egocentric view, the nearest neighbours' offsets and the
+    mission's progress k / k_max (``runtime.multiscale``)."""
     blocks: int = 8
     """G: the summary's blocks per side."""
-    prior: str = ""
-    """Planner proposals that end the observation ('' = none, 'lawnmower', 'lawnmower-confirm',
-    'lawnmower-exit', 'lawnmower-revisit'): the policy appends them (``runtime.policies.prior``),
-    since the planner keeps state."""
-    confirm_t: float = 3.5
-    """'lawnmower-confirm': a candidate is a cell with ``-ln(p_bar/(1-p_bar)) < T < -confirm_t``
-    (3.5: one detection short of declared at d = 0.9, f = 0.3); 'lawnmower-exit': a leaving cell
-    needs ``T < -confirm_t`` (``runtime.policies.lookagain``); 'lawnmower-revisit' as
-    'lawnmower-exit' (its suspects use ``runtime.policies.revisit.REVISIT_TAU``)."""
-    confirm_edge: int = 0
-    """'lawnmower-confirm': within this many cells of the area's edge, where a sweep sees cells
-    fewer times, any undeclared cell with ``T < 0`` (target more likely than not) is a candidate
-    too (0 = off)."""
-    edge_lane: int = 0
-    """With a prior: its sweep's first pass runs the lane nearest the area's west (east) edge
-    at most this many cells from that edge (``LawnmowerPolicy.edge_lane``; 0 = off, the lane
-    half a spacing in)."""
 
     def __post_init__(self) -> None:
         for name in ("r_s", "r_c", "r_o", "r_d", "blocks"):
@@ -84,13 +67,6 @@ class ObsSpec:
                 raise ValueError(f"ObsSpec.{name} must be >= 1, got {getattr(self, name)}")
         if self.sigma_c <= 0:
             raise ValueError(f"ObsSpec.sigma_c must be positive, got {self.sigma_c}")
-        for name in ("confirm_edge", "edge_lane"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"ObsSpec.{name} must be >= 0, got {getattr(self, name)}")
-        if self.confirm_t <= 0:
-            raise ValueError(f"ObsSpec.confirm_t must be positive, got {self.confirm_t}")
-        if self.prior not in PRIORS:
-            raise ValueError(f"ObsSpec.prior must be one of {PRIORS}, got {self.prior!r}")
 
     def side(self, r: int) -> int:
         return 2 * r - 1
@@ -108,8 +84,8 @@ class ObsSpec:
         if self.global_summary:
             p["global_eta"] = self.blocks**2
             p["global_pos"] = self.blocks**2
-        if self.prior:
-            p["prior"] = PRIOR_SIZES[self.prior]
+        if self.multiscale:
+            p["multiscale"] = MULTISCALE_SIZE
         return p
 
     @property
@@ -231,6 +207,7 @@ def observe(
     sensor: SensorModel,
     block_eta: np.ndarray | None = None,
     shape: tuple[int, int] | None = None,
+    progress: np.ndarray | None = None,
 ) -> np.ndarray:
     """Flat observations (V, spec.size) float32 of V vehicles.
 
@@ -239,7 +216,8 @@ def observe(
     outside cells ((E, Hp, Wp): each map shared by V / E consecutive vehicles, one episode's swarm);
     pos (V, 2), heading (V,); rel (V, K, 2) offsets of other vehicles from each vehicle and
     rel_valid (V, K) which of them exist. block_eta (V, G, G) mean uncertainty per block and
-    shape (W, H) of the area are needed only with ``spec.global_summary``.
+    shape (W, H) of the area are needed only with ``spec.global_summary``; shape and progress
+    (V,) ``k / k_max`` only with ``spec.multiscale``.
     """
     nv, _, wp = belief_p.shape
     pad = spec.pad
@@ -289,6 +267,11 @@ def observe(
         bx = pos[:, 0] * g // shape[0]
         by = pos[:, 1] * g // shape[1]
         parts.append(np.eye(g * g, dtype=np.float32)[by * g + bx])
+    if spec.multiscale:
+        if shape is None or progress is None:
+            raise ValueError("multiscale needs shape and progress")
+        t = belief_p[:, pad : pad + shape[1], pad : pad + shape[0]]
+        parts.append(multiscale(t, pos, rel, rel_valid & near_c, progress, spec.r_c, sensor))
     return np.concatenate(parts, axis=1)
 
 

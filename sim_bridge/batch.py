@@ -29,6 +29,7 @@ stochastic policies.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -40,7 +41,7 @@ from runtime.mission import MissionConfig
 from runtime.observe import block_index, centre_index, disc_offsets, observe, pad_map, window_offsets
 from runtime.policies.base import Situation
 from sim_bridge.beliefs import BeliefBook
-from sim_bridge.compiled import CompiledCore, supports
+from sim_bridge.compiled import CompiledCore, multiscale_rows, supports
 from sim_bridge.rewards import guide_reward, obstacle_reward, target_reward, terminal_reward
 from sim_bridge.station import Station
 from sim_bridge.world_model import collisions, sample_world, sense
@@ -114,6 +115,7 @@ class BatchCore(BeliefBook):
         self.eta_blocks = np.zeros((B, N, self.G2))
         self.eta_sum = np.zeros((B, N))
         self.eta_prev = np.ones((B, N))
+        self.eta_sensed = np.zeros((B, N))  # eta_sum after own sensing, before fusion
         self.n_declared = np.zeros((B, N), dtype=np.int64)
         self.n_unresolved = np.zeros((B, N), dtype=np.int64)  # kept where the field protocol reads it
         self.count_unresolved = cfg.protocol == "field"
@@ -154,6 +156,8 @@ class BatchCore(BeliefBook):
         if use and not supports(cfg):
             raise ValueError("the compiled core needs numba and evidence fusion without the station map")
         self.compiled = CompiledCore(self) if use else None
+        # the windows both paths build; the multi-scale part is appended in one place (observe)
+        self.base_spec = dataclasses.replace(sp, multiscale=False)
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -261,12 +265,14 @@ class BatchCore(BeliefBook):
         contact = (_squared_distance(new) < cfg.obs.r_c**2) & self.others  # runtime.fusion.neighbours
         if cfg.fusion == "evidence":
             inc = self._own_evidence(veh, rows, cells, z, valid)
+            self.eta_sensed[ix] = self.eta_sum[ix]
             self._fuse_evidence(e, cells.reshape(e.size, n, s), inc.reshape(e.size, n, s), contact)
         else:
             flat = rows.belief + cells
             old = self.T.reshape(-1)[flat]
             inc = np.where(z, self.qh, self.qm) * valid
             self._apply(veh, cells, old + inc, old=old, flat=flat)
+            self.eta_sensed[ix] = self.eta_sum[ix]
             self._fuse_consensus(e, new)
         self.contact_prev[ix] = contact
         if self._touched:
@@ -295,7 +301,11 @@ class BatchCore(BeliefBook):
             r_o = -(cfg.rewards.collision_penalty * hit)
         reward = (
             target_reward(self.crossed[ix], cfg.rewards)
-            + guide_reward(self.eta_prev[ix], eta_now, cfg.rewards)
+            + guide_reward(
+                self.eta_prev[ix],
+                self.eta_sensed[ix] / cfg.cells if cfg.rewards.guide_own else eta_now,
+                cfg.rewards,
+            )
             + r_o
         )
         self.eta_prev[ix] = eta_now
@@ -362,31 +372,28 @@ class BatchCore(BeliefBook):
         ``index`` (K,), those of episodes ``index`` only: (K, N, obs_size). ``clip``: at most 1
         (the observation space's bound; only the c-map's sums can pass it)."""
         cfg, n = self.cfg, self.N
-        if self.compiled is not None:
-            idx = self.episodes_all if index is None else np.asarray(index, dtype=np.int64)
-            return self.compiled.observe(idx, clip)
-        ix = slice(None) if index is None else np.asarray(index, dtype=np.int64)
-        pos = self.pos[ix]
-        b = pos.shape[0]
+        idx = self.episodes_all if index is None else np.asarray(index, dtype=np.int64)
+        b = idx.size
+        pos = self.pos[idx]
         rel = pos[:, None, :, :] - pos[:, :, None, :]  # [b, i, j] = a_j - a_i
-        block_eta = None
-        if cfg.obs.global_summary:
-            g = cfg.obs.blocks
-            block_eta = (self.eta_blocks[ix] / self.block_cells).reshape(b * n, g, g)
-        obs = observe(
-            self.T[ix].reshape(b * n, self.Hp, self.Wp),
-            self.inside_p,
-            self.obst_p[ix],
-            pos.reshape(b * n, 2),
-            self.head[ix].reshape(b * n),
-            rel.reshape(b * n, n, 2),
-            self.others_rows[: b * n],
-            cfg.obs,
-            cfg.sensor,
-            block_eta=block_eta,
-            shape=(cfg.width, cfg.height),
-        )
-        return (np.minimum(obs, np.float32(1.0)) if clip else obs).reshape(b, n, -1)
+        if self.compiled is not None:
+            obs = self.compiled.observe(idx, clip).reshape(b * n, -1)
+        else:
+            block_eta = None
+            if cfg.obs.global_summary:
+                g = cfg.obs.blocks
+                block_eta = (self.eta_blocks[idx] / self.block_cells).reshape(b * n, g, g)
+            obs = observe(self.T[idx].reshape(b * n, self.Hp, self.Wp), self.inside_p, self.obst_p[idx],
+                          pos.reshape(b * n, 2), self.head[idx].reshape(b * n), rel.reshape(b * n, n, 2),
+                          self.others_rows[: b * n], self.base_spec, cfg.sensor, block_eta=block_eta,
+                          shape=(cfg.width, cfg.height))  # fmt: skip
+            if clip:
+                obs = np.minimum(obs, np.float32(1.0))
+        if cfg.obs.multiscale:
+            obs = np.concatenate(
+                [obs, multiscale_rows(self, idx, pos.reshape(b * n, 2), rel.reshape(b * n, n, 2))], 1
+            )
+        return obs.reshape(b, n, -1)
 
     def situation(self) -> Situation:
         """What the policies see, for all B x N vehicles (rows ``b * N + i``)."""

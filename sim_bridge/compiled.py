@@ -13,6 +13,7 @@ import numpy as np
 from runtime.belief import from_counts
 from runtime.grid import _BITS, CIRC, DX, DY, _mask_table, bearing_heading
 from runtime.mission import MissionConfig
+from runtime.multiscale import PLANES, SIDES, WINDOW, multiscale
 from runtime.observe import _gauss_patches, _offsets
 from sim_bridge.kernel import ENABLED, LUT, _jit, advance, masks, step
 
@@ -95,7 +96,7 @@ class CompiledCore:
         self.centre = np.zeros((core.B, core.N), dtype=np.int64)
         rw = cfg.rewards
         rewards = (rw.beta_1, rw.beta_2, rw.beta_3, rw.beta_4, rw.beta_omega, rw.collision_penalty,
-                   rw.gamma_1, rw.gamma_2, rw.k_1, rw.k_2, rw.time_reward_on_failure)  # fmt: skip
+                   rw.gamma_1, rw.gamma_2, rw.k_1, rw.k_2, rw.time_reward_on_failure, rw.guide_own)  # fmt: skip
         self.mask_args = (core.free_pat, core.inside_pat, _mask_table(cfg.turn_limit), _BITS)
         self.fin_geo = (core.o_off, core.o_dist, core.obst_only, sp.r_o, float(cfg.cells), cfg.k_max,
                         tuple(float(x) for x in rewards), core.target_idx, inside,
@@ -104,7 +105,7 @@ class CompiledCore:
         self.obs_geo = (core.pad, core.Wp, _offsets(sp.r_s, core.Wp), _offsets(sp.r_o, core.Wp), sp.r_c**2,
                         sp.r_d**2, sp.r_c - 1, sp.r_d - 1, _gauss_patches(sp.r_c, float(sp.sigma_c)), blocks,
                         cfg.width, cfg.height)  # fmt: skip
-        self.obs_size = sp.size - sp.parts.get("prior", 0)
+        self.obs_size = sp.size - sp.parts.get("multiscale", 0)
         n, s, p = core.N, core.disc.size, core.P
         i64 = np.int64
         self.work = (np.empty(s, dtype=i64), np.empty((n, s), dtype=np.int32), np.empty((n, s), dtype=i64),
@@ -132,7 +133,7 @@ class CompiledCore:
                 rngs[b].random(size, dtype=np.float32, out=u[k])
         acts = np.asarray(actions, dtype=np.int64).reshape(core.B, core.N)
         u = u.reshape(e.size, core.N, -1)
-        out_arrays = (out.taken, out.overridden, self.hit, self.centre)
+        out_arrays = (out.taken, out.overridden, self.hit, self.centre, core.eta_sensed)
         if self.paper:
             fin = (*self.fin, out.reward, out.ended)
             advance(e, acts, u, self.geo, self.st, self.motion, out_arrays, self.work, self.fin_geo, fin)
@@ -141,7 +142,8 @@ class CompiledCore:
             core._finish(e, ix, core.pos[ix], self.centre[ix], self.hit[ix], out)
 
     def observe(self, index: np.ndarray, clip: bool = False) -> np.ndarray:
-        """(K, N, obs_size) float32 inputs of episodes ``index``; ``clip``: at most 1."""
+        """(K, N, obs_size) float32 inputs of episodes ``index`` without the multi-scale part
+        (``BatchCore.observe`` appends it); ``clip``: at most 1."""
         core = self.core
         out = np.empty((index.size * core.N, self.obs_size), dtype=np.float32)
         observe(index, core.pos, core.head, core.T, self.inside, core.obst_p, core.thr, self.obs_geo,
@@ -151,6 +153,72 @@ class CompiledCore:
     def masks(self, e: np.ndarray) -> None:
         core = self.core
         masks(e, core.pos, core.head, core.mask, *self.mask_args)
+
+
+@_jit
+def _pyramid(t, eta, pad, h, w, pos, sides, window, thr, out):
+    s_eta = np.zeros((h + 1, w + 1))
+    s_sus = np.zeros((h + 1, w + 1), dtype=np.int64)
+    col = np.zeros(w)
+    cnt = np.zeros(w, dtype=np.int64)
+    half, n_w = window // 2, window * window
+    for v in range(t.shape[0]):
+        col[:] = 0.0
+        cnt[:] = 0
+        for y in range(h):  # column sums down, then along each row: numpy's cumsum order
+            run, k = 0.0, 0
+            for x in range(w):
+                col[x] += np.float64(eta[v, y + pad, x + pad])
+                cnt[x] += 1 if -thr < t[v, y + pad, x + pad] < 0 else 0
+                run += col[x]
+                k += cnt[x]
+                s_eta[y + 1, x + 1] = run
+                s_sus[y + 1, x + 1] = k
+        for lv in range(sides.size):
+            s = sides[lv]
+            area = np.float64(s * s)
+            base = lv * 3 * n_w
+            for i in range(window):
+                y0 = pos[v, 1] + (i - half) * s - s // 2
+                ya, yb = min(max(y0, 0), h), min(max(y0 + s, 0), h)
+                for j in range(window):
+                    x0 = pos[v, 0] + (j - half) * s - s // 2
+                    xa, xb = min(max(x0, 0), w), min(max(x0 + s, 0), w)
+                    e = s_eta[yb, xb] - s_eta[ya, xb] - s_eta[yb, xa] + s_eta[ya, xa]
+                    n = s_sus[yb, xb] - s_sus[ya, xb] - s_sus[yb, xa] + s_sus[ya, xa]
+                    c = i * window + j
+                    out[v, base + c] = e / area
+                    out[v, base + n_w + c] = ((yb - ya) * (xb - xa)) / area
+                    out[v, base + 2 * n_w + c] = 1.0 - 0.5 ** np.float64(n)
+
+
+def pyramid_compiled(
+    t_p: np.ndarray, pad: int, shape: tuple[int, int], pos: np.ndarray, sensor
+) -> np.ndarray:
+    """``runtime.multiscale.pyramid`` of the padded beliefs ``t_p`` (V, Hp, Wp), compiled: the
+    same sums in the same order, so the same values, one vehicle's integral images at a time."""
+    eta = np.exp(-sensor.beta_eta * np.abs(t_p))  # numpy's exp, as the runtime's
+    out = np.empty((t_p.shape[0], len(SIDES) * PLANES * WINDOW**2), dtype=np.float32)
+    _pyramid(
+        t_p, eta, pad, shape[1], shape[0], pos, np.array(SIDES), WINDOW, np.float32(sensor.threshold), out
+    )
+    return out
+
+
+def multiscale_rows(core, idx: np.ndarray, pos: np.ndarray, rel: np.ndarray) -> np.ndarray:
+    """(K * N, multiscale.SIZE) the multi-scale part of the observations of a BatchCore's
+    episodes ``idx``: the pyramid compiled on the compiled path, numpy's otherwise; ``pos``
+    (K * N, 2) and ``rel`` (K * N, N, 2) as ``BatchCore.observe`` has them."""
+    cfg, n, p = core.cfg, core.N, core.pad
+    near = core.others_rows[: len(pos)] & ((rel * rel).sum(-1) < cfg.obs.r_c**2)
+    t_p = core.T[idx].reshape(len(pos), core.Hp, core.Wp)
+    levels = (
+        None if core.compiled is None else pyramid_compiled(t_p, p, (cfg.width, cfg.height), pos, cfg.sensor)
+    )
+    t = t_p[:, p : p + cfg.height, p : p + cfg.width]
+    return multiscale(
+        t, pos, rel, near, np.repeat(core.t[idx], n) / cfg.k_max, cfg.obs.r_c, cfg.sensor, levels
+    )
 
 
 def supports(cfg: MissionConfig) -> bool:

@@ -212,8 +212,8 @@ def step(e, actions, u, geo, st, motion, out, work):
     ``work``: scratch buffers (``CompiledCore.work``), reused from call to call."""
     (pad, wp, width, height, r_d2, r_c2, r_b, avoidance, disc, inside_p, d32, f32) = geo
     (pos, head, mask, t, obst, contact_prev, circ, bearing, dxy) = motion
-    (taken, overridden, hit, centre) = out
-    cnt, tot, T, _, decl_start, target_flat, crossed, _, _, _, _, _, thr, _, _ = st
+    (taken, overridden, hit, centre, eta_sensed) = out
+    cnt, tot, T, _, decl_start, target_flat, crossed, _, _, eta_sum, _, _, thr, _, _ = st
     n, s_n = pos.shape[1], disc.size
     cells, inc, all_cells, deta, changed, delta, touched, c_new, c_old, contact, sink = work
     tf, df = T.reshape(-1), decl_start.reshape(-1)
@@ -267,6 +267,8 @@ def step(e, actions, u, geo, st, motion, out, work):
                 c = cells[s]
                 cnt[b, i, i, c] += inc[i, s]
             n_touched = _absorb(b, i, -1, cells, inc[i], s_n, st, deta, touched, n_touched)
+        for i in range(n):
+            eta_sensed[b, i] = eta_sum[b, i]  # own sensing only: RewardConfig.guide_own
         for i in range(n):  # runtime.fusion.neighbours at the new positions, self excluded
             for j in range(n):
                 dx, dy = pos[b, j, 0] - pos[b, i, 0], pos[b, j, 1] - pos[b, i, 1]
@@ -295,9 +297,9 @@ def finish(e, geo, st, motion, out, fin):
      mask_table, bits) = geo  # fmt: skip
     (eta_prev, traj, eta_hist, found_step, exact, collided, done, reward, ended) = fin
     (pos, head, mask, t) = motion
-    (hit, centre) = out
+    (hit, centre, eta_sensed) = out
     _, _, T, _, _, target_flat, crossed, _, _, eta_sum, _, _, thr, _, _ = st
-    beta_1, beta_2, beta_3, beta_4, beta_omega, penalty, gamma_1, gamma_2, k_1, k_2, on_failure = rw
+    beta_1, beta_2, beta_3, beta_4, beta_omega, penalty, gamma_1, gamma_2, k_1, k_2, on_failure, own = rw
     n, p = pos.shape[1], T.shape[2]
     closeness = np.empty(o_off.size)
     now = np.empty(n)
@@ -311,7 +313,8 @@ def finish(e, geo, st, motion, out, fin):
                 m += near
                 closeness[o] = (r_o - o_dist[o]) if near else 0.0
             r_obst = -(pairwise_sum(closeness, 0, o_off.size) / max(m, 1)) / beta_omega - penalty * hit[b, i]
-            guide = beta_4 * (eta_prev[b, i] - now[i]) / max(eta_prev[b, i], 1e-12)
+            drop = eta_prev[b, i] - (eta_sensed[b, i] / cells_n if own else now[i])
+            guide = beta_4 * drop / max(eta_prev[b, i], 1e-12)
             reward[b, i] = (beta_1 * crossed[b, i] + guide) + r_obst
             eta_prev[b, i] = now[i]
         k = t[b]
@@ -354,7 +357,7 @@ def finish(e, geo, st, motion, out, fin):
 def advance(e, actions, u, geo, st, motion, out, work, fin_geo, fin):
     """A whole step under the paper protocol, ``step`` then ``finish``: one call from Python."""
     step(e, actions, u, geo, st, motion, out, work)
-    finish(e, fin_geo, st, motion[:4], out[2:4], fin)
+    finish(e, fin_geo, st, motion[:4], out[2:5], fin)
 
 
 @_jit

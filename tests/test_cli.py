@@ -60,7 +60,7 @@ def test_bad_input_is_one_clear_line_and_nonzero():
         ["sim", "--episode", "-1"],
         ["sim", "--policy", "lawnmower", "--model", "models/ddqn.onnx"],
         ["sim", "--policy", "ddqn", "--model", "no/such.onnx"],
-        ["train", "--scenario", "small", "--steps", "10", "--out", "unused", "--prior-bonus", "0.5"],
+        ["train", "--scenario", "small", "--steps", "10", "--out", "unused", "--gamma", "1.5"],
     ):
         r = run(*args)
         assert r.returncode == 2, (args, r.stderr)

@@ -37,9 +37,21 @@ def load_checkpoint(path: Path) -> tuple[TrainConfig, VehicleQ, dict]:
 
     try:
         ck = torch.load(path, map_location="cpu", weights_only=False)
-        tc = TrainConfig(**{**ck["config"], "scenarios": tuple(ck["config"]["scenarios"])})
+        config = ck["config"]
     except FileNotFoundError:
         raise
+    except Exception as exc:  # torch raises many kinds for a file that is not a checkpoint
+        raise ValueError(f"{path}: not a usv-swarm training checkpoint ({exc.__class__.__name__})") from None
+    # the planner-prior fields of older runs load when the prior was off
+    if config.get("prior") or config.get("prior_bonus") or config.get("proposal_bonus"):
+        raise ValueError(
+            f"{path}: trained with the planner prior {config.get('prior')!r}, which this version does not run"
+        )
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    try:
+        tc = TrainConfig(
+            **{k: v for k, v in config.items() if k in known} | {"scenarios": tuple(config["scenarios"])}
+        )
     except Exception as exc:  # torch raises many kinds for a file that is not a checkpoint
         raise ValueError(f"{path}: not a usv-swarm training checkpoint ({exc.__class__.__name__})") from None
     q = tc.q_network()

@@ -29,7 +29,6 @@ import torch.nn.functional as F
 from torch import nn
 
 from runtime.mission import MissionConfig, episode_seed, scenario
-from runtime.policies.prior import TWO_WAY, Prior, policy_input, policy_mask
 from sim_bridge.batch import BatchCore
 from trainer.checkpoint import restore, save_checkpoint
 from trainer.network import QPolicy, VehicleQ, masked_argmax
@@ -50,22 +49,8 @@ class TrainConfig:
     """Fusion mode of the training missions."""
     global_summary: bool = False
     """Add the coarse whole-map summary to the observation (off = paper-faithful input)."""
-    prior: str = ""
-    """Planner proposals the observation ends with ('' = none, 'lawnmower', 'lawnmower-confirm',
-    'lawnmower-exit', 'lawnmower-revisit'; see runtime/policies/prior.py)."""
-    confirm_t: float = 3.5
-    """Candidate threshold of the 'lawnmower-confirm', '-exit' and '-revisit' priors (ObsSpec.confirm_t)."""
-    confirm_edge: int = 0
-    """Edge band of the 'lawnmower-confirm' prior (ObsSpec.confirm_edge)."""
-    edge_lane: int = 0
-    """The prior sweep's first-pass edge lanes this many cells from the area's edge (ObsSpec.edge_lane; 0 = off)."""
-    prior_bonus: float = 0.0
-    """Added to the Q value of the prior's heading, inside the network (and its ONNX graph): an
-    untrained network follows the planner and learns where leaving it pays."""
-    proposal_bonus: float = 0.0
-    """The same for the second heading of a two-way prior ('lawnmower-confirm', 'lawnmower-exit',
-    'lawnmower-revisit': the confirm, look-again or revisit move): an untrained network takes that
-    move wherever it is offered, and learns where refusing it pays."""
+    multiscale: bool = False
+    """Add the multi-scale egocentric view, neighbours' offsets and k / k_max (runtime.multiscale)."""
     true_target_reward: bool = False
     """r_t1 pays only for declared cells that hold a target, not for false alarms
     (``RewardConfig.true_targets_only``; the paper's r_t1 pays for both)."""
@@ -73,6 +58,9 @@ class TrainConfig:
     """Weight of r_g, the relative drop of the vehicle's global uncertainty
     (``RewardConfig.beta_4``; the paper's 1): it pays every step for sweeping new cells and
     nothing for a revisit."""
+    own_uncertainty_reward: bool = False
+    """r_g on the drop of the vehicle's own sensing only, not what fusion brings
+    (``RewardConfig.guide_own``): the paper's r_g pays every step for staying near others."""
     total_steps: int = 2_000_000
     """Vehicle transitions to collect."""
     num_envs: int = 16
@@ -136,29 +124,23 @@ class TrainConfig:
             raise ValueError("need 0 <= end_e <= start_e <= 1")
         if not self.scenarios:
             raise ValueError("at least one training scenario")
-        if self.prior_bonus and not self.prior:
-            raise ValueError("prior_bonus needs a prior")
-        if self.edge_lane and not self.prior:
-            raise ValueError("edge_lane needs a prior (it moves the prior's sweep)")
         if not 0 <= self.gamma < 1:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
         if self.uncertainty_reward < 0:
             raise ValueError(f"uncertainty_reward must be >= 0, got {self.uncertainty_reward}")
-        if self.proposal_bonus and self.prior not in TWO_WAY:
-            raise ValueError(f"proposal_bonus needs a two-way prior ({', '.join(TWO_WAY)})")
 
     def mission(self, name: str) -> MissionConfig:
         base = scenario(name, fusion=self.fusion, **self.extra)
         obs = dataclasses.replace(
             base.obs,
             global_summary=self.global_summary,
-            prior=self.prior,
-            confirm_t=self.confirm_t,
-            confirm_edge=self.confirm_edge,
-            edge_lane=self.edge_lane,
+            multiscale=self.multiscale,
         )
         rewards = dataclasses.replace(
-            base.rewards, true_targets_only=self.true_target_reward, beta_4=self.uncertainty_reward
+            base.rewards,
+            true_targets_only=self.true_target_reward,
+            beta_4=self.uncertainty_reward,
+            guide_own=self.own_uncertainty_reward,
         )
         return base.replace(obs=obs, rewards=rewards)
 
@@ -167,7 +149,7 @@ class TrainConfig:
         the largest training mission; input the first training scenario's observation."""
         n_nets = 1 if self.shared else max(self.mission(n).n_vehicles for n in self.scenarios)
         obs_dim = self.mission(self.scenarios[0]).obs.size
-        return VehicleQ(obs_dim, self.hidden, n_nets, self.prior_bonus, self.proposal_bonus)
+        return VehicleQ(obs_dim, self.hidden, n_nets)
 
 
 def ddqn_target(
@@ -248,9 +230,8 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
         return [episode_seed("train", e) for e in range(first, first + k)]
 
     cores = [BatchCore(c, tc.num_envs) for c in cfgs]
-    priors = [Prior(tc.prior) if tc.prior else None for _ in cores]
     # each core's next (obs, mask), built once when no episode of it ended (then the next state
-    # is the next decision's state, and the planner commits there); None after a reset
+    # is the next decision's state); None after a reset
     ahead: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(cores)
     for core in cores:
         core.reset(new_episodes(core.B))
@@ -270,9 +251,7 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
                 tc.start_e, tc.end_e, tc.exploration_fraction * tc.total_steps, state["step"]
             )
             if ahead[c] is None:
-                sit = core.situation()
-                obs = policy_input(sit, priors[c])
-                mask = policy_mask(sit, priors[c], obs)
+                obs, mask = core.observe().reshape(core.B * core.N, -1), core.mask.reshape(-1, 8).copy()
             else:
                 obs, mask = ahead[c]
             vid = np.tile(np.arange(core.N), core.B)
@@ -283,10 +262,8 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
             explore = rng.random(len(obs)) < eps
             rand = np.argmax(rng.random(mask.shape) * mask, axis=1)
             step_out = core.step(np.where(explore, rand, greedy).reshape(core.B, core.N))
-            sit = core.situation()
             reset = bool(step_out.ended.any())
-            next_obs = policy_input(sit, priors[c], peek=reset)
-            next_mask = policy_mask(sit, priors[c], next_obs)
+            next_obs, next_mask = core.observe().reshape(core.B * core.N, -1), core.mask.reshape(-1, 8).copy()
             ahead[c] = None if reset else (next_obs, next_mask)
             stepped = np.repeat(step_out.stepped, core.N)
             timed_out = (core.t >= core.cfg.k_max) & (core.found_step < 0) & ~core.collided
@@ -331,7 +308,7 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
         if next_eval is not None and state["step"] >= next_eval:
             next_eval += tc.eval_every
             res = run_episodes(
-                cfgs[0], QPolicy(q, tc.prior), list(range(HELD_OUT_FROM, HELD_OUT_FROM + tc.eval_episodes))
+                cfgs[0], QPolicy(q), list(range(HELD_OUT_FROM, HELD_OUT_FROM + tc.eval_episodes))
             )
             ev_time, ev_acc = float(res["search_time"].mean()), float(res["success"].mean())
             bar.write(

@@ -11,16 +11,6 @@ Q values of any magnitude would hold on one machine only. float32 carries about 
 1e-4 of the scale leaves room for the rounding of a few hundred terms per layer and still
 catches a wrong graph (a dropped bias or layer moves Q by far more). The chosen actions must
 agree wherever torch's best two allowed Q values are further apart than the tolerance.
-
-``proposal_bonus`` sets the bonus a two-way prior's second move (look-again, revisit) gets inside
-the exported graph, instead of the one the network was trained with (``TrainConfig.proposal_bonus``,
-still in the ``train_config`` metadata; the graph's own is the ``proposal_bonus`` entry). The
-network then overrides the rule's move only where its learned preference for the sweep exceeds
-the larger bonus: a veto margin chosen after training, on held-out episodes. Why: nearly all
-of the network's refusals lie within 0.4 of its trained bonus and are mostly wrong; exported at
-1.25 instead of 1.0 it fails 3 times in 3600 held-out episodes instead of 13, at a lower mean
-search time (docs/results.md, "The nine scenarios"). From about 1.4 up the graph always takes
-the proposal and plays the revisit rule's moves.
 """
 
 from __future__ import annotations
@@ -35,7 +25,6 @@ from torch import nn
 
 from runtime.grid import HEADING_NAMES
 from runtime.observe import OBS_SPEC_VERSION
-from runtime.policies.prior import TWO_WAY
 from trainer.checkpoint import load_checkpoint
 from trainer.network import QNetwork
 
@@ -86,10 +75,8 @@ def export(
     rtol: float = 1e-4,
     atol: float = 1e-5,
     samples: int = 512,
-    proposal_bonus: float | None = None,
 ) -> dict[str, str]:
-    """Export ``ckpt`` (the network of ``vehicle`` when each vehicle has its own) to ``out``,
-    with ``proposal_bonus`` in the graph when given (see the module docstring)."""
+    """Export ``ckpt`` (the network of ``vehicle`` when each vehicle has its own) to ``out``."""
     import onnx
     import onnxruntime as ort
 
@@ -97,14 +84,6 @@ def export(
     if not 0 <= vehicle < len(q.nets):
         raise ValueError(f"vehicle {vehicle} out of range: the checkpoint has {len(q.nets)} network(s)")
     net = q.nets[vehicle]
-    if proposal_bonus is not None:
-        if tc.prior not in TWO_WAY:
-            raise ValueError(
-                f"proposal_bonus needs a two-way prior ({', '.join(TWO_WAY)}); the checkpoint has {tc.prior or 'none'!r}"
-            )
-        if not 0 <= proposal_bonus < 1e6:
-            raise ValueError(f"proposal_bonus must be in [0, 1e6), got {proposal_bonus}")
-        net.proposal_bonus = float(proposal_bonus)
     cfg = tc.mission(tc.scenarios[0])
     model = _Exported(net).eval()
     dim = cfg.obs.size
@@ -118,7 +97,6 @@ def export(
     program.save(str(out), external_data=False)
     proto = onnx.load(str(out))
     meta = metadata(dataclasses.asdict(tc), cfg.obs, cfg.sensor, tc.fusion)
-    meta["proposal_bonus"] = f"{net.proposal_bonus:g}"
     for k, v in meta.items():
         proto.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
     onnx.save(proto, str(out))

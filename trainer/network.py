@@ -11,24 +11,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from runtime.policies.prior import PROPOSAL, Prior, policy_input, policy_mask
-
 
 class QNetwork(nn.Module):
-    """Observation -> Q value of each of the 8 headings (plus ``prior_bonus`` on the heading the
-    prior proposes: the observation's last 8 entries are its one-hot; and ``proposal_bonus`` on a
-    two-way prior's second heading, whose one-hot sits 8 + 2 entries before that)."""
+    """Observation -> Q value of each of the 8 headings: two hidden ReLU layers."""
 
-    def __init__(
-        self,
-        obs_dim: int,
-        hidden: int = 256,
-        n_actions: int = 8,
-        prior_bonus: float = 0.0,
-        proposal_bonus: float = 0.0,
-    ) -> None:
+    def __init__(self, obs_dim: int, hidden: int = 256, n_actions: int = 8) -> None:
         super().__init__()
-        self.prior_bonus, self.proposal_bonus = prior_bonus, proposal_bonus
         self.net = nn.Sequential(
             nn.Linear(obs_dim, hidden),
             nn.ReLU(),
@@ -38,25 +26,15 @@ class QNetwork(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        q = self.net(x)
-        if self.prior_bonus:
-            q = q + self.prior_bonus * x[:, -8:]
-        if self.proposal_bonus:
-            q = q + self.proposal_bonus * x[:, PROPOSAL]
-        return q
+        return self.net(x)
 
 
 class VehicleQ(nn.Module):
     """One QNetwork shared by all vehicles, or one per vehicle, behind one call."""
 
-    def __init__(
-        self, obs_dim: int, hidden: int, n_nets: int, prior_bonus: float = 0.0, proposal_bonus: float = 0.0
-    ) -> None:
+    def __init__(self, obs_dim: int, hidden: int, n_nets: int) -> None:
         super().__init__()
-        self.nets = nn.ModuleList(
-            QNetwork(obs_dim, hidden, prior_bonus=prior_bonus, proposal_bonus=proposal_bonus)
-            for _ in range(n_nets)
-        )
+        self.nets = nn.ModuleList(QNetwork(obs_dim, hidden) for _ in range(n_nets))
 
     def forward(self, x: torch.Tensor, vehicle: torch.Tensor | None = None) -> torch.Tensor:
         if len(self.nets) == 1:
@@ -79,12 +57,10 @@ class QPolicy:
 
     name = "ddqn-torch"
 
-    def __init__(self, q: VehicleQ, prior: str = "") -> None:
+    def __init__(self, q: VehicleQ) -> None:
         self.q = q
-        self.prior = Prior(prior) if prior else None
 
     def act(self, s) -> np.ndarray:
         with torch.no_grad():
-            obs = policy_input(s, self.prior)
-            qv = self.q(torch.from_numpy(obs), torch.from_numpy(s.vehicle))
-        return masked_argmax(qv, torch.from_numpy(policy_mask(s, self.prior, obs))).numpy()
+            qv = self.q(torch.from_numpy(s.policy_input()), torch.from_numpy(s.vehicle))
+        return masked_argmax(qv, torch.from_numpy(s.mask)).numpy()

@@ -5,9 +5,9 @@ discount ``gamma``). With it on (semi-MDP Q-learning, the options view) only the
 the policy had a choice (two or more allowed headings) start a transition; it runs over the
 forced steps that follow until the vehicle's next choice or the episode's end, with the
 discounted sum ``r_0 + gamma r_1 + ... + gamma^(k-1) r_(k-1)`` as its reward and ``gamma^k`` as
-its discount. A two-way prior (runtime/policies/prior.py) makes most steps forced (no
-proposal: the sweep's heading only), so the value of a choice then reaches it in one backup
-instead of through a chain of forced steps, each of them a bootstrap on a noisy estimate.
+its discount. Where most steps are forced (a turn limit with one allowed heading), the value
+of a choice then reaches it in one backup instead of through a chain of forced steps, each of
+them a bootstrap on a noisy estimate.
 
 A transition whose first step the collision rule took over is dropped, as the policy did not
 choose it; a later forced step the rule took over stays inside the transition (the policy's

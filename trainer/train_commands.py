@@ -13,7 +13,6 @@ from runtime.commandline import (
     clean_errors,
 )
 from runtime.fusion import FUSION_MODES
-from runtime.observe import PRIORS
 
 
 @click.command()
@@ -39,37 +38,10 @@ from runtime.observe import PRIORS
     help="Add the coarse map summary.",
 )
 @click.option(
-    "--prior",
-    type=click.Choice(["none", *(p for p in PRIORS if p)]),
-    default="none",
+    "--multiscale/--no-multiscale",
+    default=False,
     show_default=True,
-    help="Planner proposals the network sees: 'lawnmower' its heading (favoured by --prior-bonus), "
-    "'lawnmower-confirm' also a confirm move, 'lawnmower-exit' also a look-again move, "
-    "'lawnmower-revisit' also the revisit rule's move; with those three the choice is between "
-    "the sweep and that move.",
-)
-@click.option(
-    "--confirm-t",
-    default=3.5,
-    show_default=True,
-    type=float,
-    help="Confirm / look-again candidates need T < -t.",
-)
-@click.option("--confirm-edge", default=0, show_default=True, type=click.IntRange(min=0), help="Edge band.")
-@click.option(
-    "--edge-lane",
-    default=0,
-    show_default=True,
-    type=click.IntRange(min=0),
-    help="The prior's first pass runs its edge lanes this many cells from the area's edge (0 = off).",
-)
-@click.option("--prior-bonus", default=0.0, show_default=True, type=click.FloatRange(min=0), help="Q bonus.")
-@click.option(
-    "--proposal-bonus",
-    default=0.0,
-    show_default=True,
-    type=click.FloatRange(min=0),
-    help="Q bonus on the confirm / look-again move of a two-way prior.",
+    help="Add the multi-scale egocentric view of the whole map, the neighbours' offsets and k/k_max.",
 )
 @click.option(
     "--true-target-reward/--paper-target-reward",
@@ -85,9 +57,23 @@ from runtime.observe import PRIORS
     help="Weight of r_g, the drop of the vehicle's global uncertainty (the paper's beta_4 = 1).",
 )
 @click.option(
+    "--own-uncertainty-reward/--fused-uncertainty-reward",
+    default=False,
+    show_default=True,
+    help="r_g on the drop the vehicle's own sensing makes, not what fusion brings (the paper's: fused).",
+)
+@click.option(
     "--start-e", default=1.0, show_default=True, type=click.FloatRange(0, 1), help="Initial epsilon."
 )
 @click.option("--end-e", default=0.05, show_default=True, type=click.FloatRange(0, 1), help="Final epsilon.")
+@click.option(
+    "--exploration-fraction", default=0.4, show_default=True, type=click.FloatRange(0, 1),
+    help="Share of --steps over which epsilon falls linearly to --end-e.",
+)  # fmt: skip
+@click.option(
+    "--gradient-steps", default=2, show_default=True, type=click.IntRange(min=1),
+    help="Gradient steps of 256 transitions after each batched environment step.",
+)  # fmt: skip
 @click.option(
     "--gamma",
     default=0.98,
@@ -152,16 +138,14 @@ def train(
     out: Path,
     fusion: str,
     global_summary: bool,
-    prior: str,
-    confirm_t: float,
-    confirm_edge: int,
-    edge_lane: int,
-    prior_bonus: float,
-    proposal_bonus: float,
+    multiscale: bool,
     true_target_reward: bool,
     uncertainty_reward: float,
+    own_uncertainty_reward: bool,
     start_e: float,
     end_e: float,
+    exploration_fraction: float,
+    gradient_steps: int,
     gamma: float,
     timeout_terminal: bool,
     decision_steps: bool,
@@ -188,9 +172,10 @@ def train(
     if resume is not None:
         tc = dataclasses.replace(load_checkpoint(resume)[0], total_steps=steps)
     else:
-        prior = "" if prior == "none" else prior
         tc = TrainConfig(scenarios=names, total_steps=steps, fusion=fusion, global_summary=global_summary,
-                         prior=prior, confirm_t=confirm_t, confirm_edge=confirm_edge, edge_lane=edge_lane, prior_bonus=prior_bonus, proposal_bonus=proposal_bonus, true_target_reward=true_target_reward, uncertainty_reward=uncertainty_reward, start_e=start_e, end_e=end_e, gamma=gamma, decision_steps=decision_steps, timeout_terminal=timeout_terminal,
+                         multiscale=multiscale, true_target_reward=true_target_reward, uncertainty_reward=uncertainty_reward,
+                         own_uncertainty_reward=own_uncertainty_reward, start_e=start_e, end_e=end_e,
+                         exploration_fraction=exploration_fraction, gradient_steps=gradient_steps, gamma=gamma, decision_steps=decision_steps, timeout_terminal=timeout_terminal,
                          learning_starts=learning_starts, train_frequency=train_frequency,
                          shared=not per_vehicle, num_envs=num_envs, seed=seed, eval_every=eval_every,
                          eval_episodes=eval_episodes, threads=threads,
@@ -211,19 +196,12 @@ def train(
     type=click.IntRange(min=0),
     help="Network to export (per-vehicle runs).",
 )
-@click.option(
-    "--proposal-bonus",
-    type=float,
-    default=None,
-    help="Bonus of a two-way prior's second move in the exported graph (default: the trained one); "
-    "larger: the network overrides the rule's move only where it prefers the sweep by more.",
-)
 @clean_errors
-def export(ckpt: Path, onnx_out: Path, vehicle: int, proposal_bonus: float | None) -> None:
+def export(ckpt: Path, onnx_out: Path, vehicle: int) -> None:
     """Export a checkpoint to ONNX, checking parity with torch."""
     from trainer.export import export as run_export
 
-    meta = run_export(ckpt, onnx_out, vehicle=vehicle, proposal_bonus=proposal_bonus)
+    meta = run_export(ckpt, onnx_out, vehicle=vehicle)
     onnx_out.with_suffix(".json").write_text(json.dumps(meta, indent=2))
     click.echo(
         f"{onnx_out}: obs {meta['obs_size']}, fusion {meta['fusion']}, parity max |dQ| {meta['parity_max_abs_dq']}"

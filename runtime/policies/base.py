@@ -52,6 +52,12 @@ class Situation:
     """(V, N) which vehicles' agents hold their liveliness token, as each row last heard (the
     own entry always True); ``None``, as in the simulator, where no agent is ever lost."""
 
+    def policy_input(self) -> np.ndarray:
+        """The (V, spec.size) float32 network input, contiguous: what a learned policy sees."""
+        if self.observation is None:
+            raise ValueError("a learned policy needs observations")
+        return np.ascontiguousarray(self.observation(), dtype=np.float32)
+
     @property
     def n_vehicles(self) -> int:
         return self.swarm_pos.shape[1]

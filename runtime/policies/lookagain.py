@@ -15,9 +15,7 @@ the lowest ``T`` (ties: row-major, north first). The rule keeps no state of its 
 tests again, so the vehicle keeps the cell in view while it stays ambiguous, and returns to its
 lane (the lawnmower's waypoint) once the cell is declared or cleared.
 
-``LookAgainPolicy`` always takes the look-again heading; the ``lawnmower-exit`` prior
-(``runtime.policies.prior``) offers it to the learned policy, which chooses between it and the
-sweep.
+``LookAgainPolicy`` always takes the look-again heading.
 """
 
 from __future__ import annotations

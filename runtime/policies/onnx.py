@@ -18,7 +18,6 @@ from runtime.belief import SensorModel
 from runtime.grid import HEADING_NAMES
 from runtime.observe import LAYOUT_FIELDS, OBS_SPEC_VERSION, ObsSpec
 from runtime.policies.base import Situation
-from runtime.policies.prior import Prior, policy_input, policy_mask
 
 # onnxruntime's intra-op threads: 1 on a boat (one decision per step, small matrices; no
 # thread pool to wake); ``USV_SWARM_ORT_THREADS=0`` gives onnxruntime's own default (a pool the
@@ -48,6 +47,18 @@ def shipped_models() -> Path:
 
 # the model of --policy ddqn when no --model is given; USV_SWARM_MODEL names another
 DEFAULT_MODEL = Path(os.environ.get("USV_SWARM_MODEL") or shipped_models() / "ddqn.onnx")
+
+
+def model_spec(meta: dict[str, str]) -> ObsSpec:
+    """The ObsSpec a model's metadata names. Keys of a planner prior (fields of models that
+    chose between planner proposals) load when the prior is off, and are refused when on."""
+    fields = json.loads(meta.get("obs_spec", "{}") or "{}")
+    if fields.get("prior"):
+        raise ValueError(
+            f"the model needs the planner prior {fields['prior']!r}, which this version does not run"
+        )
+    known = {f.name for f in dataclasses.fields(ObsSpec)}
+    return ObsSpec(**{k: v for k, v in fields.items() if k in known})
 
 
 def check_contract(
@@ -110,11 +121,10 @@ class OnnxPolicy:
         if names != {"obs", "action_mask"}:
             raise ValueError(f"{self.path}: expected inputs obs and action_mask, found {sorted(names)}")
         try:
-            self.spec = spec or ObsSpec(**json.loads(self.meta.get("obs_spec", "{}") or "{}"))
+            self.spec = spec or model_spec(self.meta)
         except (TypeError, ValueError, json.JSONDecodeError) as exc:
             raise ValueError(f"{self.path}: bad observation spec in the model's metadata ({exc})") from None
         check_contract(self.meta, self.spec, sensor, fusion)
-        self.prior = Prior(self.spec.prior) if self.spec.prior else None
         self._checked: tuple | None = None
 
     def act(self, s: Situation) -> np.ndarray:
@@ -122,8 +132,8 @@ class OnnxPolicy:
         if self._checked != key:  # the situation's configuration must match the model too
             check_contract(self.meta, s.spec, s.sensor, None)
             self._checked = key
-        obs = policy_input(s, self.prior)
-        mask = np.ascontiguousarray(policy_mask(s, self.prior, obs), dtype=bool)
+        obs = s.policy_input()
+        mask = np.ascontiguousarray(s.mask, dtype=bool)
         (action,) = self.session.run(["action"], {"obs": obs, "action_mask": mask})
         return action.astype(np.int64)
 

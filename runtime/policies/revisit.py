@@ -30,8 +30,7 @@ wider lanes leave doubtful. At four boats on 100 cells that is two lanes of 12.5
 instead of three of 8.3 (paper-t2 28-33 steps faster); three and five boats plan the same lanes.
 Edge lanes (``edge_lane = k``, ``EDGE_LANE = 0``: off) would run the outer lanes ``k`` cells
 from the west and east edges; with weak suspects they cost 11-16 steps in the sum of the nine
-mean search times and buy no accuracy. Off, the rule's sweep is the one a model's prior plans
-(``ObsSpec.edge_lane = 0``), so a network that always takes the proposal plays this rule.
+mean search times and buy no accuracy.
 """
 
 from __future__ import annotations
@@ -46,24 +45,21 @@ REVISIT_DISTANCE = 0.2
 """``T`` units per cell of distance in the suspect's choice: one 10 cells further must lean 2 more
 (about two more hits) to come first. On held-out episodes 903000..903499 (9 x 500, paired
 against ``T`` alone) it lowers the sum of the nine mean search times from 1580.4 to 1567.9 and
-the failures from 33 to 19; 0.1 and 0.5 do as well. Not part of a model's contract."""
+the failures from 33 to 19; 0.1 and 0.5 do as well."""
 REVISIT_TAU = 1.0
-"""Suspects have ``T < -REVISIT_TAU``: leaning to a target. Not part of a model's contract. On
+"""Suspects have ``T < -REVISIT_TAU``: leaning to a target. On
 held-out episodes ``T < -2``, ``< 0``, ``< +1`` and ``< +2`` do as well."""
 REVISIT_WEAK = 2.0
 """Weak suspects, visited when a strip has no suspect left, have ``T < REVISIT_WEAK``. On held-out
 episodes (9 x 500, paired) 901000.. and 903000.. together: failures 28 -> 17 for a 3.8-step
-lower sum of the nine mean search times; +1 and +3 do about as well. Not part
-of a model's contract."""
+lower sum of the nine mean search times; +1 and +3 do about as well."""
 EDGE_LANE = 0
 """The rule's first-pass edge lanes, in cells from the area's edge (``LawnmowerPolicy.edge_lane``;
-0 = off; a model's prior takes ``ObsSpec.edge_lane`` instead)."""
+0 = off)."""
 FEWEST_LANES = True
 """The rule's first pass has the fewest lanes that leave no cell unseen (``LawnmowerPolicy``'s
-``fewest_lanes``: at most ``2 R_s - 1.5`` apart); the ``lawnmower-revisit`` prior plans the same
-sweep. Of the paper's scenarios only four boats differ: paper-t2's mean search time falls from
-194.5 to 166.3 steps on episodes 0..499, at 100 % accuracy. Not part of a
-model's contract."""
+``fewest_lanes``: at most ``2 R_s - 1.5`` apart). Of the paper's scenarios only four boats differ: paper-t2's mean search time falls from
+194.5 to 166.3 steps on episodes 0..499, at 100 % accuracy."""
 
 
 def suspect_cells(

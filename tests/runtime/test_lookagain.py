@@ -4,13 +4,8 @@ import numpy as np
 import pytest
 
 from runtime.grid import DX, DY
-from runtime.mission import scenario
-from runtime.observe import ObsSpec
-from runtime.policies import make_policy
 from runtime.policies.lawnmower import LawnmowerPolicy, strip_passes
 from runtime.policies.lookagain import LookAgainPolicy, leaving_cells, seen_again
-from runtime.policies.prior import PROPOSAL, Prior, policy_input
-from sim_bridge.batch import BatchCore
 from tests.runtime.test_policies import situation
 
 
@@ -69,54 +64,6 @@ def test_strip_passes_says_where_the_first_pass_ends(n, first):
     assert k == first and len(plan) in (2 * first, first + 4)
     lanes = np.unique(plan[:k, 0])
     assert np.isin(np.unique(plan[k:, 0]), lanes).sum() <= 1  # the pass back is on other lanes
-
-
-def _core(prior: str) -> BatchCore:
-    cfg = scenario("paper-c3", fusion="evidence").replace(obs=ObsSpec(prior=prior, confirm_t=3.0))
-    core = BatchCore(cfg, 2)
-    core.reset([np.random.SeedSequence(s) for s in (11, 12)])
-    return core
-
-
-def play_taking_proposals(core: BatchCore, prior: Prior, rule, steps: int) -> tuple[int, int]:
-    """Step ``core`` taking the prior's second heading wherever it is offered, the sweep's
-    elsewhere, checking each step that this is ``rule``'s move and that at most two headings are
-    allowed; return how often a second heading was offered, and how often to a running episode's
-    vehicle on its pass back."""
-    offered = offered_back = 0
-    for _ in range(steps):
-        s = core.situation()
-        x = policy_input(s, prior)
-        proposal, lawn = x[:, PROPOSAL], x[:, -8:]
-        has = proposal.sum(1) > 0
-        offered += int(has.sum())
-        back = (prior.planner.index >= prior.planner.pass_end) & ~core.done.repeat(core.N)
-        offered_back += int((has & back).sum())
-        take = np.where(has, proposal.argmax(1), lawn.argmax(1))
-        assert (prior.restrict(s.mask, x).sum(1) <= 2).all()
-        assert np.array_equal(take, rule.act(s))
-        core.step(take.reshape(core.B, core.N))
-        if core.done.all():
-            break
-    return offered, offered_back
-
-
-def test_taking_the_exit_proposal_whenever_offered_is_the_look_again_policy():
-    core = _core("lawnmower-exit")
-    prior, rule = Prior("lawnmower-exit"), make_policy("lookagain", tau=3.0)
-    offered, _ = play_taking_proposals(core, prior, rule, 200)
-    assert offered > 0, "no leaving cell in 200 steps of two episodes"
-
-
-def test_peeking_at_the_exit_proposal_leaves_the_planner_as_it_was():
-    core = _core("lawnmower-exit")
-    a, b = Prior("lawnmower-exit"), Prior("lawnmower-exit")
-    for _ in range(60):
-        s = core.situation()
-        peeked = b.features(s, peek=True)
-        fa, fb = a.features(s), b.features(s)
-        assert np.array_equal(peeked, fb) and np.array_equal(fa, fb)
-        core.step(fa[:, -8:].argmax(1).reshape(core.B, core.N))
 
 
 def test_look_again_refuses_a_bad_threshold():

@@ -155,14 +155,10 @@ def test_fewest_lanes_leave_no_column_unseen_and_give_four_boats_two_lanes():
     assert lanes == {(3, False): 3, (3, True): 3, (4, False): 3, (4, True): 2, (5, False): 2, (5, True): 2}
 
 
-def test_the_revisit_rule_and_its_prior_sweep_with_the_fewest_lanes_the_lawnmower_does_not():
-    from runtime.policies.prior import Prior
+def test_the_revisit_rule_sweeps_with_the_fewest_lanes_the_lawnmower_does_not():
     from runtime.policies.revisit import RevisitPolicy
 
     assert RevisitPolicy().fewest_lanes and not LawnmowerPolicy().fewest_lanes
-    assert (
-        Prior("lawnmower-revisit").planner.fewest_lanes and not Prior("lawnmower-exit").planner.fewest_lanes
-    )
     core = BatchCore(scenario("paper-t2"), 1)
     core.reset([episode_seed("paper-t2", 0)])
     for policy, n_lanes in ((make_policy("lawnmower"), 3), (make_policy("revisit"), 2)):

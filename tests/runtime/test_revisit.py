@@ -2,13 +2,7 @@ import numpy as np
 import pytest
 
 from runtime.grid import DX, DY
-from runtime.mission import scenario
-from runtime.observe import ObsSpec
-from runtime.policies import make_policy
-from runtime.policies.prior import Prior
 from runtime.policies.revisit import REVISIT_DISTANCE, REVISIT_WEAK, RevisitPolicy, suspect_cells
-from sim_bridge.batch import BatchCore
-from tests.runtime.test_lookagain import play_taking_proposals
 from tests.runtime.test_policies import situation
 
 
@@ -98,18 +92,3 @@ def test_revisit_refuses_a_bad_threshold():
         RevisitPolicy(revisit_tau=-1.0)
     with pytest.raises(ValueError, match="revisit_weak"):
         RevisitPolicy(revisit_weak=-1.5)
-
-
-def test_taking_the_revisit_proposal_whenever_offered_is_the_revisit_policy():
-    # a small area, so that the pass back starts within the test; the prior sweeps the edge
-    # lanes its observation spec names, the rule those it is given
-    spec = ObsSpec(prior="lawnmower-revisit", confirm_t=3.0, edge_lane=3)
-    cfg = scenario("paper-c3", fusion="evidence").replace(width=50, height=50, n_targets=4, obs=spec)
-    core = BatchCore(cfg, 4)
-    core.reset([np.random.SeedSequence(s) for s in (11, 12, 13, 14)])
-    prior, rule = Prior("lawnmower-revisit"), make_policy("revisit", edge_lane=3)
-    _, revisits = play_taking_proposals(core, prior, rule, 150)
-    assert revisits > 0, "no suspect offered during a pass back"
-    assert prior.planner.edge_lane == 3 and prior.planner.plan[..., 0].min() == 3
-    with pytest.raises(ValueError, match="edge_lane"):
-        ObsSpec(edge_lane=-1)

@@ -11,6 +11,15 @@ def test_pettingzoo_parallel_api(fusion):
     parallel_api_test(parallel_env("small", fusion=fusion), num_cycles=400)
 
 
+def test_pettingzoo_parallel_api_with_the_multiscale_view():
+    from runtime.observe import ObsSpec
+
+    env = parallel_env("small", fusion="evidence", obs=ObsSpec(multiscale=True))
+    parallel_api_test(env, num_cycles=200)
+    obs, _ = env.reset(seed=1)
+    assert obs["usv_0"]["observation"].shape == (ObsSpec(multiscale=True).size,)
+
+
 def test_pettingzoo_parallel_seed():
     parallel_seed_test(lambda: parallel_env("small"), num_cycles=200)
 

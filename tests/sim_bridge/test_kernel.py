@@ -26,10 +26,18 @@ CASES = {
     "paper-c2": scenario("paper-c2", fusion="evidence"),
     "small, obstacles": scenario("small", fusion="evidence"),
     "summary, 3 targets": _summary(scenario("paper-t4", fusion="evidence")),
+    "multi-scale view": dataclasses.replace(
+        scenario("paper-t5", fusion="evidence"),
+        obs=dataclasses.replace(scenario("paper-t5").obs, multiscale=True),
+    ),
     "field, count rule": scenario(
         "small", fusion="evidence", protocol="field", field_rule="count", n_vehicles=4
     ),
     "no avoidance, wide turns": scenario("small", fusion="evidence", avoidance=False, turn_limit=2),
+    "own-sensing r_g": dataclasses.replace(
+        scenario("small", fusion="evidence", n_vehicles=4),
+        rewards=dataclasses.replace(scenario("small").rewards, guide_own=True, beta_4=100.0),
+    ),
     "true targets only": dataclasses.replace(
         scenario("small", fusion="evidence"),
         rewards=dataclasses.replace(scenario("small").rewards, true_targets_only=True),

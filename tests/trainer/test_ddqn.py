@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from runtime.multiscale import SIZE as MULTISCALE_SIZE
 from runtime.observe import ObsSpec
 from runtime.policies.onnx import OnnxPolicy, check_contract
 from sim_bridge.rollout import run_episodes
@@ -167,45 +168,6 @@ def test_bad_checkpoint_is_a_clear_error(tmp_path):
 SMALL = {"k_max": 200, "width": 40, "height": 40, "n_vehicles": 2}
 
 
-def test_untrained_network_with_a_prior_bonus_sweeps_like_the_lawnmower():
-    from runtime.policies.lawnmower import LawnmowerPolicy
-
-    tc = TrainConfig(scenarios=("small",), prior="lawnmower", prior_bonus=1.0, extra=SMALL)
-    cfg = tc.mission("small")
-    torch.manual_seed(0)
-    q = VehicleQ(cfg.obs.size, tc.hidden, 1, tc.prior_bonus)
-    eps = list(range(900_000, 900_012))
-    a = run_episodes(cfg, QPolicy(q, "lawnmower"), eps, batch=12)
-    b = run_episodes(cfg, LawnmowerPolicy(), eps, batch=12)
-    assert np.array_equal(a["search_time"], b["search_time"]) and np.array_equal(a["steps"], b["steps"])
-    # without the bonus the same network is not the lawnmower
-    q0 = VehicleQ(cfg.obs.size, tc.hidden, 1, 0.0)
-    q0.load_state_dict(q.state_dict())
-    c = run_episodes(cfg, QPolicy(q0, "lawnmower"), eps, batch=12)
-    assert not np.array_equal(c["search_time"], b["search_time"])
-    with pytest.raises(ValueError, match="prior_bonus needs a prior"):
-        TrainConfig(prior_bonus=1.0)
-
-
-def test_untrained_network_with_a_proposal_bonus_looks_again_like_the_rule():
-    from runtime.policies.lookagain import LookAgainPolicy
-
-    tc = TrainConfig(scenarios=("paper-c3",), prior="lawnmower-exit", confirm_t=3.0, proposal_bonus=0.5)
-    cfg = tc.mission("paper-c3")
-    torch.manual_seed(0)
-    q = VehicleQ(cfg.obs.size, tc.hidden, 1, 0.0, tc.proposal_bonus)
-    eps = list(range(900_000, 900_008))
-    a = run_episodes(cfg, QPolicy(q, tc.prior), eps, batch=8)
-    b = run_episodes(cfg, LookAgainPolicy(tau=3.0), eps, batch=8)
-    assert np.array_equal(a["search_time"], b["search_time"]) and np.array_equal(a["steps"], b["steps"])
-    q0 = VehicleQ(cfg.obs.size, tc.hidden, 1, 0.0, 0.0)
-    q0.load_state_dict(q.state_dict())
-    c = run_episodes(cfg, QPolicy(q0, tc.prior), eps, batch=8)
-    assert not np.array_equal(c["steps"], b["steps"])  # without it the network is not the rule
-    with pytest.raises(ValueError, match="two-way prior"):
-        TrainConfig(prior="lawnmower", proposal_bonus=0.5)
-
-
 def test_the_uncertainty_reward_weight_reaches_the_missions_and_their_rewards():
     from runtime.mission import episode_seed
     from sim_bridge.batch import BatchCore
@@ -221,118 +183,85 @@ def test_the_uncertainty_reward_weight_reaches_the_missions_and_their_rewards():
             sum(core.step(np.zeros((1, cfg.n_vehicles), dtype=np.int64)).reward.sum() for _ in range(5))
         )
     assert paid[0] - paid[1] > 0.05, "r_g pays for sweeping new cells; without it that is gone"
+    # two boats side by side in radio range: the paper's r_g pays each for the other's scans
+    # too, the own-sensing r_g only for its own; apart, the two agree
+    for gap, fused_pays_more in ((8, True), (30, False)):
+        r = {}
+        for own in (False, True):
+            cfg = TrainConfig(
+                scenarios=("small",),
+                fusion="evidence",
+                own_uncertainty_reward=own,
+                extra={**SMALL, "n_obstacles": 0},
+            ).mission("small")
+            assert cfg.rewards.guide_own == own
+            core = BatchCore(cfg, 1, compiled=False)
+            core.reset([episode_seed(cfg.name, 0)])
+            core.pos[0] = [[2, 5], [2, 5 + gap]]
+            core.head[0] = 0
+            core._update_masks(slice(None))
+            r[own] = sum(core.step(np.zeros((1, 2), dtype=np.int64)).reward for _ in range(4))
+        if fused_pays_more:
+            assert (r[False] > 1.3 * r[True]).all() and (r[True] > 0).all(), r
+        else:
+            np.testing.assert_allclose(r[False], r[True], rtol=1e-9)
     with pytest.raises(ValueError, match="uncertainty_reward"):
         TrainConfig(uncertainty_reward=-1.0)
 
 
-def test_the_edge_lane_and_gamma_reach_the_missions_and_bad_values_are_refused():
-    cfg = TrainConfig(scenarios=("paper-c3",), prior="lawnmower-revisit", edge_lane=3).mission("paper-c3")
-    assert cfg.obs.edge_lane == 3 and TrainConfig().mission("paper-c3").obs.edge_lane == 0
-    with pytest.raises(ValueError, match="edge_lane"):
-        TrainConfig(prior="lawnmower-revisit", edge_lane=-2).mission("paper-c3")
-    with pytest.raises(ValueError, match="edge_lane needs a prior"):
-        TrainConfig(edge_lane=3)
+def test_gamma_and_the_multiscale_view_reach_the_missions_and_bad_values_are_refused():
+    cfg = TrainConfig(scenarios=("paper-c3",), multiscale=True).mission("paper-c3")
+    assert cfg.obs.multiscale and not TrainConfig().mission("paper-c3").obs.multiscale
+    assert cfg.obs.size == ObsSpec().size + MULTISCALE_SIZE
     with pytest.raises(ValueError, match="gamma"):
         TrainConfig(gamma=1.0)
 
 
-@pytest.mark.parametrize(
-    "prior,bonus",
-    [("lawnmower", 0.2), ("lawnmower-confirm", 0.0), ("lawnmower-exit", 0.0), ("lawnmower-revisit", 0.0)],
-)
-def test_a_prior_model_exports_and_plays_the_same_moves_under_onnxruntime(tmp_path, prior, bonus):
+def test_a_multiscale_model_exports_and_plays_the_same_moves_under_onnxruntime(tmp_path):
     tc = TrainConfig(
         scenarios=("small",), total_steps=3_000, num_envs=4, learning_starts=1_000, eval_every=0,
-        threads=1, seed=4, buffer_size=10_000, prior=prior, prior_bonus=bonus, extra=SMALL,
+        threads=1, seed=4, buffer_size=10_000, multiscale=True, fusion="evidence", extra=SMALL,
     )  # fmt: skip
     final = train(tc, tmp_path / "run", progress=False)
     path = tmp_path / "p.onnx"
     export(final, path)
     pol = OnnxPolicy(path)
-    assert pol.spec.prior == prior and pol.prior is not None
-    with pytest.raises(ValueError, match="prior"):
-        OnnxPolicy(path, spec=ObsSpec())  # a configuration without the prior is refused
+    assert pol.spec.multiscale and pol.spec.size == ObsSpec().size + MULTISCALE_SIZE
+    with pytest.raises(ValueError, match="multiscale"):
+        OnnxPolicy(path, spec=ObsSpec())  # a configuration without the view is refused
     _, q, _ = load_checkpoint(final)
     cfg = tc.mission("small")
     eps = [900_003, 900_004, 900_005]
-    a = run_episodes(cfg, QPolicy(q, prior), eps, batch=3)
+    a = run_episodes(cfg, QPolicy(q), eps, batch=3)
     b = run_episodes(cfg, pol, eps, batch=3)
     assert np.array_equal(a["search_time"], b["search_time"]) and np.array_equal(a["steps"], b["steps"])
 
 
-def test_metadata_from_before_a_field_existed_reads_as_its_default(trained, tmp_path):
+def test_metadata_and_checkpoints_of_planner_prior_models_load_only_with_the_prior_off(trained, tmp_path):
     import json
 
-    _, final, _ = trained
+    from runtime.policies.onnx import model_spec
+
+    tc, final, _ = trained
     path = tmp_path / "m.onnx"
     export(final, path)
     meta = OnnxPolicy(path).meta
-    old = json.loads(meta["obs_spec"])
-    del old["prior"]
-    older = {**meta, "obs_spec": json.dumps(old)}
-    check_contract(older, ObsSpec(), None, None)  # an old model: no prior, as before
-    with pytest.raises(ValueError, match="prior"):
-        check_contract(older, ObsSpec(prior="lawnmower"), None, None)
-
-
-def test_decision_steps_store_only_the_choices_of_a_two_way_prior(tmp_path):
-    import csv
-
-    runs = {}
-    for decision_steps in (False, True):
-        tc = TrainConfig(
-            scenarios=("small",), total_steps=4_000, num_envs=4, learning_starts=200, eval_every=0,
-            threads=1, seed=4, buffer_size=10_000, prior="lawnmower-revisit", proposal_bonus=1.0,
-            decision_steps=decision_steps, timeout_terminal=True, train_frequency=4, extra=SMALL,
-        )  # fmt: skip
-        out = tmp_path / str(decision_steps)
-        ck = torch.load(train(tc, out, progress=False), weights_only=False)
-        rows = list(csv.DictReader((out / "log.csv").open()))
-        runs[decision_steps] = (ck["state"]["step"], int(rows[-1]["transitions"]))
-    (steps0, stored0), (steps1, stored1) = runs[False], runs[True]
-    assert steps1 == steps0
-    assert 0.95 * steps0 < stored0 <= steps0  # every step the policy chose, not the collision rule's
-    # most steps of a two-way prior are forced (no proposal: the sweep only); they are not stored
-    assert 0 < stored1 < stored0 / 3, runs
-
-
-def test_export_puts_the_proposal_bonus_asked_for_in_the_graph(tmp_path):
-    import json
-
-    from runtime.policies.revisit import RevisitPolicy
-
-    tc = TrainConfig(scenarios=("paper-c3",), prior="lawnmower-revisit", confirm_t=3.0)
-    cfg = tc.mission("paper-c3")
-    torch.manual_seed(0)
-    ck = tmp_path / "untrained.pt"
-    torch.save({"config": dataclasses.asdict(tc), "q": VehicleQ(cfg.obs.size, tc.hidden, 1).state_dict()}, ck)
-    meta = export(ck, tmp_path / "b.onnx", proposal_bonus=50.0)
-    assert meta["proposal_bonus"] == "50" and json.loads(meta["train_config"])["proposal_bonus"] == 0.0
-    eps = list(range(900_000, 900_006))
-    rule = run_episodes(cfg, RevisitPolicy(tau=3.0, edge_lane=0), eps, batch=6)
-    big = run_episodes(cfg, OnnxPolicy(tmp_path / "b.onnx"), eps, batch=6)
-    # a bonus no network output can beat: the graph takes the proposal wherever there is one
-    assert np.array_equal(big["steps"], rule["steps"]) and np.array_equal(
-        big["search_time"], rule["search_time"]
-    )
-    # four boats: the revisit rule's sweep (fewest lanes) is not the lawnmower's, and the prior
-    # plans the rule's
-    t2, few = tc.mission("paper-t2"), [900_000, 900_001]
-    rule_t2 = run_episodes(t2, RevisitPolicy(tau=3.0, edge_lane=0), few, batch=2)
-    assert np.array_equal(
-        run_episodes(t2, OnnxPolicy(tmp_path / "b.onnx"), few, batch=2)["steps"], rule_t2["steps"]
-    )
-    assert export(ck, tmp_path / "p.onnx")["proposal_bonus"] == "0"
-    plain = run_episodes(cfg, OnnxPolicy(tmp_path / "p.onnx"), eps, batch=6)
-    assert not np.array_equal(plain["steps"], rule["steps"])  # the trained bonus (none): not the rule
-    with pytest.raises(ValueError, match="proposal_bonus must be"):
-        export(ck, tmp_path / "n.onnx", proposal_bonus=-1.0)
-    lawn = tmp_path / "lawn.pt"
-    torch.save({"config": dataclasses.asdict(dataclasses.replace(tc, prior="lawnmower")),
-                "q": VehicleQ(cfg.obs.size - 10, tc.hidden, 1).state_dict()}, lawn)  # fmt: skip
-    with pytest.raises(ValueError, match="two-way prior"):
-        export(lawn, tmp_path / "l.onnx", proposal_bonus=1.0)
-    assert not (tmp_path / "n.onnx").exists() and not (tmp_path / "l.onnx").exists()
+    spec = json.loads(meta["obs_spec"])
+    del spec["multiscale"]  # a model from before the field existed: the old layout
+    check_contract({**meta, "obs_spec": json.dumps(spec)}, ObsSpec(), None, None)
+    with pytest.raises(ValueError, match="multiscale"):
+        check_contract({**meta, "obs_spec": json.dumps(spec)}, ObsSpec(multiscale=True), None, None)
+    off = {**meta, "obs_spec": json.dumps({**spec, "prior": "", "confirm_t": 3.5, "edge_lane": 0})}
+    assert model_spec(off) == ObsSpec()
+    with pytest.raises(ValueError, match="planner prior 'lawnmower-revisit'"):
+        model_spec({**meta, "obs_spec": json.dumps({**spec, "prior": "lawnmower-revisit"})})
+    ck = torch.load(final, weights_only=False)
+    old = tmp_path / "old.pt"
+    torch.save({**ck, "config": {**ck["config"], "prior": "", "proposal_bonus": 0.0, "edge_lane": 0}}, old)
+    assert load_checkpoint(old)[0] == tc
+    torch.save({**ck, "config": {**ck["config"], "prior": "lawnmower-revisit", "proposal_bonus": 1.0}}, old)
+    with pytest.raises(ValueError, match="planner prior"):
+        load_checkpoint(old)
 
 
 def test_parity_tolerance_scales_with_the_q_values_and_ties_may_break_either_way():
