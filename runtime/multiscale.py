@@ -98,11 +98,12 @@ def neighbours(rel: np.ndarray, near: np.ndarray, r_c: float) -> np.ndarray:
 
 
 def multiscale(
-    t: np.ndarray, pos: np.ndarray, rel: np.ndarray, near: np.ndarray, progress: np.ndarray,
+    t: np.ndarray | None, pos: np.ndarray, rel: np.ndarray, near: np.ndarray, progress: np.ndarray,
     r_c: float, sensor: SensorModel, levels: np.ndarray | None = None,
 ) -> np.ndarray:  # fmt: skip
     """(V, SIZE) float32: pyramid, neighbours and progress (the module's docstring); ``levels``:
-    the pyramid already computed (by the simulator's compiled path), else ``t`` gives it."""
+    the pyramid already computed (by the simulator's compiled path; ``t`` is then not read),
+    else ``t`` gives it."""
     prog = np.asarray(progress, dtype=np.float32).reshape(-1, 1)
     levels = pyramid(t, pos, sensor) if levels is None else levels
     return np.concatenate([levels, neighbours(rel, near, r_c), prog], axis=1)

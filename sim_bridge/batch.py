@@ -29,7 +29,6 @@ stochastic policies.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -156,8 +155,6 @@ class BatchCore(BeliefBook):
         if use and not supports(cfg):
             raise ValueError("the compiled core needs numba and evidence fusion without the station map")
         self.compiled = CompiledCore(self) if use else None
-        # the windows both paths build; the multi-scale part is appended in one place (observe)
-        self.base_spec = dataclasses.replace(sp, multiscale=False)
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -378,6 +375,10 @@ class BatchCore(BeliefBook):
         rel = pos[:, None, :, :] - pos[:, :, None, :]  # [b, i, j] = a_j - a_i
         if self.compiled is not None:
             obs = self.compiled.observe(idx, clip).reshape(b * n, -1)
+            if cfg.obs.multiscale:  # the kernel builds the windows; the view comes from its twin
+                obs = np.concatenate(
+                    [obs, multiscale_rows(self, idx, pos.reshape(b * n, 2), rel.reshape(b * n, n, 2))], 1
+                )
         else:
             block_eta = None
             if cfg.obs.global_summary:
@@ -385,14 +386,10 @@ class BatchCore(BeliefBook):
                 block_eta = (self.eta_blocks[idx] / self.block_cells).reshape(b * n, g, g)
             obs = observe(self.T[idx].reshape(b * n, self.Hp, self.Wp), self.inside_p, self.obst_p[idx],
                           pos.reshape(b * n, 2), self.head[idx].reshape(b * n), rel.reshape(b * n, n, 2),
-                          self.others_rows[: b * n], self.base_spec, cfg.sensor, block_eta=block_eta,
-                          shape=(cfg.width, cfg.height))  # fmt: skip
+                          self.others_rows[: b * n], cfg.obs, cfg.sensor, block_eta=block_eta,
+                          shape=(cfg.width, cfg.height), progress=np.repeat(self.t[idx], n) / cfg.k_max)  # fmt: skip
             if clip:
                 obs = np.minimum(obs, np.float32(1.0))
-        if cfg.obs.multiscale:
-            obs = np.concatenate(
-                [obs, multiscale_rows(self, idx, pos.reshape(b * n, 2), rel.reshape(b * n, n, 2))], 1
-            )
         return obs.reshape(b, n, -1)
 
     def situation(self) -> Situation:

@@ -207,18 +207,15 @@ def pyramid_compiled(
 
 def multiscale_rows(core, idx: np.ndarray, pos: np.ndarray, rel: np.ndarray) -> np.ndarray:
     """(K * N, multiscale.SIZE) the multi-scale part of the observations of a BatchCore's
-    episodes ``idx``: the pyramid compiled on the compiled path, numpy's otherwise; ``pos``
-    (K * N, 2) and ``rel`` (K * N, N, 2) as ``BatchCore.observe`` has them."""
+    episodes ``idx`` on the compiled path (the numpy path has ``runtime.observe.observe`` build
+    it); ``pos`` (K * N, 2) and ``rel`` (K * N, N, 2) as ``BatchCore.observe`` has them, and
+    the neighbours ``observe`` would list: the others strictly within R_c."""
     cfg, n, p = core.cfg, core.N, core.pad
     near = core.others_rows[: len(pos)] & ((rel * rel).sum(-1) < cfg.obs.r_c**2)
     t_p = core.T[idx].reshape(len(pos), core.Hp, core.Wp)
-    levels = (
-        None if core.compiled is None else pyramid_compiled(t_p, p, (cfg.width, cfg.height), pos, cfg.sensor)
-    )
-    t = t_p[:, p : p + cfg.height, p : p + cfg.width]
-    return multiscale(
-        t, pos, rel, near, np.repeat(core.t[idx], n) / cfg.k_max, cfg.obs.r_c, cfg.sensor, levels
-    )
+    levels = pyramid_compiled(t_p, p, (cfg.width, cfg.height), pos, cfg.sensor)
+    progress = np.repeat(core.t[idx], n) / cfg.k_max
+    return multiscale(None, pos, rel, near, progress, cfg.obs.r_c, cfg.sensor, levels)
 
 
 def supports(cfg: MissionConfig) -> bool:
