@@ -16,11 +16,25 @@ from runtime.swarm_config import NetConfig, SwarmConfig
 
 @dataclass
 class Tally:
-    """Replies that decoded, error replies, and the reasons of those that did not decode."""
+    """Replies that decoded, error replies, the reasons of those that did not decode, and the
+    mission steps the decoded ones carried. Several querying threads share one tally."""
 
     ok: int = 0
     errors: int = 0
     bad: list[str] = field(default_factory=list)
+    steps: set[int] = field(default_factory=set)
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
+
+    def count(self, step: int | None = None, error: bool = False, bad: str | None = None) -> None:
+        """One reply: decoded at ``step``, an error reply, or undecodable for reason ``bad``."""
+        with self.lock:
+            if error:
+                self.errors += 1
+            elif bad is not None:
+                self.bad.append(bad)
+            else:
+                self.ok += 1
+                self.steps.add(int(step))
 
 
 def query_until(
@@ -36,17 +50,17 @@ def query_until(
             for sel in sels:
                 for reply in s.get(sel, timeout=1.0):
                     if reply.ok is None:
-                        tally.errors += 1
+                        tally.count(error=True)
                         continue
                     try:
                         msg = codec.decode(reply.ok.payload.to_bytes(), mid, shape, n)
                     except DecodeError as exc:
-                        tally.bad.append(exc.reason)
+                        tally.count(bad=exc.reason)
                         continue
                     if msg.type == MsgType.MAP_KEY:
-                        tally.ok += 1
+                        tally.count(msg.step)
                     else:
-                        tally.bad.append(f"type {msg.type.name}")
+                        tally.count(bad=f"type {msg.type.name}")
             if pause:
                 time.sleep(pause)
 

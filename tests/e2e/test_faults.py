@@ -61,11 +61,16 @@ def _is_the_simulators(cfg, out, result):
 def test_query_hammer_during_the_mission_crashes_no_agent(tmp_path):
     # two clients query every agent's queryables back to back while the mission runs: the
     # replies are encoded on Zenoh's threads while the main loops encode their own maps
-    cfg = SwarmConfig(mission="q1", scenario="small", policy="lawnmower", episode=1,
+    cfg = SwarmConfig(mission="q1", scenario="small", policy="lawnmower", episode=3,
                       overrides={"fusion": "evidence"})  # fmt: skip
     tally = Tally()
     result = _beside(cfg, tmp_path, query_until, tally, threads=2)
-    assert tally.bad == [] and tally.ok > 200, tally
+    # the load lasts the whole mission whatever the machine's speed: replies decoded from its
+    # first quarter and its last quarter, not a count of replies (a slower machine runs fewer
+    # query rounds per step)
+    k = result["search_time"]
+    assert tally.bad == [] and tally.ok >= 30, tally
+    assert min(tally.steps) <= k // 4 and max(tally.steps) >= k - k // 4, (k, sorted(tally.steps))
     for log in _logs(tmp_path, 3):
         assert "Fatal Python error" not in log
     _is_the_simulators(cfg, tmp_path, result)  # answering queries changed nothing
