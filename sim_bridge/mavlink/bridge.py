@@ -196,7 +196,7 @@ class Bridge:
         body = {
             "link": self.link_state, "step": self.step, "holding": self.holding,
             "mode": mode_name(link.custom_mode), "armed": link.armed, "fix": link.fix,
-            "last_error": link.last_error, "lat": pos.get("lat"), "lon": pos.get("lon"), "malformed": link.malformed, "unresolved": self.ending.unresolved,
+            "last_error": link.last_error, "lat": pos.get("lat"), "lon": pos.get("lon"), "malformed": link.malformed, "console_bytes": link.console_bytes, "unresolved": self.ending.unresolved,
             "ended": self.end_reason, "cell": list(self.cell) if self.cell else None, **self.timing, **self.stats,
         }  # fmt: skip
         pubs["status"].put(codec.encode_status(self.mid, self.me, self.seq, self.step, body))
@@ -316,7 +316,8 @@ class Bridge:
             self._leave(self.b.end_mode)
             self.status(pubs)
             del subs
-        print(f"bridge {me}: done at step {self.step}; {self.stats}, malformed MAVLink {self.link.malformed}; "
+        print(f"bridge {me}: done at step {self.step}; {self.stats}, malformed MAVLink {self.link.malformed} "
+              f"(console text {self.link.console_bytes} bytes); "
               f"station map: {self.ending.unresolved} cells unresolved after {self.ending.scans} scans", flush=True)  # fmt: skip
         return 0
 

@@ -12,6 +12,10 @@ What a cold autopilot says is tracked here, so that nothing is taken at face val
   earlier positions are counted (``no_fix_positions``) and dropped;
 * a mode (and the armed state) is *held* only once ``HELD_BEATS`` heartbeats in a row report it:
   a refused mode change shows one heartbeat in the new mode, then the old one again;
+* bytes that are not MAVLink are either the autopilot's console text (ArduPilot prints its boot
+  banner, "Init ArduRover V4.7.0-dev ... Init Gyro**", on SERIAL0 before and between its first
+  frames: about 200 bytes, which pymavlink hands over as some 23 BAD_DATA chunks) and counted as
+  ``console_bytes``, or anything else, counted as ``malformed``;
 * the last refusal -- a STATUSTEXT of severity warning or worse ("Arm: Gyros inconsistent"), a
   COMMAND_ACK that is not ACCEPTED -- is ``last_error``.
 """
@@ -54,6 +58,15 @@ def mode_name(number: int | None) -> str:
     return mavutil.mode_mapping_bynumber(mav.MAV_TYPE_SURFACE_BOAT).get(number, str(number))
 
 
+_TEXT = frozenset(b"\t\n\r" + bytes(range(0x20, 0x7F)))
+
+
+def is_console_text(data: bytes) -> bool:
+    """Printable ASCII only: the autopilot's console, not a damaged frame (a MAVLink frame starts
+    with 0xFD or 0xFE and carries binary fields)."""
+    return bool(data) and all(b in _TEXT for b in data)
+
+
 class Link:
     """One autopilot over one pymavlink connection string."""
 
@@ -79,6 +92,7 @@ class Link:
         self.last_error = ""
         self._text, self._text_at = "", 0.0
         self.malformed = 0
+        self.console_bytes = 0  # printable text between frames: the firmware's console
         self._hb_sent = 0.0
 
     # ------------------------------------------------------------------ io
@@ -105,7 +119,10 @@ class Link:
                 time.sleep(0.002)
                 continue
             if msg.get_type() == "BAD_DATA":
-                self.malformed += 1
+                if is_console_text(bytes(msg.data)):
+                    self.console_bytes += len(msg.data)
+                else:
+                    self.malformed += 1
                 continue
             if msg.get_srcSystem() != self.target_system:
                 continue

@@ -42,6 +42,8 @@ def check_common(run) -> None:
             assert abs(x - round(x)) < 0.05 and abs(y - round(y)) < 0.05, (x, y)
             assert 0 <= round(x) < w and 0 <= round(y) < h, (x, y)
         last = run.status[i][-1]
+        # every byte the firmware sent was a frame or its console text
+        assert last["malformed"] == 0, last
         assert last["fix"] and last["armed"] and last["mode"] == "HOLD" and last["ended"] == "field rule"
     # every boat started in its own cell, from its real position (SITL's home per instance)
     starts = {tuple(run.status[i][0]["cell"]) for i in range(n)}

@@ -156,6 +156,20 @@ def test_malformed_bytes_are_counted_not_fatal(double):
     assert link.last_heartbeat > hb  # still reading real frames
 
 
+def test_console_text_between_frames_is_counted_apart_from_malformed_bytes(double):
+    # ArduPilot prints its boot banner on SERIAL0 among its first frames
+    d, link = double
+    assert link.wait_heartbeat(5.0)
+    before = link.malformed
+    banner = b"\n\nInit ArduRover V4.7.0-dev (2598e9d4)\n\nFree RAM: 524288\nInit Gyro**\n"
+    d.conn.write(banner)
+    hb = link.last_heartbeat
+    time.sleep(1.2)
+    link.poll(0.3)
+    assert link.console_bytes == len(banner) and link.malformed == before
+    assert link.last_heartbeat > hb
+
+
 def test_double_position_rate():
     with running(3, gpi_hz=8.0) as (_, link):
         assert link.wait_heartbeat(5.0)
