@@ -8,7 +8,7 @@ uniform over the allowed headings) and in the Double-DQN target's argmax. Steps 
 rule took over are not stored: the policy did not choose them. Time-limit ends bootstrap
 (truncation is not termination) unless ``timeout_terminal``; success and collision ends do
 not. With ``decision_steps`` a transition runs from one step with a choice to the next
-(``trainer.replay``).
+(``trainer.replay``); with ``n_step`` each transition carries n steps of reward.
 
 The network and its greedy policy live in ``trainer.network``, checkpoints and resume in
 ``trainer.checkpoint``, ``log.csv`` and its curve in ``trainer.training_log``; this module holds
@@ -79,6 +79,9 @@ class TrainConfig:
     """Store only the steps where the policy had a choice (two or more allowed headings), each
     running to the vehicle's next choice with the discounted reward summed and gamma^k as its
     discount (semi-MDP Q-learning, trainer/replay.py); off = every step the policy chose."""
+    n_step: int = 1
+    """Steps of reward in each transition before it bootstraps (n-step returns,
+    trainer/replay.py); 1 = one-step Q-learning."""
     tau: float = 1.0
     """Target network update rate (1 = hard copy)."""
     target_network_frequency: int = 1_000
@@ -126,6 +129,8 @@ class TrainConfig:
             raise ValueError("at least one training scenario")
         if not 0 <= self.gamma < 1:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+        if self.n_step < 1 or (self.decision_steps and self.n_step > 1):
+            raise ValueError(f"n_step must be >= 1, and 1 with decision_steps; got {self.n_step}")
         if self.uncertainty_reward < 0:
             raise ValueError(f"uncertainty_reward must be >= 0, got {self.uncertainty_reward}")
 
@@ -236,7 +241,9 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
     for core in cores:
         core.reset(new_episodes(core.B))
     returns = [np.zeros((core.B, core.N)) for core in cores]
-    open_rows = [Transitions(core.B * core.N, obs_dim, tc.gamma, tc.decision_steps) for core in cores]
+    open_rows = [
+        Transitions(core.B * core.N, obs_dim, tc.gamma, tc.decision_steps, tc.n_step) for core in cores
+    ]
     finished: list[float] = []
     rb = ReplayBuffer(tc.buffer_size, obs_dim)
     log_path = out / "log.csv"

@@ -9,6 +9,11 @@ its discount. Where most steps are forced (a turn limit with one allowed heading
 of a choice then reaches it in one backup instead of through a chain of forced steps, each of
 them a bootstrap on a noisy estimate.
 
+With ``n_step`` n > 1 (every-step mode) each step the policy chose starts a transition that
+runs over the next n steps (the n-step return ``r_0 + ... + gamma^(n-1) r_(n-1)``, discount
+``gamma^n``), or fewer where the episode ends first: the value of a move reaches it in one
+backup from n steps on instead of through n bootstraps.
+
 A transition whose first step the collision rule took over is dropped, as the policy did not
 choose it; a later forced step the rule took over stays inside the transition (the policy's
 move led there).
@@ -50,15 +55,25 @@ class ReplayBuffer:
 
 
 class Transitions:
-    """Open transitions of R rows (one per vehicle of a batched core), closed into buffer rows."""
+    """Open transitions of R rows (one per vehicle of a batched core), closed into buffer rows.
 
-    def __init__(self, rows: int, obs_dim: int, gamma: float, decision_steps: bool) -> None:
-        self.gamma, self.decision_steps = gamma, decision_steps
-        self.obs = np.zeros((rows, obs_dim), dtype=np.float32)
-        self.action = np.zeros(rows, dtype=np.int64)
-        self.reward = np.zeros(rows, dtype=np.float64)
-        self.discount = np.ones(rows, dtype=np.float64)
-        self.open = np.zeros(rows, dtype=bool)
+    Each row holds up to ``n_step`` open transitions, one started at each of its last
+    ``n_step`` steps (a ring of slots): each adds the discounted rewards of the steps that
+    follow it and closes after ``n_step`` of them, at the episode's end, or (``decision_steps``,
+    one slot) at the vehicle's next choice."""
+
+    def __init__(self, rows: int, obs_dim: int, gamma: float, decision_steps: bool, n_step: int = 1) -> None:
+        if n_step < 1 or (decision_steps and n_step > 1):
+            raise ValueError(f"n_step must be >= 1, and 1 with decision_steps; got {n_step}")
+        self.gamma, self.decision_steps, self.n = gamma, decision_steps, n_step
+        self.limit = np.iinfo(np.int64).max if decision_steps else n_step  # steps a slot runs at most
+        self.obs = np.zeros((rows, n_step, obs_dim), dtype=np.float32)
+        self.action = np.zeros((rows, n_step), dtype=np.int64)
+        self.reward = np.zeros((rows, n_step), dtype=np.float64)
+        self.discount = np.ones((rows, n_step), dtype=np.float64)
+        self.age = np.zeros((rows, n_step), dtype=np.int64)
+        self.open = np.zeros((rows, n_step), dtype=bool)
+        self.slot = np.zeros(rows, dtype=np.int64)  # where each row's next transition starts
 
     def _choice(self, mask: np.ndarray) -> np.ndarray:
         return mask.sum(1) >= 2 if self.decision_steps else np.ones(len(mask), dtype=bool)
@@ -82,18 +97,23 @@ class Transitions:
         rule's), ``stepped`` = the row's episode ran this step, ``ended``/``terminal`` = it
         ended here / without bootstrapping. Returns the transitions that closed, as
         :meth:`ReplayBuffer.add` takes them."""
-        start = stepped & self._choice(mask)
-        self.open[start] = chosen[start]
-        self.obs[start], self.action[start] = obs[start], taken[start]
-        self.reward[start], self.discount[start] = 0.0, 1.0
-        run = self.open & stepped
-        self.reward[run] += self.discount[run] * reward[run]
+        rows = np.flatnonzero(stepped & self._choice(mask))
+        k = self.slot[rows]
+        self.open[rows, k] = chosen[rows]
+        self.obs[rows, k], self.action[rows, k] = obs[rows], taken[rows]
+        self.reward[rows, k], self.discount[rows, k], self.age[rows, k] = 0.0, 1.0, 0
+        self.slot[rows] = (k + 1) % self.n
+        run = self.open & stepped[:, None]
+        self.reward[run] += self.discount[run] * np.broadcast_to(reward[:, None], run.shape)[run]
         self.discount[run] *= self.gamma
-        close = run & (ended | self._choice(next_mask))
+        self.age[run] += 1
+        until = (ended | (self.decision_steps & self._choice(next_mask)))[:, None]
+        close = run & (until | (self.age >= self.limit))
         self.open[close] = False
+        r = np.nonzero(close)[0]
         return {
             "obs": self.obs[close], "action": self.action[close],
-            "reward": self.reward[close].astype(np.float32), "next_obs": next_obs[close],
-            "next_mask": next_mask[close], "done": terminal[close].astype(np.float32),
-            "discount": self.discount[close].astype(np.float32), "vehicle": vehicle[close],
+            "reward": self.reward[close].astype(np.float32), "next_obs": next_obs[r],
+            "next_mask": next_mask[r], "done": terminal[r].astype(np.float32),
+            "discount": self.discount[close].astype(np.float32), "vehicle": vehicle[r],
         }  # fmt: skip

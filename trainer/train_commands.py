@@ -92,6 +92,10 @@ from runtime.fusion import FUSION_MODES
     help="Learn from the steps with a choice only, each running to the vehicle's next choice (semi-MDP).",
 )
 @click.option(
+    "--n-step", default=1, show_default=True, type=click.IntRange(min=1),
+    help="Steps of reward per transition before it bootstraps (n-step returns).",
+)  # fmt: skip
+@click.option(
     "--learning-starts",
     default=20_000,
     show_default=True,
@@ -149,6 +153,7 @@ def train(
     gamma: float,
     timeout_terminal: bool,
     decision_steps: bool,
+    n_step: int,
     learning_starts: int,
     train_frequency: int,
     per_vehicle: bool,
@@ -175,7 +180,7 @@ def train(
         tc = TrainConfig(scenarios=names, total_steps=steps, fusion=fusion, global_summary=global_summary,
                          multiscale=multiscale, true_target_reward=true_target_reward, uncertainty_reward=uncertainty_reward,
                          own_uncertainty_reward=own_uncertainty_reward, start_e=start_e, end_e=end_e,
-                         exploration_fraction=exploration_fraction, gradient_steps=gradient_steps, gamma=gamma, decision_steps=decision_steps, timeout_terminal=timeout_terminal,
+                         exploration_fraction=exploration_fraction, gradient_steps=gradient_steps, gamma=gamma, decision_steps=decision_steps, n_step=n_step, timeout_terminal=timeout_terminal,
                          learning_starts=learning_starts, train_frequency=train_frequency,
                          shared=not per_vehicle, num_envs=num_envs, seed=seed, eval_every=eval_every,
                          eval_episodes=eval_episodes, threads=threads,
