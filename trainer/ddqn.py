@@ -181,6 +181,12 @@ def terminal_ends(ended: np.ndarray, timed_out: np.ndarray, timeout_terminal: bo
     return ended & (timeout_terminal | ~timed_out)
 
 
+def vehicle_rows(core: BatchCore) -> tuple[np.ndarray, np.ndarray]:
+    """Every vehicle's observation (B*N, D) and action mask (B*N, 8) of a batched core, one row
+    per vehicle, as the network and the replay buffer take them."""
+    return core.observe().reshape(core.B * core.N, -1), core.mask.reshape(-1, 8).copy()
+
+
 def linear_schedule(start_e: float, end_e: float, duration: float, t: int) -> float:
     return max(end_e, start_e + (end_e - start_e) * t / max(duration, 1.0))
 
@@ -258,7 +264,7 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
                 tc.start_e, tc.end_e, tc.exploration_fraction * tc.total_steps, state["step"]
             )
             if ahead[c] is None:
-                obs, mask = core.observe().reshape(core.B * core.N, -1), core.mask.reshape(-1, 8).copy()
+                obs, mask = vehicle_rows(core)
             else:
                 obs, mask = ahead[c]
             vid = np.tile(np.arange(core.N), core.B)
@@ -270,7 +276,7 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
             rand = np.argmax(rng.random(mask.shape) * mask, axis=1)
             step_out = core.step(np.where(explore, rand, greedy).reshape(core.B, core.N))
             reset = bool(step_out.ended.any())
-            next_obs, next_mask = core.observe().reshape(core.B * core.N, -1), core.mask.reshape(-1, 8).copy()
+            next_obs, next_mask = vehicle_rows(core)
             ahead[c] = None if reset else (next_obs, next_mask)
             stepped = np.repeat(step_out.stepped, core.N)
             timed_out = (core.t >= core.cfg.k_max) & (core.found_step < 0) & ~core.collided
