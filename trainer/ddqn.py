@@ -61,6 +61,9 @@ class TrainConfig:
     own_uncertainty_reward: bool = False
     """r_g on the drop of the vehicle's own sensing only, not what fusion brings
     (``RewardConfig.guide_own``): the paper's r_g pays every step for staying near others."""
+    time_reward: float = 0.01
+    """Weight of r_c, the end-of-mission reward for the steps left (``RewardConfig.beta_3``; the
+    paper's 0.01): the only term that pays for finishing sooner."""
     total_steps: int = 2_000_000
     """Vehicle transitions to collect."""
     num_envs: int = 16
@@ -131,8 +134,8 @@ class TrainConfig:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
         if self.n_step < 1 or (self.decision_steps and self.n_step > 1):
             raise ValueError(f"n_step must be >= 1, and 1 with decision_steps; got {self.n_step}")
-        if self.uncertainty_reward < 0:
-            raise ValueError(f"uncertainty_reward must be >= 0, got {self.uncertainty_reward}")
+        if min(self.uncertainty_reward, self.time_reward) < 0:
+            raise ValueError("uncertainty_reward and time_reward must be >= 0")
 
     def mission(self, name: str) -> MissionConfig:
         base = scenario(name, fusion=self.fusion, **self.extra)
@@ -146,6 +149,7 @@ class TrainConfig:
             true_targets_only=self.true_target_reward,
             beta_4=self.uncertainty_reward,
             guide_own=self.own_uncertainty_reward,
+            beta_3=self.time_reward,
         )
         return base.replace(obs=obs, rewards=rewards)
 

@@ -63,6 +63,10 @@ from runtime.fusion import FUSION_MODES
     help="r_g on the drop the vehicle's own sensing makes, not what fusion brings (the paper's: fused).",
 )
 @click.option(
+    "--time-reward", default=0.01, show_default=True, type=click.FloatRange(min=0),
+    help="Weight of r_c, the end-of-mission reward for the steps left (the paper's 0.01).",
+)  # fmt: skip
+@click.option(
     "--start-e", default=1.0, show_default=True, type=click.FloatRange(0, 1), help="Initial epsilon."
 )
 @click.option("--end-e", default=0.05, show_default=True, type=click.FloatRange(0, 1), help="Final epsilon.")
@@ -146,6 +150,7 @@ def train(
     true_target_reward: bool,
     uncertainty_reward: float,
     own_uncertainty_reward: bool,
+    time_reward: float,
     start_e: float,
     end_e: float,
     exploration_fraction: float,
@@ -179,7 +184,7 @@ def train(
     else:
         tc = TrainConfig(scenarios=names, total_steps=steps, fusion=fusion, global_summary=global_summary,
                          multiscale=multiscale, true_target_reward=true_target_reward, uncertainty_reward=uncertainty_reward,
-                         own_uncertainty_reward=own_uncertainty_reward, start_e=start_e, end_e=end_e,
+                         own_uncertainty_reward=own_uncertainty_reward, time_reward=time_reward, start_e=start_e, end_e=end_e,
                          exploration_fraction=exploration_fraction, gradient_steps=gradient_steps, gamma=gamma, decision_steps=decision_steps, n_step=n_step, timeout_terminal=timeout_terminal,
                          learning_starts=learning_starts, train_frequency=train_frequency,
                          shared=not per_vehicle, num_envs=num_envs, seed=seed, eval_every=eval_every,

@@ -209,6 +209,31 @@ def test_the_uncertainty_reward_weight_reaches_the_missions_and_their_rewards():
         TrainConfig(uncertainty_reward=-1.0)
 
 
+def test_the_time_reward_weight_reaches_the_final_reward_of_a_found_mission():
+    from runtime.mission import episode_seed
+    from runtime.policies.registry import make_policy
+    from sim_bridge.batch import BatchCore
+    from sim_bridge.rewards import time_reward
+
+    last = {}
+    for weight in (0.01, 0.2):
+        cfg = TrainConfig(scenarios=("small",), time_reward=weight, extra=SMALL).mission("small")
+        core = BatchCore(cfg, 1, compiled=False)
+        core.reset([episode_seed(cfg.name, 3)])
+        policy = make_policy("lawnmower")
+        while not (out := core.step(policy.act(core.situation()).reshape(1, -1))).ended.any():
+            pass
+        assert core.found_step[0] >= 0, "the test episode must end with the targets found"
+        last[weight] = (out.reward[0], core.t[0])
+    (r1, k), (r2, _) = last[0.01], last[0.2]
+    # the same moves, so only r_c differs at the end: (0.2 - 0.01) x its piecewise steps left
+    per_weight = time_reward(np.array([k]), cfg.k_max, dataclasses.replace(cfg.rewards, beta_3=1.0))[0]
+    np.testing.assert_allclose(r2 - r1, 0.19 * per_weight, rtol=1e-6)
+    assert per_weight > 0
+    with pytest.raises(ValueError, match="time_reward"):
+        TrainConfig(time_reward=-0.1)
+
+
 def test_gamma_and_the_multiscale_view_reach_the_missions_and_bad_values_are_refused():
     cfg = TrainConfig(scenarios=("paper-c3",), multiscale=True).mission("paper-c3")
     assert cfg.obs.multiscale and not TrainConfig().mission("paper-c3").obs.multiscale
