@@ -193,7 +193,8 @@ def test_garbage_publisher_is_dropped_counted_and_never_fused(tmp_path):
 
 
 def test_forged_wild_steps_are_dropped_counted_and_freeze_no_one(tmp_path):
-    cfg = SwarmConfig(mission="f1", scenario="small", policy="lawnmower", episode=1, step_period=0.02,
+    # episode 3 runs 35 steps: 30 of them under forgery, whatever the machine's speed
+    cfg = SwarmConfig(mission="f1", scenario="small", policy="lawnmower", episode=3, step_period=0.02,
                       overrides={"fusion": "evidence"})  # fmt: skip
     result = _beside(cfg, tmp_path, _forge)
     _is_the_simulators(cfg, tmp_path, result)  # no vehicle froze, nothing forged was fused
