@@ -370,24 +370,25 @@ class BatchCore(BeliefBook):
         (the observation space's bound; only the c-map's sums can pass it)."""
         cfg, n = self.cfg, self.N
         idx = self.episodes_all if index is None else np.asarray(index, dtype=np.int64)
+        ix = slice(None) if index is None else idx  # every episode: views of the maps, no copies
         b = idx.size
-        pos = self.pos[idx]
+        pos = self.pos[ix]
         rel = pos[:, None, :, :] - pos[:, :, None, :]  # [b, i, j] = a_j - a_i
         if self.compiled is not None:
             obs = self.compiled.observe(idx, clip).reshape(b * n, -1)
             if cfg.obs.multiscale:  # the kernel builds the windows; the view comes from its twin
                 obs = np.concatenate(
-                    [obs, multiscale_rows(self, idx, pos.reshape(b * n, 2), rel.reshape(b * n, n, 2))], 1
+                    [obs, multiscale_rows(self, ix, pos.reshape(b * n, 2), rel.reshape(b * n, n, 2))], 1
                 )
         else:
             block_eta = None
             if cfg.obs.global_summary:
                 g = cfg.obs.blocks
-                block_eta = (self.eta_blocks[idx] / self.block_cells).reshape(b * n, g, g)
-            obs = observe(self.T[idx].reshape(b * n, self.Hp, self.Wp), self.inside_p, self.obst_p[idx],
-                          pos.reshape(b * n, 2), self.head[idx].reshape(b * n), rel.reshape(b * n, n, 2),
+                block_eta = (self.eta_blocks[ix] / self.block_cells).reshape(b * n, g, g)
+            obs = observe(self.T[ix].reshape(b * n, self.Hp, self.Wp), self.inside_p, self.obst_p[ix],
+                          pos.reshape(b * n, 2), self.head[ix].reshape(b * n), rel.reshape(b * n, n, 2),
                           self.others_rows[: b * n], cfg.obs, cfg.sensor, block_eta=block_eta,
-                          shape=(cfg.width, cfg.height), progress=np.repeat(self.t[idx], n) / cfg.k_max)  # fmt: skip
+                          shape=(cfg.width, cfg.height), progress=np.repeat(self.t[ix], n) / cfg.k_max)  # fmt: skip
             if clip:
                 obs = np.minimum(obs, np.float32(1.0))
         return obs.reshape(b, n, -1)

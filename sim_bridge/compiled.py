@@ -205,9 +205,9 @@ def pyramid_compiled(
     return out
 
 
-def multiscale_rows(core, idx: np.ndarray, pos: np.ndarray, rel: np.ndarray) -> np.ndarray:
+def multiscale_rows(core, idx: np.ndarray | slice, pos: np.ndarray, rel: np.ndarray) -> np.ndarray:
     """(K * N, multiscale.SIZE) the multi-scale part of the observations of a BatchCore's
-    episodes ``idx`` on the compiled path (the numpy path has ``runtime.observe.observe`` build
+    episodes ``idx`` (indices, or a slice) on the compiled path (the numpy path has ``runtime.observe.observe`` build
     it); ``pos`` (K * N, 2) and ``rel`` (K * N, N, 2) as ``BatchCore.observe`` has them, and
     the neighbours ``observe`` would list: the others strictly within R_c."""
     cfg, n, p = core.cfg, core.N, core.pad
