@@ -32,7 +32,7 @@ from runtime.mission import MissionConfig, episode_seed, scenario
 from sim_bridge.batch import BatchCore
 from trainer.checkpoint import restore, save_checkpoint
 from trainer.network import QPolicy, VehicleQ, masked_argmax
-from trainer.replay import ReplayBuffer, Transitions
+from trainer.replay import ReplayBuffer, Transitions, check_n_step
 from trainer.training_log import open_log, plot_training_curve
 
 TRAIN_EPISODES_FROM = 1_000_000  # training episodes never overlap evaluation's 0..K-1
@@ -132,8 +132,7 @@ class TrainConfig:
             raise ValueError("at least one training scenario")
         if not 0 <= self.gamma < 1:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
-        if self.n_step < 1 or (self.decision_steps and self.n_step > 1):
-            raise ValueError(f"n_step must be >= 1, and 1 with decision_steps; got {self.n_step}")
+        check_n_step(self.n_step, self.decision_steps)
         if min(self.uncertainty_reward, self.time_reward) < 0:
             raise ValueError("uncertainty_reward and time_reward must be >= 0")
 

@@ -54,6 +54,12 @@ class ReplayBuffer:
         return {k: torch.from_numpy(getattr(self, k)[i]) for k in FIELDS}
 
 
+def check_n_step(n_step: int, decision_steps: bool) -> None:
+    """n-step returns run over every step: n >= 1, and 1 where transitions run choice to choice."""
+    if n_step < 1 or (decision_steps and n_step > 1):
+        raise ValueError(f"n_step must be >= 1, and 1 with decision_steps; got {n_step}")
+
+
 class Transitions:
     """Open transitions of R rows (one per vehicle of a batched core), closed into buffer rows.
 
@@ -63,8 +69,7 @@ class Transitions:
     one slot) at the vehicle's next choice."""
 
     def __init__(self, rows: int, obs_dim: int, gamma: float, decision_steps: bool, n_step: int = 1) -> None:
-        if n_step < 1 or (decision_steps and n_step > 1):
-            raise ValueError(f"n_step must be >= 1, and 1 with decision_steps; got {n_step}")
+        check_n_step(n_step, decision_steps)
         self.gamma, self.decision_steps, self.n = gamma, decision_steps, n_step
         self.limit = np.iinfo(np.int64).max if decision_steps else n_step  # steps a slot runs at most
         self.obs = np.zeros((rows, n_step, obs_dim), dtype=np.float32)

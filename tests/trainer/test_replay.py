@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from trainer.replay import FIELDS, ReplayBuffer, Transitions
 
@@ -112,7 +113,5 @@ def test_n_step_rows_are_independent_and_match_a_direct_sum():
 
 
 def test_n_step_is_refused_with_decision_steps():
-    import pytest
-
     with pytest.raises(ValueError, match="n_step"):
         Transitions(1, 2, gamma=0.5, decision_steps=True, n_step=3)
