@@ -53,6 +53,10 @@ class MapExchange:
     counters: Counters
     step: int
     served: Served
+    published_own: np.ndarray
+    published_t: np.ndarray
+    published_step: int
+    last_key: int
     _seqs: itertools.count
     _absorb_map: Callable[[Peer, codec.Message], None]  # the agent's intake of another's map
     _counts_plausible: Callable[[np.ndarray, int], bool]
@@ -66,8 +70,15 @@ class MapExchange:
         return codec.encode_map(self.mid, self.me, self._seq(), step, self._map_kind(), values)
 
     def serve(self) -> None:
-        """Refresh what the queryables answer (main loop only)."""
-        values = (self.map.own if self.mc.fusion == "evidence" else self.map.t).copy()
+        """Refresh what the queryables answer (main loop only): ``map/latest`` is the map this
+        vehicle last published (the one its next delta is based on), or its map as it is before
+        the first."""
+        if self.published_step >= 0:
+            step = self.published_step
+            values = self.published_own if self.mc.fusion == "evidence" else self.published_t
+        else:
+            step = max(self.step, 0)
+            values = (self.map.own if self.mc.fusion == "evidence" else self.map.t).copy()
         copies = {}
         if self.mc.fusion == "evidence":
             for u, p in enumerate(self.peers):
@@ -75,7 +86,7 @@ class MapExchange:
                     # the freshest evidence of u held here: fused, or received and not yet fused
                     held = self.map.copies[u]
                     copies[u] = np.maximum(held, p.counts) if p.counts is not None else held.copy()
-        self.served = Served(max(self.step, 0), values, copies)
+        self.served = Served(step, values, copies)
 
     def publish_map(self, pub_key: zenoh.Publisher, pub_delta: zenoh.Publisher, step: int) -> None:
         evidence = self.mc.fusion == "evidence"
@@ -95,6 +106,11 @@ class MapExchange:
         self.published_own = self.map.own.copy()
         self.published_t = self.map.t.copy()
         self.published_step = step
+        # a late joiner follows the deltas from the map that map/latest answers, so that is this
+        # map from the moment it is out: serve() runs at the step's end, in lock-step most of a
+        # step later, and a reply of the step before would leave the asker with a gap again
+        published = self.published_own if evidence else self.published_t
+        self.served = Served(step, published, self.served.copies)
 
     def _seq(self) -> int:
         return next(self._seqs)

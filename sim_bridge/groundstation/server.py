@@ -129,10 +129,15 @@ def ask_maps(s: zenoh.Session, state: StationState, vehicle: int | str) -> None:
 
 
 def refresh(s: zenoh.Session, state: StationState, stop: threading.Event, every: float = 1.0) -> None:
-    """Until ``stop``: ask again for the keyframes of the vehicles whose map was lost track of."""
-    while not stop.wait(every):
-        for v in state.take_stale():
+    """Until ``stop``: ask again for the keyframes of the vehicles whose map was lost track of,
+    as soon as one is, and then not again for ``every`` seconds (a vehicle that does not answer
+    is not asked in a tight loop)."""
+    while not stop.is_set():
+        stale = state.take_stale(wait=every)
+        for v in stale:
             ask_maps(s, state, v)
+        if stale:
+            stop.wait(every)
 
 
 async def _serve(state: StationState, host: str, port: int, rate: float) -> None:

@@ -77,6 +77,7 @@ class StationState:
         self.event_t = 0.0  # wall time of the newest message that changed the view
         self.stale: set[int] = set()  # vehicles whose delta found no map under it
         self._lock = threading.Lock()
+        self._went_stale = threading.Condition(self._lock)
         self._map_version, self._map_cache = 0, (-1, {})
 
     # ------------------------------------------------------------ input
@@ -93,13 +94,17 @@ class StationState:
                 owner.drop(exc.reason)
                 if exc.reason == "gap" and src is not None:
                     self.stale.add(src)
+                    self._went_stale.notify_all()
                 return
             self.event_t = self.wall()
 
-    def take_stale(self) -> list[int]:
+    def take_stale(self, wait: float = 0.0) -> list[int]:
         """The vehicles whose map the station lost track of since the last call (a delta with no
-        map under it): their keyframe is worth asking for rather than waiting for."""
-        with self._lock:
+        map under it): their keyframe is worth asking for rather than waiting for. With none,
+        waits up to ``wait`` seconds for one."""
+        with self._went_stale:
+            if not self.stale and wait > 0:
+                self._went_stale.wait(wait)
             out = sorted(self.stale)
             self.stale.clear()
         return out

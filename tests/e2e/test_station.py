@@ -203,8 +203,11 @@ def test_in_secure_mode_the_station_hears_the_whole_mission(tmp_path):
             view = json.loads(urllib.request.urlopen(f"http://{addr}/api/state", timeout=5).read())
             time.sleep(0.2)
     assert result["success"] and view["world"]["state"] == "done", view.get("world")
-    assert view["progress"]["step"] == result["steps"] and view["station"]["dropped"] == {}
-    assert all(v["map_step"] >= 1 and v["track"] for v in view["vehicles"])
+    # every vehicle's map as of the last step: a delta that finds no map under it (a keyframe
+    # not heard) is dropped as a gap and mended by asking that vehicle; nothing else is dropped
+    assert view["progress"]["step"] == result["steps"] and set(view["station"]["dropped"]) <= {"gap"}
+    assert [v["map_step"] for v in view["vehicles"]] == [result["steps"]] * 3, view["station"]
+    assert all(v["track"] for v in view["vehicles"])
     assert (tmp_path / "keys" / "station.pem").exists()
 
 

@@ -3,6 +3,7 @@
 import base64
 import json
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -216,4 +217,9 @@ def test_a_delta_with_no_map_under_it_marks_its_vehicle_for_a_keyframe_once():
     s.handle(key(1, "map/delta"), delta)
     s.handle(key(1, "map/delta"), delta)
     s.handle(key(0, "pose"), b"junk")  # other drops ask for nothing
-    assert s.take_stale() == [1] and s.take_stale() == []
+    assert s.take_stale() == [1] and s.take_stale() == [] and s.take_stale(wait=0.05) == []
+    # the asking thread waits for a gap and wakes on it, not at the end of its wait
+    other = codec.encode_delta(MID, 2, 1, 5, MapKind.COUNTS, (H, W), 4, np.array([3]), np.array([[1], [1]]))
+    threading.Timer(0.2, s.handle, (key(2, "map/delta"), other)).start()
+    t0 = time.monotonic()
+    assert s.take_stale(wait=30.0) == [2] and time.monotonic() - t0 < 20.0
