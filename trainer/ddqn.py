@@ -8,7 +8,9 @@ uniform over the allowed headings) and in the Double-DQN target's argmax. Steps 
 rule took over are not stored: the policy did not choose them. Time-limit ends bootstrap
 (truncation is not termination) unless ``timeout_terminal``; success and collision ends do
 not. With ``decision_steps`` a transition runs from one step with a choice to the next
-(``trainer.replay``); with ``n_step`` each transition carries n steps of reward.
+(``trainer.replay``); with ``n_step`` each transition carries n steps of reward. With
+``demo_policy`` a hand rule plays a share of the episodes (demonstrations), and ``demo_margin``
+adds DQfD's large-margin loss on its moves.
 
 The network and its greedy policy live in ``trainer.network``, checkpoints and resume in
 ``trainer.checkpoint``, ``log.csv`` and its curve in ``trainer.training_log``; this module holds
@@ -29,12 +31,14 @@ import torch.nn.functional as F
 from torch import nn
 
 from runtime.mission import MissionConfig, episode_seed, scenario
+from runtime.policies.registry import make_policy
 from sim_bridge.batch import BatchCore
 from trainer.checkpoint import restore, save_checkpoint
 from trainer.network import QPolicy, VehicleQ, masked_argmax
 from trainer.replay import ReplayBuffer, Transitions, check_n_step
 from trainer.training_log import open_log, plot_training_curve
 
+DEMO_MARGIN = 0.8  # DQfD's (Hester et al. 2018)
 TRAIN_EPISODES_FROM = 1_000_000  # training episodes never overlap evaluation's 0..K-1
 HELD_OUT_FROM = 900_000  # held-out episodes for the evaluations during training
 
@@ -122,6 +126,15 @@ class TrainConfig:
     """torch CPU threads."""
     extra: dict = field(default_factory=dict)
     """MissionConfig overrides for the training missions (e.g. {"k_max": 300})."""
+    demo_policy: str = ""
+    """A hand rule (a ``--policy`` name, e.g. ``revisit``) that plays a share of the training
+    episodes, its moves stored like the network's ('' = none): demonstrations (DQfD)."""
+    demo_share: float = 0.0
+    """Share of new training episodes the demonstrator plays at the start, falling linearly to 0
+    with epsilon's schedule (``exploration_fraction``)."""
+    demo_margin: float = 0.0
+    """Weight of the large-margin loss on demonstrated moves (DQfD's J_E, margin
+    ``DEMO_MARGIN``): the demonstrated heading's Q above every other allowed one's."""
 
     def __post_init__(self) -> None:
         if min(self.total_steps, self.num_envs, self.batch_size, self.train_frequency) < 1:
@@ -135,6 +148,12 @@ class TrainConfig:
         check_n_step(self.n_step, self.decision_steps)
         if min(self.uncertainty_reward, self.time_reward) < 0:
             raise ValueError("uncertainty_reward and time_reward must be >= 0")
+        if not 0 <= self.demo_share <= 1 or self.demo_margin < 0:
+            raise ValueError("need 0 <= demo_share <= 1 and demo_margin >= 0")
+        if bool(self.demo_policy) != (self.demo_share > 0):
+            raise ValueError("a demonstrator needs demo_share > 0, and demo_share a demo_policy")
+        if self.demo_policy:
+            make_policy(self.demo_policy)  # an unknown name: one clear error here
 
     def mission(self, name: str) -> MissionConfig:
         base = scenario(name, fusion=self.fusion, **self.extra)
@@ -176,6 +195,17 @@ def ddqn_target(
         * (1.0 - done)
         * q_target_next.gather(1, masked_argmax(q_online_next, next_mask)[:, None])[:, 0]
     )
+
+
+def margin_loss(
+    q_all: torch.Tensor, action: torch.Tensor, mask: torch.Tensor, demo: torch.Tensor
+) -> torch.Tensor:
+    """DQfD's large-margin loss over a batch: for each demonstrated move (``demo`` 1),
+    ``max_a [Q(s, a) + DEMO_MARGIN * (a != a_E)] - Q(s, a_E)`` over the allowed headings, 0 once
+    the demonstrated heading leads every other by the margin; the mean over the batch."""
+    lead = q_all + DEMO_MARGIN * (1.0 - F.one_hot(action, q_all.shape[1]).to(q_all.dtype))
+    best = lead.masked_fill(~mask, float("-inf")).max(1).values
+    return ((best - q_all.gather(1, action[:, None])[:, 0]) * demo).mean()
 
 
 def terminal_ends(ended: np.ndarray, timed_out: np.ndarray, timeout_terminal: bool) -> np.ndarray:
@@ -249,6 +279,16 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
     ahead: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(cores)
     for core in cores:
         core.reset(new_episodes(core.B))
+    # the demonstrator's episodes (DQfD): one rule per core, asked on every step while it may
+    # play, so that its plans (strips, waypoints) follow every episode of the core
+    demos = [make_policy(tc.demo_policy) for _ in cores] if tc.demo_policy else None
+    played = [np.zeros(core.B, dtype=bool) for core in cores]
+
+    def demo_share() -> float:
+        return linear_schedule(tc.demo_share, 0.0, tc.exploration_fraction * tc.total_steps, state["step"])
+
+    if demos is not None:
+        played = [rng.random(core.B) < demo_share() for core in cores]
     returns = [np.zeros((core.B, core.N)) for core in cores]
     open_rows = [
         Transitions(core.B * core.N, obs_dim, tc.gamma, tc.decision_steps, tc.n_step) for core in cores
@@ -277,7 +317,10 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
                 ).numpy()
             explore = rng.random(len(obs)) < eps
             rand = np.argmax(rng.random(mask.shape) * mask, axis=1)
-            step_out = core.step(np.where(explore, rand, greedy).reshape(core.B, core.N))
+            action, shown = np.where(explore, rand, greedy), np.repeat(played[c], core.N)
+            if demos is not None and (shown.any() or demo_share() > 0):
+                action = np.where(shown, demos[c].act(core.situation()), action)
+            step_out = core.step(action.reshape(core.B, core.N))
             reset = bool(step_out.ended.any())
             next_obs, next_mask = vehicle_rows(core)
             ahead[c] = None if reset else (next_obs, next_mask)
@@ -286,7 +329,7 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
             terminal = np.repeat(terminal_ends(step_out.ended, timed_out, tc.timeout_terminal), core.N)
             rb.add(open_rows[c].step(
                 obs, mask, step_out.taken.ravel(), ~step_out.overridden.ravel(), step_out.reward.ravel(),
-                stepped, next_obs, next_mask, np.repeat(step_out.ended, core.N), terminal, vid,
+                stepped, next_obs, next_mask, np.repeat(step_out.ended, core.N), terminal, vid, shown,
             ))  # fmt: skip
             returns[c] += step_out.reward
             ended = np.flatnonzero(step_out.ended)
@@ -294,6 +337,8 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
             returns[c][ended] = 0.0
             if ended.size:
                 core.reset(new_episodes(ended.size), index=ended)
+                if demos is not None:
+                    played[c][ended] = rng.random(ended.size) < demo_share()
             n_new = int(stepped.sum())
             state["step"] += n_new
             bar.update(n_new)
@@ -304,8 +349,11 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
                     with torch.no_grad():
                         y = ddqn_target(q(b["next_obs"], b["vehicle"]), target(b["next_obs"], b["vehicle"]),
                                         b["next_mask"], b["reward"], b["done"], b["discount"])  # fmt: skip
-                    q_taken = q(b["obs"], b["vehicle"]).gather(1, b["action"][:, None])[:, 0]
+                    q_all = q(b["obs"], b["vehicle"])
+                    q_taken = q_all.gather(1, b["action"][:, None])[:, 0]
                     loss = F.smooth_l1_loss(q_taken, y)
+                    if tc.demo_margin > 0:
+                        loss = loss + tc.demo_margin * margin_loss(q_all, b["action"], b["mask"], b["demo"])
                     opt.zero_grad()
                     loss.backward()
                     nn.utils.clip_grad_norm_(q.parameters(), 10.0)

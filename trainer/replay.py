@@ -16,7 +16,9 @@ backup from n steps on instead of through n bootstraps.
 
 A transition whose first step the collision rule took over is dropped, as the policy did not
 choose it; a later forced step the rule took over stays inside the transition (the policy's
-move led there).
+move led there). Each transition keeps the allowed headings of its first step (``mask``) and
+whether a demonstrator chose its move (``demo``), for the large-margin loss on demonstrated
+moves (``TrainConfig.demo_margin``).
 """
 
 from __future__ import annotations
@@ -24,15 +26,18 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-FIELDS = ("obs", "action", "reward", "next_obs", "next_mask", "done", "discount", "vehicle")
+FIELDS = ("obs", "mask", "action", "reward", "next_obs", "next_mask", "done", "discount", "vehicle", "demo")
 
 
 class ReplayBuffer:
-    """A ring of transitions (obs, action, reward, next_obs, next_mask, done, discount, vehicle)."""
+    """A ring of transitions (obs, mask, action, reward, next_obs, next_mask, done, discount,
+    vehicle, demo)."""
 
     def __init__(self, capacity: int, obs_dim: int) -> None:
         self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
         self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self.mask = np.zeros((capacity, 8), dtype=bool)
+        self.demo = np.zeros(capacity, dtype=np.float32)
         self.action = np.zeros(capacity, dtype=np.int64)
         self.reward = np.zeros(capacity, dtype=np.float32)
         self.next_mask = np.zeros((capacity, 8), dtype=bool)
@@ -73,6 +78,8 @@ class Transitions:
         self.gamma, self.decision_steps, self.n = gamma, decision_steps, n_step
         self.limit = np.iinfo(np.int64).max if decision_steps else n_step  # steps a slot runs at most
         self.obs = np.zeros((rows, n_step, obs_dim), dtype=np.float32)
+        self.mask = np.zeros((rows, n_step, 8), dtype=bool)
+        self.demo = np.zeros((rows, n_step), dtype=bool)
         self.action = np.zeros((rows, n_step), dtype=np.int64)
         self.reward = np.zeros((rows, n_step), dtype=np.float64)
         self.discount = np.ones((rows, n_step), dtype=np.float64)
@@ -96,16 +103,19 @@ class Transitions:
         ended: np.ndarray,
         terminal: np.ndarray,
         vehicle: np.ndarray,
+        demo: np.ndarray | None = None,
     ) -> dict[str, np.ndarray]:
         """One step of every row (all arrays over the R rows): ``obs``/``mask`` before it,
         ``taken`` headings, ``chosen`` = the policy's heading was taken (not the collision
         rule's), ``stepped`` = the row's episode ran this step, ``ended``/``terminal`` = it
-        ended here / without bootstrapping. Returns the transitions that closed, as
+        ended here / without bootstrapping, ``demo`` = a demonstrator chose the move (default:
+        none did). Returns the transitions that closed, as
         :meth:`ReplayBuffer.add` takes them."""
         rows = np.flatnonzero(stepped & self._choice(mask))
         k = self.slot[rows]
         self.open[rows, k] = chosen[rows]
-        self.obs[rows, k], self.action[rows, k] = obs[rows], taken[rows]
+        self.obs[rows, k], self.mask[rows, k], self.action[rows, k] = obs[rows], mask[rows], taken[rows]
+        self.demo[rows, k] = False if demo is None else demo[rows]
         self.reward[rows, k], self.discount[rows, k], self.age[rows, k] = 0.0, 1.0, 0
         self.slot[rows] = (k + 1) % self.n
         run = self.open & stepped[:, None]
@@ -117,8 +127,9 @@ class Transitions:
         self.open[close] = False
         r = np.nonzero(close)[0]
         return {
-            "obs": self.obs[close], "action": self.action[close],
+            "obs": self.obs[close], "mask": self.mask[close], "action": self.action[close],
             "reward": self.reward[close].astype(np.float32), "next_obs": next_obs[r],
             "next_mask": next_mask[r], "done": terminal[r].astype(np.float32),
             "discount": self.discount[close].astype(np.float32), "vehicle": vehicle[r],
+            "demo": self.demo[close].astype(np.float32),
         }  # fmt: skip

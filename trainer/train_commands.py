@@ -100,6 +100,18 @@ from runtime.fusion import FUSION_MODES
     help="Steps of reward per transition before it bootstraps (n-step returns).",
 )  # fmt: skip
 @click.option(
+    "--demo-policy", type=click.Choice(["lawnmower", "revisit", "lookagain", "coverage"]), default=None,
+    help="A hand rule that plays a share of the training episodes (demonstrations, DQfD).",
+)  # fmt: skip
+@click.option(
+    "--demo-share", default=0.0, show_default=True, type=click.FloatRange(0, 1),
+    help="Share of new episodes the demonstrator plays at first, falling to 0 with epsilon.",
+)  # fmt: skip
+@click.option(
+    "--demo-margin", default=0.0, show_default=True, type=click.FloatRange(min=0),
+    help="Weight of the large-margin loss pulling the demonstrated heading's Q above the others'.",
+)  # fmt: skip
+@click.option(
     "--learning-starts",
     default=20_000,
     show_default=True,
@@ -159,6 +171,9 @@ def train(
     timeout_terminal: bool,
     decision_steps: bool,
     n_step: int,
+    demo_policy: str | None,
+    demo_share: float,
+    demo_margin: float,
     learning_starts: int,
     train_frequency: int,
     per_vehicle: bool,
@@ -186,6 +201,7 @@ def train(
                          multiscale=multiscale, true_target_reward=true_target_reward, uncertainty_reward=uncertainty_reward,
                          own_uncertainty_reward=own_uncertainty_reward, time_reward=time_reward, start_e=start_e, end_e=end_e,
                          exploration_fraction=exploration_fraction, gradient_steps=gradient_steps, gamma=gamma, decision_steps=decision_steps, n_step=n_step, timeout_terminal=timeout_terminal,
+                         demo_policy=demo_policy or "", demo_share=demo_share, demo_margin=demo_margin,
                          learning_starts=learning_starts, train_frequency=train_frequency,
                          shared=not per_vehicle, num_envs=num_envs, seed=seed, eval_every=eval_every,
                          eval_episodes=eval_episodes, threads=threads,

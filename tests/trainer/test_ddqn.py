@@ -7,12 +7,15 @@ import numpy as np
 import pytest
 import torch
 
+from runtime.mission import episode_seed
 from runtime.multiscale import SIZE as MULTISCALE_SIZE
 from runtime.observe import ObsSpec
 from runtime.policies.onnx import OnnxPolicy, check_contract
+from runtime.policies.registry import make_policy
+from sim_bridge.batch import BatchCore
 from sim_bridge.rollout import run_episodes
 from trainer.checkpoint import load_checkpoint
-from trainer.ddqn import TrainConfig, ddqn_target, terminal_ends, train
+from trainer.ddqn import DEMO_MARGIN, TrainConfig, ddqn_target, margin_loss, terminal_ends, train
 from trainer.export import export
 from trainer.network import QPolicy, VehicleQ, masked_argmax
 
@@ -232,6 +235,49 @@ def test_the_time_reward_weight_reaches_the_final_reward_of_a_found_mission():
     assert per_weight > 0
     with pytest.raises(ValueError, match="time_reward"):
         TrainConfig(time_reward=-0.1)
+
+
+def test_the_margin_loss_by_hand():
+    q = torch.tensor([[1.0, 2.0, 0.5, 9.0] + [0.0] * 4, [3.0, 1.0, 0.0, 0.0] + [0.0] * 4] * 2)
+    mask = torch.zeros(4, 8, dtype=torch.bool)
+    mask[:, :3] = True  # heading 3 (Q 9) is not allowed: it is no rival
+    action, demo = torch.tensor([0, 0, 0, 0]), torch.tensor([1.0, 1.0, 0.0, 0.0])
+    # row 0: the rival 2 + margin beats the demonstrated 1 -> 1 + margin; row 1: 3 leads 1 + margin
+    # by more than the margin -> 0; rows 2, 3 were not demonstrated
+    assert margin_loss(q, action, mask, demo).item() == pytest.approx((1.0 + DEMO_MARGIN) / 4)
+
+
+def _agreement(q: VehicleQ, tc: TrainConfig, rule: str) -> float:
+    """Share of the steps with a choice, over 16 held-out episodes the rule plays, where the
+    network's greedy heading is the rule's."""
+    core, pol = BatchCore(tc.mission("small"), 16), make_policy(rule)
+    core.reset([episode_seed("small", e) for e in range(900_000, 900_016)])
+    same = n = 0
+    while not core.done.all():
+        s = core.situation()
+        move = pol.act(s)
+        with torch.no_grad():
+            greedy = masked_argmax(q(torch.from_numpy(s.policy_input()), torch.zeros(len(move), dtype=torch.int64)),
+                                   torch.from_numpy(s.mask)).numpy()  # fmt: skip
+        live = np.repeat(~core.done, core.N) & (s.mask.sum(1) >= 2)
+        same, n = same + int((greedy == move)[live].sum()), n + int(live.sum())
+        core.step(move.reshape(core.B, core.N))
+    return same / n
+
+
+def test_demonstrations_teach_the_network_the_demonstrators_moves(tmp_path):
+    # the lawnmower plays every episode at first (its share falls to 0 at 4000 of 8000 steps)
+    # and the margin loss pulls its headings ahead: measured agreement 0.83-0.84 over training
+    # seeds 1..3, against 0.38-0.41 without demonstrations (AMD EPYC); 0.65 and +0.2 leave room
+    plain = _tiny_config(2)
+    shown = _tiny_config(2, demo_policy="lawnmower", demo_share=1.0, demo_margin=1.0)
+    a = [_agreement(load_checkpoint(train(tc, tmp_path / n, progress=False))[1], tc, "lawnmower")
+         for tc, n in ((plain, "plain"), (shown, "shown"))]  # fmt: skip
+    assert a[1] > 0.65 and a[1] > a[0] + 0.2, a
+    with pytest.raises(ValueError, match="demo_share"):
+        TrainConfig(demo_policy="lawnmower")
+    with pytest.raises(ValueError, match="unknown policy"):
+        TrainConfig(demo_policy="lawnmover", demo_share=0.5)
 
 
 def test_gamma_and_the_multiscale_view_reach_the_missions_and_bad_values_are_refused():
