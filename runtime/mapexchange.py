@@ -69,16 +69,16 @@ class MapExchange:
         values = self.map.own if self.mc.fusion == "evidence" else self.map.t
         return codec.encode_map(self.mid, self.me, self._seq(), step, self._map_kind(), values)
 
-    def serve(self) -> None:
-        """Refresh what the queryables answer (main loop only): ``map/latest`` is the map this
-        vehicle last published (the one its next delta is based on), or its map as it is before
-        the first."""
+    def _latest(self) -> tuple[int, np.ndarray]:
+        """(step, values) of what ``map/latest`` answers: the map this vehicle last published
+        (the one its next delta is based on), or its map as it is before the first."""
+        evidence = self.mc.fusion == "evidence"
         if self.published_step >= 0:
-            step = self.published_step
-            values = self.published_own if self.mc.fusion == "evidence" else self.published_t
-        else:
-            step = max(self.step, 0)
-            values = (self.map.own if self.mc.fusion == "evidence" else self.map.t).copy()
+            return self.published_step, self.published_own if evidence else self.published_t
+        return max(self.step, 0), (self.map.own if evidence else self.map.t).copy()
+
+    def serve(self) -> None:
+        """Refresh what the queryables answer (main loop only)."""
         copies = {}
         if self.mc.fusion == "evidence":
             for u, p in enumerate(self.peers):
@@ -86,7 +86,7 @@ class MapExchange:
                     # the freshest evidence of u held here: fused, or received and not yet fused
                     held = self.map.copies[u]
                     copies[u] = np.maximum(held, p.counts) if p.counts is not None else held.copy()
-        self.served = Served(step, values, copies)
+        self.served = Served(*self._latest(), copies)
 
     def publish_map(self, pub_key: zenoh.Publisher, pub_delta: zenoh.Publisher, step: int) -> None:
         evidence = self.mc.fusion == "evidence"
@@ -109,8 +109,7 @@ class MapExchange:
         # a late joiner follows the deltas from the map that map/latest answers, so that is this
         # map from the moment it is out: serve() runs at the step's end, in lock-step most of a
         # step later, and a reply of the step before would leave the asker with a gap again
-        published = self.published_own if evidence else self.published_t
-        self.served = Served(step, published, self.served.copies)
+        self.served = Served(*self._latest(), self.served.copies)
 
     def _seq(self) -> int:
         return next(self._seqs)
