@@ -282,13 +282,11 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
     # the demonstrator's episodes (DQfD): one rule per core, asked on every step while it may
     # play, so that its plans (strips, waypoints) follow every episode of the core
     demos = [make_policy(tc.demo_policy) for _ in cores] if tc.demo_policy else None
-    played = [np.zeros(core.B, dtype=bool) for core in cores]
 
     def demo_share() -> float:
         return linear_schedule(tc.demo_share, 0.0, tc.exploration_fraction * tc.total_steps, state["step"])
 
-    if demos is not None:
-        played = [rng.random(core.B) < demo_share() for core in cores]
+    played = [rng.random(core.B) < demo_share() if demos else np.zeros(core.B, dtype=bool) for core in cores]
     returns = [np.zeros((core.B, core.N)) for core in cores]
     open_rows = [
         Transitions(core.B * core.N, obs_dim, tc.gamma, tc.decision_steps, tc.n_step) for core in cores

@@ -13,6 +13,7 @@ from runtime.commandline import (
     clean_errors,
 )
 from runtime.fusion import FUSION_MODES
+from runtime.policies.base import POLICY_NAMES
 
 
 @click.command()
@@ -100,7 +101,7 @@ from runtime.fusion import FUSION_MODES
     help="Steps of reward per transition before it bootstraps (n-step returns).",
 )  # fmt: skip
 @click.option(
-    "--demo-policy", type=click.Choice(["lawnmower", "revisit", "lookagain", "coverage"]), default=None,
+    "--demo-policy", type=click.Choice([n for n in POLICY_NAMES if n not in ("random", "ddqn")]), default=None,
     help="A hand rule that plays a share of the training episodes (demonstrations, DQfD).",
 )  # fmt: skip
 @click.option(
