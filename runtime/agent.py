@@ -280,7 +280,7 @@ class Agent(MapExchange):
         s = Situation(pos=pos, heading=head, mask=mask, vehicle=np.array([self.me]), step=np.array([step]),
                       swarm_pos=swarm[None], swarm_known=known[None], belief_p=belief_p, inside_p=inside_p,
                       shape=(mc.width, mc.height), spec=mc.obs, sensor=mc.sensor, rngs=[self.rng],
-                      observation=observation, swarm_alive=alive[None])  # fmt: skip
+                      observation=observation, swarm_alive=alive[None], completion=mc.completion)  # fmt: skip
         a = nearest_allowed(self.policy.act(s), mask, head)
         if mc.avoidance:
             # the rule sees the vehicles whose poses are fresh (all of this step, in lock-step)

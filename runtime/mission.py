@@ -8,12 +8,14 @@ so that every policy meets the same episodes.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from runtime.belief import SensorModel
+from runtime.completion import Completion
 from runtime.fusion import FUSION_MODES
 from runtime.observe import ObsSpec
 
@@ -86,13 +88,21 @@ class MissionConfig:
     protocol: str = "paper"
     """Termination: 'paper' (ground truth: all targets declared) or 'field' (belief only)."""
     field_rule: str = "station"
-    """Field completion: 'station' = every cell resolved in the ground station's map (all the
-    vehicles' own observations summed, see sim_bridge/station.py); 'resolved' = every cell
-    resolved in one vehicle's map; 'count' = that, with exactly n_targets cells declared."""
+    """Field completion: 'station' = the completion test (runtime/completion.py: both error
+    probabilities within max_false / max_missed) on the ground station's map, all the vehicles'
+    own observations summed (sim_bridge/station.py); 'resolved' = every cell but
+    field_tolerance resolved at p_bar in one vehicle's map; 'count' = that, with exactly
+    n_targets cells declared."""
     field_tolerance: float = 0.005
-    """Field completion tolerates this fraction of the area's cells still unresolved (50 of
-    100 x 100): with d = 0.9, f = 0.3 a few cells stay ambiguous for hundreds of steps; 0 = every
-    cell decided."""
+    """The 'resolved' and 'count' rules tolerate this fraction of the area's cells still
+    unresolved at p_bar (50 of 100 x 100); 0 = every cell decided."""
+    max_false: float = 0.01
+    """Field completion: at most this probability that a declared cell holds no target."""
+    max_missed: float = 0.01
+    """Field completion: at most this probability that a target is left undeclared."""
+    expected_targets: float = 0.0
+    """The prior: targets expected in the area (each cell independently), for the completion
+    test; 0 = n_targets. The simulator still places exactly n_targets."""
     avoidance: bool = True
     """Apply the collision-avoidance rule over the policy when vehicles are within R_d."""
     safety_filter: bool = True
@@ -120,6 +130,12 @@ class MissionConfig:
                 0.0 <= self.field_tolerance < 1.0,
                 f"field_tolerance must lie in [0, 1), got {self.field_tolerance}",
             ),
+            (0.0 < self.max_false < 0.5, f"max_false must lie in (0, 0.5), got {self.max_false}"),
+            (0.0 < self.max_missed < 0.5, f"max_missed must lie in (0, 0.5), got {self.max_missed}"),
+            (
+                0.0 <= self.expected_targets < self.width * self.height,
+                f"expected_targets must lie in [0, cells), got {self.expected_targets}",
+            ),
             (self.fusion in FUSION_MODES, f"fusion must be one of {FUSION_MODES}, got {self.fusion!r}"),
             (self.protocol in PROTOCOLS, f"protocol must be one of {PROTOCOLS}, got {self.protocol!r}"),
             (
@@ -138,6 +154,13 @@ class MissionConfig:
     @property
     def cells(self) -> int:
         return self.width * self.height
+
+    @functools.cached_property
+    def completion(self) -> Completion:
+        """The field protocol's completion test at this mission's stated confidence."""
+        return Completion.of(
+            self.expected_targets or float(self.n_targets), self.cells, self.max_false, self.max_missed
+        )
 
     def replace(self, **changes: object) -> MissionConfig:
         return dataclasses.replace(self, **changes)
@@ -164,11 +187,20 @@ SCENARIOS: dict[str, MissionConfig] = {
 DEFAULT_SCENARIO = "small"
 
 
+FIELD_STEPS = 2
+"""Under the field protocol a scenario's step limit is this many times its paper ``k_max``
+(unless ``k_max`` is given): the mission ends when the swarm is sure, and at three boats on
+100 x 100 one sweep and the confirmations take more than the paper's 500 steps."""
+
+
 def scenario(name: str, **overrides: object) -> MissionConfig:
     """The named scenario, with field overrides; a clear error for an unknown name."""
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
-    return SCENARIOS[name].replace(**overrides) if overrides else SCENARIOS[name]
+    base = SCENARIOS[name]
+    if overrides.get("protocol") == "field" and "k_max" not in overrides:
+        overrides = {**overrides, "k_max": FIELD_STEPS * base.k_max}
+    return base.replace(**overrides) if overrides else base
 
 
 def episode_seed(name: str, episode: int) -> np.random.SeedSequence:

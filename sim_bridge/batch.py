@@ -138,7 +138,9 @@ class BatchCore(BeliefBook):
         self.rows_all = self.vehicle_rows(self.veh_all)
         self.others = ~np.eye(N, dtype=bool)
         self.others_rows = np.tile(self.others, (B, 1))  # (B * N, N): every other vehicle exists
-        self.station = Station(B, self.inside_p, sensor) if cfg.field_rule == "station" else None
+        self.station = (
+            Station(B, self.inside_p, sensor, cfg.completion) if cfg.field_rule == "station" else None
+        )
         self.field_slack = int(cfg.field_tolerance * cfg.cells)
         self.t = np.zeros(B, dtype=np.int64)
         self.done = np.ones(B, dtype=bool)
@@ -149,6 +151,7 @@ class BatchCore(BeliefBook):
         self.field_success = np.zeros(B, dtype=bool)
         self.traj = np.zeros((B, cfg.k_max + 1, N, 2), dtype=np.int16)
         self.eta_hist = np.ones((B, cfg.k_max + 1), dtype=np.float32)
+        self.risk_hist = np.ones((B, cfg.k_max + 1, 2))  # the station's (P false, P missed)
         self.rngs: list[np.random.Generator] = [np.random.default_rng(0)] * B
         self.policy_rngs: list[np.random.Generator] = [np.random.default_rng(0)] * B
         use = supports(cfg) if compiled is None else compiled
@@ -198,6 +201,9 @@ class BatchCore(BeliefBook):
         self.done[b] = self.collided[b] = self.exact[b] = self.field_success[b] = False
         self.found_step[b] = self.complete_step[b] = -1
         self.traj[b] = 0
+        self.risk_hist[b] = 1.0
+        if self.station is not None:
+            self.risk_hist[b, 0] = self.station.p_false(b), self.station.p_missed(b)
         self.traj[b, 0] = world.starts
         self.eta_hist[b] = 1.0
 
@@ -321,7 +327,8 @@ class BatchCore(BeliefBook):
             ended = found | collided | (t >= cfg.k_max)
         else:
             if self.station is not None:
-                complete = self.station.unresolved[e] <= self.field_slack
+                self.risk_hist[e, t] = np.stack([self.station.p_false(e), self.station.p_missed(e)], -1)
+                complete = self.station.complete(e)
                 decided = [self.station.declared(b) for b in e[complete]]
             else:
                 done_map = self.n_unresolved[e] <= self.field_slack
@@ -411,6 +418,7 @@ class BatchCore(BeliefBook):
             sensor=cfg.sensor,
             rngs=[rng for rng in self.policy_rngs for _ in range(n)],
             observation=lambda: self.observe().reshape(b * n, -1),
+            completion=cfg.completion,
         )
 
     def belief(self, b: int) -> np.ndarray:
@@ -437,4 +445,9 @@ class BatchCore(BeliefBook):
             "complete": complete,
             "field_time": np.where(complete, self.complete_step, k),
             "field_success": self.field_success & complete,
+            **(
+                {"p_false": self.station.p_false(), "p_missed": self.station.p_missed()}
+                if self.station is not None and self.cfg.protocol == "field"
+                else {}
+            ),
         }

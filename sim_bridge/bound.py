@@ -44,3 +44,10 @@ def sweep_bound(targets: np.ndarray, width: int, height: int, n: int, r_s: int) 
     d2 = ((cells[None, :, :] - targets[:, None, :]) ** 2).sum(-1)
     first = np.where(d2 <= r_s**2, times[None, :], np.iinfo(np.int64).max).min(-1)
     return int(first.max())
+
+
+def full_sweep(width: int, height: int, n: int, r_s: int) -> int:
+    """Steps the idealised sweepers of :func:`sweep_paths` need to see every cell once: the
+    time the field's completion times are set beside."""
+    _, times = sweep_paths(width, height, n, r_s)
+    return int(times.max()) + 1

@@ -93,3 +93,23 @@ def save(fig: plt.Figure, path: str | Path) -> Path:
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def risk_figure(curve: np.ndarray, max_false: float, max_missed: float, title: str) -> plt.Figure:
+    """The completion test over one episode: ``curve`` (K, 2) the station map's P(a declared cell
+    is empty) and P(an undeclared target remains) per step, on a log scale, with the budgets."""
+    fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=110)
+    k = np.arange(len(curve))
+    floor = 1e-6
+    ax.semilogy(k, np.maximum(curve[:, 1], floor), color="tab:red", label="P(an undeclared target remains)")
+    ax.semilogy(k, np.maximum(curve[:, 0], floor), color="tab:blue", label="P(a declared cell is empty)")
+    ax.axhline(max_missed, color="tab:red", ls=":", lw=1, label=f"budget {max_missed:g}")
+    if max_false != max_missed:
+        ax.axhline(max_false, color="tab:blue", ls=":", lw=1, label=f"budget {max_false:g}")
+    ax.set_ylim(floor, 1.5)
+    ax.set_xlabel("step")
+    ax.set_ylabel("probability")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    return fig

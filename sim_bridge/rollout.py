@@ -15,7 +15,9 @@ def run_batch(
     core: BatchCore, policy: Policy, episodes: list[int], on_step: Callable[[int], None] | None = None
 ) -> dict[str, np.ndarray]:
     """Play episodes ``episodes`` of ``core.cfg`` (at most ``core.B``) to their end; return their
-    outcomes (docs/model.md, "Protocols") plus ``eta_curve`` (episodes, k_max + 1), the swarm's mean uncertainty."""
+    outcomes (docs/model.md, "Protocols") plus ``eta_curve`` (episodes, k_max + 1), the swarm's
+    mean uncertainty, and under the field protocol's station rule ``risk_curve`` (episodes,
+    k_max + 1, 2), the station map's P(a declared cell is empty) and P(an undeclared target remains)."""
     k = len(episodes)
     if k > core.B:
         raise ValueError(f"{k} episodes do not fit a batch of {core.B}")
@@ -33,6 +35,8 @@ def run_batch(
     steps = core.t[:k]
     idx = np.minimum(np.arange(cfg.k_max + 1)[None, :], steps[:, None])
     res["eta_curve"] = np.take_along_axis(curve, idx, axis=1)
+    if core.station is not None and cfg.protocol == "field":  # the completion test's two probabilities
+        res["risk_curve"] = np.take_along_axis(core.risk_hist[:k], idx[..., None], axis=1)
     res["episode"] = np.asarray(episodes)
     res["targets"] = core.targets[:k].copy()
     return res

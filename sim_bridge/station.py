@@ -2,9 +2,12 @@
 
 A real mission ends when the swarm itself says so. The ``station`` rule (our default) asks the
 question of the map an operator console holds when it hears every boat's scans: the
-centralised posterior. The mission is complete when every cell of that map is resolved
-(``|T| >= ln(p̄/(1-p̄))``); it succeeded when its declared cells are exactly the targets. Counts
-are packed like the batched core's (z=1 in the low 16 bits, z=0 above), so the map is exact.
+centralised posterior. The mission is complete when the completion test
+(:mod:`runtime.completion`) holds on that map: P(a declared cell is empty) and P(an undeclared
+target remains) both within the mission's stated budget; it succeeded when its declared cells
+are exactly the targets. Counts are packed like the batched core's (z=1 in the low 16 bits,
+z=0 above), so the map is exact; the test's two sums and the open cells are kept
+incrementally from the cells each scan changes.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from runtime.belief import SensorModel, from_counts
+from runtime.completion import Completion, is_complete, open_cells, terms
 
 PACKED_INC = np.array([0, 0, 1 << 16, 1], dtype=np.int32)
 """Packed increment by ``z + 2 * valid``: nothing outside the area, z=0 -> 1 << 16, z=1 -> 1."""
@@ -20,15 +24,24 @@ PACKED_INC = np.array([0, 0, 1 << 16, 1], dtype=np.int32)
 class Station:
     """Station maps of ``batch`` episodes over ``inside.size`` flat cells."""
 
-    def __init__(self, batch: int, inside: np.ndarray, sensor: SensorModel) -> None:
-        self.inside, self.sensor = inside.ravel(), sensor
-        self.thr = np.float32(sensor.threshold)
+    def __init__(self, batch: int, inside: np.ndarray, sensor: SensorModel, completion: Completion) -> None:
+        self.inside, self.sensor, self.completion = inside.ravel(), sensor, completion
         self.counts = np.zeros((batch, self.inside.size), dtype=np.int32)
-        self.unresolved = np.full(batch, int(self.inside.sum()), dtype=np.int64)
+        n = int(self.inside.sum())
+        f0, m0 = terms(np.zeros(1, dtype=np.float32), completion)
+        self._start = (float(f0[0]) * n, float(m0[0]) * n, n)
+        self.false_sum = np.full(batch, self._start[0])
+        """-ln P(every declared cell holds a target), per episode."""
+        self.missed_sum = np.full(batch, self._start[1])
+        """-ln P(no undeclared cell holds a target), per episode."""
+        self.open = np.full(batch, n, dtype=np.int64)
+        """Cells neither declared nor cleared, per episode."""
+        self.scans = np.zeros(batch, dtype=np.int64)
 
     def reset(self, b: int) -> None:
         self.counts[b] = 0
-        self.unresolved[b] = int(self.inside.sum())
+        self.false_sum[b], self.missed_sum[b], self.open[b] = self._start
+        self.scans[b] = 0
 
     def add(self, episodes: np.ndarray, cells: np.ndarray, z: np.ndarray, valid: np.ndarray) -> None:
         """One vehicle's scan per row: episodes (K,) unique within the call, cells/z/valid (K, S)."""
@@ -40,7 +53,12 @@ class Station:
         c[flat] = after
         t0 = from_counts(before & 0xFFFF, before >> 16, self.sensor)
         t1 = from_counts(after & 0xFFFF, after >> 16, self.sensor)
-        self.unresolved[episodes] += (np.abs(t1) < self.thr).sum(-1) - (np.abs(t0) < self.thr).sum(-1)
+        (f0, m0), (f1, m1) = terms(t0, self.completion), terms(t1, self.completion)
+        self.false_sum[episodes] += (f1 - f0).sum(-1)
+        self.missed_sum[episodes] += (m1 - m0).sum(-1)
+        o0, o1 = open_cells(t0, self.completion), open_cells(t1, self.completion)
+        self.open[episodes] += o1.sum(-1) - o0.sum(-1)
+        self.scans[episodes] += 1
 
     def add_scan(self, cells: np.ndarray, z: np.ndarray, inside: np.ndarray, b: int = 0) -> None:
         """One scan of episode ``b`` over flat ``cells`` (S,) with returns ``z`` (S,): only the
@@ -58,5 +76,26 @@ class Station:
         return from_counts(c & 0xFFFF, c >> 16, self.sensor)
 
     def declared(self, b: int) -> np.ndarray:
-        """Flat cells the station map declares targets."""
-        return np.flatnonzero((self.belief(b) <= -self.thr) & self.inside)
+        """Flat cells the completion test declares targets."""
+        return np.flatnonzero((self.belief(b) <= np.float32(self.completion.t_declare)) & self.inside)
+
+    def p_false(self, b: np.ndarray | int = slice(None)) -> np.ndarray:
+        """P(a declared cell is empty) of episodes ``b``."""
+        return -np.expm1(-np.maximum(self.false_sum[b], 0.0))
+
+    def p_missed(self, b: np.ndarray | int = slice(None)) -> np.ndarray:
+        """P(an undeclared target remains) of episodes ``b``."""
+        return -np.expm1(-np.maximum(self.missed_sum[b], 0.0))
+
+    def complete(self, b: np.ndarray | int = slice(None)) -> np.ndarray:
+        """Whether episodes ``b`` pass the completion test (after at least one scan)."""
+        return is_complete(self.false_sum[b], self.missed_sum[b], self.completion) & (self.scans[b] > 0)
+
+    def status(self, b: int = 0) -> dict:
+        """The test's state of episode ``b``, as the outcome JSON and the world's status carry it."""
+        c = self.completion
+        return {
+            "max_false": c.max_false, "max_missed": c.max_missed,
+            "p_false": round(float(self.p_false(b)), 6), "p_missed": round(float(self.p_missed(b)), 6),
+            "open": int(self.open[b]), "complete": bool(self.complete(b)),
+        }  # fmt: skip

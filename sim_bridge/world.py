@@ -59,7 +59,7 @@ class World:
         self.field_success = False
         self.seq = 0
         # the ground station hears every scan: the field protocol's default completion test
-        self.station = Station(1, np.ones(self.mc.cells, dtype=bool), self.mc.sensor)
+        self.station = Station(1, np.ones(self.mc.cells, dtype=bool), self.mc.sensor, self.mc.completion)
         self.slack = int(self.mc.field_tolerance * self.mc.cells)
 
     def on_sample(self, sample: zenoh.Sample) -> None:
@@ -136,7 +136,7 @@ class World:
         if mc.protocol == "paper":
             ended = self.found_step >= 0
         elif mc.field_rule == "station":
-            ended = bool(self.station.unresolved[0] <= self.slack)
+            ended = bool(self.station.complete(0))
             if ended and self.complete_step < 0:
                 self.complete_step = k
                 self.field_success = set(self.station.declared(0).tolist()) == truth and not self.collided
@@ -161,6 +161,7 @@ class World:
             "exact": found and self.exact and not self.collided, "complete": self.complete_step >= 0,
             "field_time": self.complete_step if self.complete_step >= 0 else mc.k_max,
             "field_success": self.field_success, "dropped": self.counters.snapshot(),
+            "completion": self.station.status(0),
         }  # fmt: skip
 
     def run(self) -> int:
@@ -194,7 +195,11 @@ class World:
                 self.seq += 1
                 status.put(
                     codec.encode_status(
-                        self.mid, 0, self.seq, self.step, {"state": "running", "step": self.step}
+                        self.mid,
+                        0,
+                        self.seq,
+                        self.step,
+                        {"state": "running", "step": self.step, "completion": self.station.status(0)},
                     )
                 )
                 if self._check(hit):

@@ -56,7 +56,7 @@ def sim(
     (exit status 3 when the mission fails)."""
     from runtime.policies import make_policy
     from sim_bridge.batch import BatchCore
-    from sim_bridge.render import episode_figure, save
+    from sim_bridge.render import episode_figure, risk_figure, save
     from sim_bridge.rollout import run_batch
     from trainer.evaluate import for_policy
 
@@ -70,6 +70,8 @@ def sim(
     outcome.update(scenario=cfg.name, policy=policy, fusion=cfg.fusion, protocol=cfg.protocol)
     outcome.update(model_identity(kwargs.get("model")))
     outcome["final_uncertainty"] = float(res["eta_curve"][0, -1])
+    if cfg.protocol == "field":  # the stated confidence beside the achieved p_false, p_missed
+        outcome.update(max_false=cfg.max_false, max_missed=cfg.max_missed)
     err = to_stdout(json_path)
     click.echo(
         f"{cfg.name} / {label(policy, outcome)} / {cfg.fusion} / {cfg.protocol}: episode {episode} "
@@ -81,6 +83,12 @@ def sim(
     )
     path = save(episode_figure(core, 0, title=f"{cfg.name} / {policy}: episode {episode}"), png)
     click.echo(f"map and trajectories: {path}", err=err)
+    if "risk_curve" in res:  # the completion test's two probabilities over the episode
+        k = int(outcome["steps"]) + 1
+        fig = risk_figure(res["risk_curve"][0, :k], cfg.max_false, cfg.max_missed,
+                          f"{cfg.name} / {policy}: episode {episode}, field completion")  # fmt: skip
+        path = save(fig, png.with_name(png.stem + "-completion.png"))
+        click.echo(f"completion test over time: {path}", err=err)
     write_json(json_path, outcome)
     success = outcome["success"] if cfg.protocol == "paper" else outcome["field_success"]
     if not success:

@@ -16,13 +16,13 @@ import numpy as np
 
 from runtime.mission import MissionConfig
 from runtime.policies import make_policy
-from sim_bridge.bound import sweep_bound
+from sim_bridge.bound import full_sweep, sweep_bound
 from sim_bridge.rollout import run_episodes
 
 SUMMARY_KEYS = (
     "scenario", "policy", "fusion", "protocol", "episodes", "search_time_mean", "search_time_median",
     "search_time_p90", "accuracy", "failures", "exact_rate", "collision_rate", "sweep_bound_mean",
-    "time_over_bound_mean",
+    "time_over_bound_mean", "full_sweep",
 )  # fmt: skip
 EPISODE_KEYS = (
     "episode",
@@ -110,6 +110,12 @@ def summarize(res: dict[str, np.ndarray], cfg: MissionConfig, policy: str) -> di
         "collision_rate": float(np.mean(res["collided"])),
         "sweep_bound_mean": float(bound.mean()),
         "time_over_bound_mean": float(np.mean(time / np.maximum(bound, 1))),
+        "full_sweep": full_sweep(cfg.width, cfg.height, cfg.n_vehicles, cfg.obs.r_s),
+        **(
+            {"max_false": cfg.max_false, "max_missed": cfg.max_missed, "k_max": cfg.k_max}
+            if cfg.protocol == "field"
+            else {}
+        ),
     }
 
 
@@ -129,7 +135,14 @@ def format_summary(s: dict[str, Any]) -> str:
         f"p90 {s['search_time_p90']:.0f}\n"
         f"  accuracy {100 * s['accuracy']:.1f}% ({s['failures']} failed)  exact {100 * s['exact_rate']:.1f}%  "
         f"collisions {100 * s['collision_rate']:.1f}%\n"
-        f"  sweep bound mean {s['sweep_bound_mean']:.1f}  search time / bound {s['time_over_bound_mean']:.2f}"
+        f"  sweep bound mean {s['sweep_bound_mean']:.1f}  search time / bound {s['time_over_bound_mean']:.2f}  "
+        f"full sweep {s['full_sweep']}"
+        + (
+            f"\n  field completion at <= {100 * s['max_false']:g} % false declaration, "
+            f"<= {100 * s['max_missed']:g} % missed target; k_max {s['k_max']}"
+            if "max_false" in s
+            else ""
+        )
     )
 
 

@@ -13,6 +13,7 @@ from typing import Protocol
 import numpy as np
 
 from runtime.belief import SensorModel
+from runtime.completion import Completion
 from runtime.observe import ObsSpec, centre_index
 
 
@@ -51,6 +52,9 @@ class Situation:
     swarm_alive: np.ndarray | None = None
     """(V, N) which vehicles' agents hold their liveliness token, as each row last heard (the
     own entry always True); ``None``, as in the simulator, where no agent is ever lost."""
+    completion: Completion | None = None
+    """The mission's completion test (the field protocol's prior and thresholds): what a rule
+    that finishes the mission goes back for."""
 
     def policy_input(self) -> np.ndarray:
         """The (V, spec.size) float32 network input, contiguous: what a learned policy sees."""
@@ -90,6 +94,6 @@ class RandomPolicy:
 
 
 BASELINES = ("random", "coverage", "lawnmower")
-POLICY_NAMES = ("random", "coverage", "lawnmower", "lookagain", "revisit", "ddqn")
+POLICY_NAMES = ("random", "coverage", "lawnmower", "lookagain", "revisit", "finish", "ddqn")
 """The names ``make_policy`` knows, here so that the CLI's help needs no policy module; the
 registry checks at import that its table has exactly these names."""

@@ -32,10 +32,12 @@ LOOK_MARGIN = 1.5
 
 
 def leaving_cells(
-    s: Situation, planner: LawnmowerPolicy, heading: np.ndarray, tau: float
+    s: Situation, planner: LawnmowerPolicy, heading: np.ndarray, tau: float, decided: float | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(has (V,) bool, cell (V, 2), its T (V,)): each row's leaving cell, given the lawnmower's
-    ``heading`` (V,) and ``planner`` after it chose that heading."""
+    ``heading`` (V,) and ``planner`` after it chose that heading; a cell with ``T <= decided``
+    counts as declared (default ``-ln(p_bar/(1-p_bar))``)."""
+    decided = -s.sensor.threshold if decided is None else decided
     r_s = s.spec.r_s
     dy, dx = disc_cells(r_s)
     t, inside = s.belief_around(dy, dx)
@@ -44,7 +46,7 @@ def leaving_cells(
     nx, ny = s.pos[:, :1] + DX[heading][:, None], s.pos[:, 1:] + DY[heading][:, None]
     leaves = (cx - nx) ** 2 + (cy - ny) ** 2 > r_s**2
     own = (cx >= planner.strip[:, :1]) & (cx < planner.strip[:, 1:])
-    cand = inside & own & leaves & (t < -tau) & (t > -s.sensor.threshold)
+    cand = inside & own & leaves & (t < -tau) & (t > decided)
     v, c = np.nonzero(cand)
     if v.size:
         again = seen_again(planner, v, np.stack([cx[v, c], cy[v, c]], axis=-1), r_s - LOOK_MARGIN)
@@ -89,7 +91,11 @@ class LookAgainPolicy(LawnmowerPolicy):
         super().__init__(lane_spacing, stall, edge_lane, fewest_lanes)
         self.tau = tau
 
+    def decided(self, s: Situation) -> float:
+        """``T`` at or below which the rule counts a cell declared: the paper's ``p_bar``."""
+        return -s.sensor.threshold
+
     def act(self, s: Situation) -> np.ndarray:
         heading = super().act(s)
-        has, cell, _ = leaving_cells(s, self, heading, self.tau)
+        has, cell, _ = leaving_cells(s, self, heading, self.tau, self.decided(s))
         return np.where(has, steer_towards(s.pos, s.heading, s.mask, cell), heading)

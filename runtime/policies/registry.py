@@ -10,6 +10,7 @@ from collections.abc import Callable
 
 from runtime.policies.base import POLICY_NAMES, Policy, RandomPolicy
 from runtime.policies.coverage import CoveragePolicy
+from runtime.policies.finish import FinishPolicy
 from runtime.policies.lawnmower import LawnmowerPolicy
 from runtime.policies.lookagain import LookAgainPolicy
 from runtime.policies.onnx import OnnxPolicy
@@ -21,6 +22,7 @@ REGISTRY: dict[str, Callable[..., Policy]] = {
     "lawnmower": LawnmowerPolicy,
     "lookagain": LookAgainPolicy,
     "revisit": RevisitPolicy,
+    "finish": FinishPolicy,
     "ddqn": OnnxPolicy,
 }
 if tuple(REGISTRY) != POLICY_NAMES:  # the CLI's help lists POLICY_NAMES without importing this

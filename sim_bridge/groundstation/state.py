@@ -27,11 +27,17 @@ import numpy as np
 from runtime import codec, keys
 from runtime.belief import from_counts, probability
 from runtime.codec import DecodeError, MsgType
+from runtime.completion import declared as test_declared
+from runtime.completion import need, risks
 from runtime.mapstate import apply_map
 from runtime.net import Counters
 from runtime.swarm_config import SwarmConfig
 from sim_bridge.mavlink.geo import Geo
 
+NEEDED_P = 1e-3
+"""An open cell is shown as still needed while its posterior of a target is at least this."""
+NEEDED_MAX = 400
+"""At most this many needed cells go to the page, the most likely first."""
 TRACK_POINTS = 2000
 """Poses kept per vehicle for its track (a mission is at most a few hundred steps)."""
 
@@ -79,6 +85,7 @@ class StationState:
         self._lock = threading.Lock()
         self._went_stale = threading.Condition(self._lock)
         self._map_version, self._map_cache = 0, (-1, {})
+        self.risk_history: deque = deque(maxlen=4096)  # (step, P false, P missed), one per new step
 
     # ------------------------------------------------------------ input
     def handle(self, key: str, data: bytes) -> None:
@@ -187,8 +194,29 @@ class StationState:
                 "map": base64.b64encode(level.tobytes()).decode(),
                 "searched": float(seen.mean()),
                 "undecided": int((np.abs(t) < self.thr).sum()),
+                "completion": self._completion(t.ravel()),
             })  # fmt: skip
         return self._map_cache[1]
+
+    def _completion(self, t: np.ndarray) -> dict:
+        """The completion test on the station's fused map (runtime.completion): the two error
+        probabilities against their budgets, the cells the test declares, and the open cells
+        that still carry at least ``NEEDED_P`` of a target (most likely first, at most
+        ``NEEDED_MAX``): what the boats still have to look at."""
+        c = self.mc.completion
+        p_false, p_missed = risks(t, c)
+        n = need(t, c)
+        needed = np.flatnonzero(n >= NEEDED_P)
+        needed = needed[np.argsort(-n[needed], kind="stable")][:NEEDED_MAX]
+        step = max([self.world["step"]] + [v.pose_step for v in self.vehicles])
+        if not self.risk_history or self.risk_history[-1][0] < step:
+            self.risk_history.append((step, p_false, p_missed))
+        return {
+            "max_false": c.max_false, "max_missed": c.max_missed, "p_false": p_false, "p_missed": p_missed,
+            "complete": p_false <= c.max_false and p_missed <= c.max_missed,
+            "declared": np.flatnonzero(test_declared(t, c)).tolist(), "needed": needed.tolist(),
+            "open": int((n > 0).sum()), "history": [list(h) for h in self.risk_history],
+        }  # fmt: skip
 
     def snapshot(self) -> dict:
         """Everything the page shows, as plain JSON types."""
@@ -211,6 +239,7 @@ class StationState:
             "progress": {"step": step, "k_max": mc.k_max, "searched": view["searched"],
                          "undecided": view["undecided"], "declared": len(declared), "elapsed": elapsed,
                          "outcome": w["outcome"]},
+            "completion": view["completion"],
             "map": view["map"], "declared": declared, "targets": w["targets"],
             "vehicles": vehicles, "station": station,
         }  # fmt: skip

@@ -196,7 +196,7 @@ class Bridge:
         body = {
             "link": self.link_state, "step": self.step, "holding": self.holding,
             "mode": mode_name(link.custom_mode), "armed": link.armed, "fix": link.fix,
-            "last_error": link.last_error, "lat": pos.get("lat"), "lon": pos.get("lon"), "malformed": link.malformed, "console_bytes": link.console_bytes, "unresolved": self.ending.unresolved,
+            "last_error": link.last_error, "lat": pos.get("lat"), "lon": pos.get("lon"), "malformed": link.malformed, "console_bytes": link.console_bytes, "completion": self.ending.completion(),
             "ended": self.end_reason, "cell": list(self.cell) if self.cell else None, **self.timing, **self.stats,
         }  # fmt: skip
         pubs["status"].put(codec.encode_status(self.mid, self.me, self.seq, self.step, body))
@@ -305,7 +305,8 @@ class Bridge:
                     for _ in range(3):  # the end must reach everyone: repeat it
                         self.seq += 1
                         pubs["done"].put(codec.encode_status(self.mid, me, self.seq, self.step,
-                                         {"state": "done", "reason": reason, "by": f"bridge {me}"}))  # fmt: skip
+                                         {"state": "done", "reason": reason, "by": f"bridge {me}",
+                                          "completion": self.ending.completion()}))  # fmt: skip
                         time.sleep(0.05)
                 if now - last_status > 1.0:
                     self.status(pubs)
@@ -318,7 +319,7 @@ class Bridge:
             del subs
         print(f"bridge {me}: done at step {self.step}; {self.stats}, malformed MAVLink {self.link.malformed} "
               f"(console text {self.link.console_bytes} bytes); "
-              f"station map: {self.ending.unresolved} cells unresolved after {self.ending.scans} scans", flush=True)  # fmt: skip
+              f"station map after {self.ending.scans} scans: {self.ending.completion()}", flush=True)  # fmt: skip
         return 0
 
     def _await_swarm(self, pubs: dict) -> None:

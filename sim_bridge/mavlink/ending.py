@@ -4,7 +4,8 @@ Each bridge keeps the station map of the field protocol (docs/model.md, "Protoco
 from every vehicle's scans (``usv/<m>/*/scan``: its own and the others'), the same map the
 simulated world ends a field-protocol mission on. The mission is over at the first of
 
-* ``field rule``: every cell of that map resolved, but for ``field_tolerance`` of the cells;
+* ``field rule``: the completion test holds on that map (:mod:`runtime.completion`: P(a declared
+  cell is empty) <= ``max_false`` and P(an undeclared target remains) <= ``max_missed``);
 * ``k_max``: this bridge's boat has made the mission's ``k_max`` steps;
 * ``time limit``: ``bridge.time_limit_s`` wall seconds since the bridge published its first pose
   (0 = none).
@@ -28,8 +29,7 @@ class MissionEnd:
 
     def __init__(self, mc: MissionConfig, time_limit_s: float) -> None:
         self.w, self.h, self.k_max = mc.width, mc.height, mc.k_max
-        self.station = Station(1, np.ones(mc.cells, dtype=bool), mc.sensor)
-        self.slack = int(mc.field_tolerance * mc.cells)
+        self.station = Station(1, np.ones(mc.cells, dtype=bool), mc.sensor, mc.completion)
         self.dy, self.dx = disc_cells(mc.obs.r_s)
         self.time_limit_s = time_limit_s
         self.scans = 0
@@ -43,13 +43,13 @@ class MissionEnd:
         self.station.add_scan(ys * self.w + xs, z, inside)
         self.scans += 1
 
-    @property
-    def unresolved(self) -> int:
-        return int(self.station.unresolved[0])
+    def completion(self) -> dict:
+        """The completion test's state: stated and achieved error probabilities, open cells."""
+        return self.station.status(0)
 
     def reason(self, step: int, elapsed_s: float) -> str | None:
         """Why the mission is over, or None while it goes on."""
-        if self.scans and self.unresolved <= self.slack:
+        if self.scans and self.station.complete(0):
             return "field rule"
         if step >= self.k_max:
             return "k_max"

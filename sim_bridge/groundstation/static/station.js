@@ -43,6 +43,11 @@ function drawMap(v) {
       ctx.beginPath(); ctx.arc(px, py, r, 0, 2 * Math.PI); ctx.stroke();
     }
   }
+  ctx.strokeStyle = "#f1c40f"; ctx.lineWidth = 1.5;
+  for (const c of (v.completion || {}).needed || []) {  // open cells the completion test still needs
+    const [px, py] = centre(c % v.width, Math.floor(c / v.width)), r = Math.max(2, cell * 0.45);
+    ctx.strokeRect(px - r, py - r, 2 * r, 2 * r);
+  }
   ctx.lineWidth = 2.5;
   for (const [x, y] of v.targets || []) {  // the truth, once the world has told it
     const [px, py] = centre(x, y), r = Math.max(4, cell * 0.6);
@@ -85,6 +90,25 @@ function outcome(o) {
   return parts.join(", ");
 }
 
+function drawRisk(c) {  // the two probabilities over the mission, log scale 1e-6..1, budgets dotted
+  const canvas = $("risk"), ctx = canvas.getContext("2d"), w = canvas.width, h = canvas.height;
+  ctx.clearRect(0, 0, w, h);
+  if (!c || !c.history.length) return;
+  const last = c.history[c.history.length - 1][0] || 1;
+  const X = (k) => 30 + (w - 36) * k / last;
+  const Y = (p) => 6 + (h - 20) * Math.min(6, -Math.log10(Math.max(p, 1e-6))) / 6;
+  ctx.font = "10px system-ui"; ctx.fillStyle = "#9fb0c0";
+  for (const e of [0, 2, 4, 6]) ctx.fillText("1e-" + e, 0, Y(10 ** -e) + 3);
+  ctx.fillText("step " + last, w - 50, h - 2);
+  for (const [idx, colour, budget] of [[1, "#3498db", c.max_false], [2, "#ff6b6b", c.max_missed]]) {
+    ctx.strokeStyle = colour; ctx.setLineDash([2, 3]); ctx.lineWidth = 1;
+    ctx.beginPath(); ctx.moveTo(30, Y(budget)); ctx.lineTo(w, Y(budget)); ctx.stroke();
+    ctx.setLineDash([]); ctx.lineWidth = 1.5; ctx.beginPath();
+    c.history.forEach((row, k) => { k ? ctx.lineTo(X(row[0]), Y(row[idx])) : ctx.moveTo(X(row[0]), Y(row[idx])); });
+    ctx.stroke();
+  }
+}
+
 function drawTables(v) {
   const p = v.progress;
   $("mission").textContent = `mission ${v.mission} · ${v.scenario} · ${v.n} vehicles · ${v.fusion} fusion · ${v.protocol} protocol`;
@@ -98,6 +122,15 @@ function drawTables(v) {
   $("elapsed").textContent = fmt.secs(p.elapsed);
   $("outcome").textContent = outcome(p.outcome);
   $("outcome").dataset.state = v.world.state;
+  const c = v.completion;
+  if (c) {
+    const prob = (p, budget) => (p < 1e-4 ? p.toExponential(1) : p.toFixed(4)) + " (≤ " + budget + ")";
+    $("p_false").textContent = prob(c.p_false, c.max_false);
+    $("p_missed").textContent = prob(c.p_missed, c.max_missed);
+    $("needed").textContent = `${c.needed.length} likely, ${c.open} open` + (c.complete ? " · DONE" : "");
+    $("p_missed").dataset.value = c.p_missed;
+    drawRisk(c);
+  }
   const body = document.querySelector("#vehicles tbody");
   while (body.rows.length > v.vehicles.length) body.deleteRow(-1);
   while (body.rows.length < v.vehicles.length) {
