@@ -201,9 +201,9 @@ class BatchCore(BeliefBook):
         self.done[b] = self.collided[b] = self.exact[b] = self.field_success[b] = False
         self.found_step[b] = self.complete_step[b] = -1
         self.traj[b] = 0
-        self.risk_hist[b] = 1.0
-        if self.station is not None:
-            self.risk_hist[b, 0] = self.station.p_false(b), self.station.p_missed(b)
+        self.risk_hist[b] = (
+            1.0 if self.station is None else (self.station.p_false(b), self.station.p_missed(b))
+        )
         self.traj[b, 0] = world.starts
         self.eta_hist[b] = 1.0
 
@@ -435,6 +435,7 @@ class BatchCore(BeliefBook):
         k = self.cfg.k_max
         found = self.found_step >= 0
         complete = self.complete_step >= 0
+        field = self.station is not None and self.cfg.protocol == "field"
         return {
             "steps": self.t.copy(),
             "found": found,
@@ -445,9 +446,5 @@ class BatchCore(BeliefBook):
             "complete": complete,
             "field_time": np.where(complete, self.complete_step, k),
             "field_success": self.field_success & complete,
-            **(
-                {"p_false": self.station.p_false(), "p_missed": self.station.p_missed()}
-                if self.station is not None and self.cfg.protocol == "field"
-                else {}
-            ),
+            **({"p_false": self.station.p_false(), "p_missed": self.station.p_missed()} if field else {}),
         }

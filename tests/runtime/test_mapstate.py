@@ -6,7 +6,6 @@ from runtime.belief import SensorModel, from_counts
 from runtime.codec import MapKind
 from runtime.mapstate import VehicleMap
 from runtime.swarm_config import SwarmConfig
-from sim_bridge.station import Station
 
 S = SensorModel()
 
@@ -35,18 +34,6 @@ def test_consensus_fusion_weights():
     vm.fuse_consensus({1: np.zeros((5, 5)), 2: np.full((5, 5), 8.0)})
     # w_self = 1 - 2/4, w_other = 1/4
     assert np.allclose(vm.t, 0.5 * 4 + 0.25 * 0 + 0.25 * 8)
-
-
-def test_station_counts_match_a_recount():
-    st = Station(2, np.ones(50, dtype=bool), S)
-    rng = np.random.default_rng(0)
-    for _ in range(30):
-        cells = np.stack([rng.choice(50, 7, replace=False) for _ in range(2)])
-        st.add(np.array([0, 1]), cells, rng.random((2, 7)) < 0.3, np.ones((2, 7), dtype=bool))
-    for b in range(2):
-        c = st.counts[b]
-        t = from_counts(c & 0xFFFF, c >> 16, S)
-        assert st.unresolved[b] == (np.abs(t) < np.float32(S.threshold)).sum()
 
 
 def test_agent_drops_and_counts_what_it_cannot_trust():

@@ -92,7 +92,8 @@ def test_lawnmower_covers_its_strip():
     core = BatchCore(cfg, 1)
     run_batch(core, make_policy("lawnmower"), [0])
     steps = int(core.t[0])
-    assert steps > 150, "field protocol should let the sweep run"
+    # the field protocol runs until the station is sure: no cell may be left unseen by then
+    assert bool(core.outcomes()["complete"][0]) and steps > 60
     yy, xx = np.mgrid[:30, :30]
     xs = core.traj[0, 1 : steps + 1, :, 0].astype(int)
     order = np.argsort(core.traj[0, 0, :, 0], kind="stable")

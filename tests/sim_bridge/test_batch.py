@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from runtime.belief import uncertainty
+from runtime.completion import risks
 from runtime.grid import allowed_mask
 from runtime.mission import episode_seed, scenario
 from runtime.policies import make_policy
@@ -166,8 +167,11 @@ def test_field_protocol_completion_is_belief_only(rule):
             # the station map: every vehicle's own evidence summed
             own = core.cnt[b, np.arange(2), np.arange(2)].sum(0)
             t = decode(core, own).reshape(core.Hp, core.Wp)[core.pad : -core.pad, core.pad : -core.pad]
-            assert (np.abs(t) >= thr).all()
-            assert core.station.unresolved[b] == 0
+            p_false, p_missed = risks(t.ravel(), cfg.completion)
+            assert p_false <= cfg.max_false and p_missed <= cfg.max_missed
+            assert core.station.complete(b) and res["p_missed"][b] == pytest.approx(
+                p_missed, rel=1e-6, abs=1e-12
+            )
         else:
             maps = core.belief(b)
             full = (np.abs(maps) >= thr).all(axis=(1, 2))

@@ -195,8 +195,9 @@ def test_bridge_geofence_refuses_points_outside_the_area_and_on_charted_obstacle
     assert b.send_target(free, 0.0) and b.stats["refused_outside"] == 3
 
 
-def test_the_end_rule_counts_resolved_cells_like_a_cell_by_cell_station_map():
+def test_the_end_rule_is_the_completion_test_on_a_cell_by_cell_station_map():
     from runtime.belief import from_counts
+    from runtime.completion import risks
     from runtime.mission import scenario
     from sim_bridge.mavlink.ending import MissionEnd
 
@@ -213,8 +214,17 @@ def test_the_end_rule_counts_resolved_cells_like_a_cell_by_cell_station_map():
         np.add.at(ones, (ys[ok], xs[ok]), z[ok])
         np.add.at(zeros, (ys[ok], xs[ok]), ~z[ok])
     t = from_counts(ones, zeros, mc.sensor)
-    assert end.unresolved == int((np.abs(t) < mc.sensor.threshold).sum())
-    assert end.reason(0, 0.0) == (None if end.unresolved > end.slack else "field rule")
+    p_false, p_missed = risks(t.ravel(), mc.completion)
+    state = end.completion()
+    assert state["p_missed"] == pytest.approx(p_missed, abs=1e-6) and state["p_false"] == pytest.approx(
+        p_false, abs=1e-6
+    )
+    done = p_false <= mc.max_false and p_missed <= mc.max_missed
+    assert end.reason(0, 0.0) == ("field rule" if done else None) and state["complete"] == done
+    for _ in range(6):  # six misses on every cell clear the whole area: the rule ends the mission
+        for x, y in [(x, y) for x in range(0, 12, 4) for y in range(0, 9, 4)]:
+            end.add(x, y, np.zeros(len(end.dx), dtype=bool))
+    assert end.reason(0, 0.0) == "field rule" and end.completion()["open"] == 0
     fresh = MissionEnd(mc, time_limit_s=30.0)
     assert fresh.reason(49, 29.9) is None  # no scans: nothing is resolved yet
     assert fresh.reason(50, 0.0) == "k_max" and fresh.reason(3, 30.0) == "time limit"

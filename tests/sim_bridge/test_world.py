@@ -2,8 +2,10 @@
 and corners too (the station map decides when a field-protocol mission is over)."""
 
 import numpy as np
+import pytest
 
 from runtime import codec
+from runtime.completion import risks
 from runtime.observe import disc_cells
 from runtime.swarm_config import SwarmConfig
 from sim_bridge.world import World
@@ -38,6 +40,7 @@ def test_station_counts_every_published_scan_even_at_the_top_left_corner():
         np.add.at(n0, flat, ~z)
         c = w.station.counts[0]
         assert ((c & 0xFFFF) == n1).all() and ((c >> 16) == n0).all(), f"step {k} at {cell}"
-        unresolved = int((np.abs(w.station.belief(0)) < w.station.thr).sum())
-        assert w.station.unresolved[0] == unresolved, f"step {k} at {cell}"
+        p_false, p_missed = risks(w.station.belief(0), mc.completion)
+        assert w.station.p_missed(0) == pytest.approx(p_missed, rel=1e-9), f"step {k} at {cell}"
+        assert w.station.p_false(0) == pytest.approx(p_false, rel=1e-9, abs=1e-12)
     assert n1[0] + n0[0] == len(cells) - 1  # every scan but the far corner's sees cell 0
