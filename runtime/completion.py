@@ -86,7 +86,8 @@ def _softplus(x: np.ndarray) -> np.ndarray:
 
 def posterior(t: np.ndarray, c: Completion) -> np.ndarray:
     """P(target) per cell under the sparse prior, from the map's ``T``."""
-    return 1.0 / (1.0 + np.exp(np.asarray(t, dtype=np.float64) - c.prior))
+    # beyond 700 the exponential overflows float64 and the posterior is 0 at any precision
+    return 1.0 / (1.0 + np.exp(np.minimum(np.asarray(t, dtype=np.float64) - c.prior, 700.0)))
 
 
 def declared(t: np.ndarray, c: Completion) -> np.ndarray:

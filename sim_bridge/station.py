@@ -92,10 +92,12 @@ class Station:
         return is_complete(self.false_sum[b], self.missed_sum[b], self.completion) & (self.scans[b] > 0)
 
     def status(self, b: int = 0) -> dict:
-        """The test's state of episode ``b``, as the outcome JSON and the world's status carry it."""
+        """The test's state of episode ``b``, as the outcome JSON and the world's status carry it:
+        the stated budgets, the achieved probabilities, the open cells and the declared ones."""
         c = self.completion
         return {
             "max_false": c.max_false, "max_missed": c.max_missed,
             "p_false": round(float(self.p_false(b)), 6), "p_missed": round(float(self.p_missed(b)), 6),
             "open": int(self.open[b]), "complete": bool(self.complete(b)),
+            "declared": self.declared(b).tolist(),
         }  # fmt: skip

@@ -1,4 +1,4 @@
-"""Finish: the revisit rule, going back for what the completion test still needs.
+"""Finish: the revisit rule's first pass, then back for what the completion test still needs.
 
 Why: the field protocol ends when the completion test (:mod:`runtime.completion`) holds, and
 what keeps it from holding after the first pass is a few hundred cells scattered over the
@@ -14,13 +14,16 @@ of a target in every open cell (neither declared nor cleared by the test's per-c
 thresholds; :func:`runtime.completion.need`), discounted by distance as ``need / (1 + d /
 (FINISH_REACH R_s))``. It stays near the goal (under the turn limit it circles it, a look a
 step) until the window's need falls, then takes the next. When the best window of its strip
-holds less than ``FINISH_FLOOR`` of the mission's missed-target budget, it does what the
-revisit rule does. Each vehicle works from its own (fused) map and its own strip, so no two
+holds less than ``FINISH_FLOOR`` of the mission's missed-target budget, it sweeps its strip's
+pass back (the lawnmower's). Each vehicle works from its own (fused) map and its own strip, so no two
 cross the area for one cell and no message is needed; the strips' edge cells, which the
 neighbour's lanes see too, look needier in one boat's map than in the station's, and cost
 that boat a few looks.
 
-The rule keeps no state: the goal is chosen again every step from the map.
+The first pass is the revisit rule's (the fewest lanes that see every cell) with look-again:
+a cell about to leave the disc with ``T < -FINISH_TAU`` is looked at until the test declares
+or the look clears it, so most targets are declared on the pass that finds them. The rule
+keeps no state: the goal is chosen again every step from the map.
 """
 
 from __future__ import annotations
@@ -30,25 +33,31 @@ import numpy as np
 from runtime.completion import need
 from runtime.policies.base import Situation
 from runtime.policies.lawnmower import LawnmowerPolicy, steer_towards
-from runtime.policies.revisit import RevisitPolicy
+from runtime.policies.lookagain import LookAgainPolicy
+from runtime.policies.revisit import EDGE_LANE, FEWEST_LANES
 
 FINISH_REACH = 2.0
 """Distance discount: a goal ``FINISH_REACH R_s`` cells away counts half as much as one here."""
 FINISH_TAU = 1.0
 """Look-again: a leaving cell with ``T < -FINISH_TAU`` (more hits than one miss outweighs) is
 looked at again before the vehicle moves on."""
+GOAL_STRIDE = 1
+"""Goals at every ``GOAL_STRIDE``-th cell of each axis. Every other cell is a quarter of the
+work, and on tuning episodes 200000..200023 of paper-c2 it cost 20 steps of mean completion
+time and one wrong answer in 24."""
 FINISH_FLOOR = 0.05
 """A window needing less than this share of ``max_missed`` is not worth a goal."""
 
 
-def box_sum(a: np.ndarray, r: int) -> np.ndarray:
-    """(V, H, W) sums of ``a`` (V, H, W) over the square window of half-side ``r`` at every cell
-    (cells outside count 0), from one integral image."""
+def box_sum(a: np.ndarray, r: int, stride: int = 1) -> np.ndarray:
+    """(V, H', W') sums of ``a`` (V, H, W) over the square window of half-side ``r`` at every
+    ``stride``-th cell of each axis (cells outside count 0), from one integral image."""
     v, h, w = a.shape
-    c = np.zeros((v, h + 1, w + 1))
+    c = np.zeros((v, h + 1, w + 1), dtype=a.dtype)
     c[:, 1:, 1:] = a.cumsum(1).cumsum(2)
-    y0, y1 = np.clip(np.arange(h) - r, 0, h), np.clip(np.arange(h) + r + 1, 0, h)
-    x0, x1 = np.clip(np.arange(w) - r, 0, w), np.clip(np.arange(w) + r + 1, 0, w)
+    ys, xs = np.arange(0, h, stride), np.arange(0, w, stride)
+    y0, y1 = np.clip(ys - r, 0, h), np.clip(ys + r + 1, 0, h)
+    x0, x1 = np.clip(xs - r, 0, w), np.clip(xs + r + 1, 0, w)
     return c[:, y1][:, :, x1] - c[:, y0][:, :, x1] - c[:, y1][:, :, x0] + c[:, y0][:, :, x0]
 
 
@@ -73,23 +82,28 @@ def need_goals(
     read = np.minimum(cx, x1[:, None] - 1)
     idx = (np.arange(h)[None, :, None] + pad) * wp + read[:, None, :] + pad  # (R, h, span)
     t = s.belief_p.reshape(v, -1)[rows[:, None, None], idx]
-    gain = box_sum(need(t, s.completion) * in_strip[:, None, :], max(1, r_s - 2))
-    d = np.sqrt((cx[:, None, :] - s.pos[rows, 0, None, None]) ** 2
-                + (np.arange(h)[None, :, None] - s.pos[rows, 1, None, None]) ** 2)  # fmt: skip
-    score = np.where(in_strip[:, None, :], gain / (1.0 + d / (reach * r_s)), -1.0).reshape(rows.size, -1)
+    n = (need(t, s.completion) * in_strip[:, None, :]).astype(np.float32)
+    gain = box_sum(n, max(1, r_s - 2), GOAL_STRIDE)  # (R, h', span')
+    gx, gy = cx[:, ::GOAL_STRIDE], np.arange(0, h, GOAL_STRIDE)
+    d = np.sqrt((gx[:, None, :] - s.pos[rows, 0, None, None]) ** 2
+                + (gy[None, :, None] - s.pos[rows, 1, None, None]) ** 2)  # fmt: skip
+    ok = in_strip[:, None, ::GOAL_STRIDE]
+    score = np.where(ok, gain / (1.0 + d / (reach * r_s)), -1.0).reshape(rows.size, -1)
     j = np.argmax(score, axis=1)
     best = gain.reshape(rows.size, -1)[np.arange(rows.size), j]
     found = best >= floor * s.completion.max_missed
     has[rows] = found
-    goal[rows] = np.stack([cx[np.arange(rows.size), j % span], j // span], axis=-1)
+    w = gx.shape[1]
+    goal[rows] = np.stack([gx[np.arange(rows.size), j % w], gy[j // w]], axis=-1)
     held = rows[found]
     planner.since[held] = 0
     planner.best[held] = np.inf
     return has, goal
 
 
-class FinishPolicy(RevisitPolicy):
-    """The revisit rule, plus the goals the completion test still needs during the pass back."""
+class FinishPolicy(LookAgainPolicy):
+    """The revisit rule's first pass and look-again, then the goals the completion test still
+    needs during the pass back."""
 
     name = "finish"
 
@@ -100,7 +114,7 @@ class FinishPolicy(RevisitPolicy):
             raise ValueError(f"reach must be positive, got {reach}")
         if floor < 0:
             raise ValueError(f"floor must be >= 0, got {floor}")
-        super().__init__(tau=tau)
+        super().__init__(tau=tau, edge_lane=EDGE_LANE, fewest_lanes=FEWEST_LANES)
         self.reach, self.floor = reach, floor
 
     def decided(self, s: Situation) -> float:

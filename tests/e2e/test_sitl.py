@@ -49,6 +49,14 @@ def check_common(run) -> None:
     starts = {tuple(run.status[i][0]["cell"]) for i in range(n)}
     assert len(starts) == n
     assert run.found_step >= 0, f"declared {run.declared}, targets {run.targets}"
+    # the completion test ended it, on the station map every bridge keeps from the scans: the
+    # stated confidence reached, and exactly the true targets declared
+    ends = [run.status[i][-1]["completion"] for i in range(n)]
+    mc = run.cfg.mission_config()
+    assert any(
+        e["complete"] and e["p_false"] <= mc.max_false and e["p_missed"] <= mc.max_missed for e in ends
+    )
+    assert all(set(e["declared"]) == run.targets for e in ends), (ends, run.targets)
 
 
 def test_three_cold_sitl_boats_search_to_the_end(tmp_path):
