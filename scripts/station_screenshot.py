@@ -24,7 +24,9 @@ def main() -> None:
     ap.add_argument("--policy", default="lawnmower")
     ap.add_argument("--episode", type=int, default=24)
     ap.add_argument("--at-step", type=int, default=120, help="Take the picture once the world is here.")
-    ap.add_argument("--protocol", default="field", help="The mission's protocol (field: the swarm decides when done).")
+    ap.add_argument(
+        "--protocol", default="field", help="The mission's protocol (field: the swarm decides when done)."
+    )
     a = ap.parse_args()
     cfg = SwarmConfig(mission="demo", scenario=a.scenario, policy=a.policy, episode=a.episode, step_period=0.1,
                       overrides={"fusion": "evidence", "protocol": a.protocol})  # fmt: skip

@@ -223,3 +223,29 @@ def test_a_delta_with_no_map_under_it_marks_its_vehicle_for_a_keyframe_once():
     threading.Timer(0.2, s.handle, (key(2, "map/delta"), other)).start()
     t0 = time.monotonic()
     assert s.take_stale(wait=30.0) == [2] and time.monotonic() - t0 < 20.0
+
+
+def test_the_completion_test_runs_on_the_fused_map_and_its_history_falls():
+    from runtime.completion import need, risks
+
+    s = station()
+    mc = s.mc
+    own = np.zeros((2, H, W), dtype=np.int64)
+    history = []
+    for k in range(1, 12):  # vehicle 0 sees every cell empty once a step, but (6, 5): a hit each time
+        own[1] += 1
+        own[:, 5, 6] = [k, 0]
+        s.handle(key(0, "map"), codec.encode_map(MID, 0, k, k, MapKind.COUNTS, own.copy()))
+        s.handle(key(0, "pose"), codec.encode_pose(MID, 0, k, k, 1, 1, 0, False))
+        c = s.snapshot()["completion"]
+        history.append(c["p_missed"])
+        t = from_counts(own[0], own[1], mc.sensor).ravel()
+        p_false, p_missed = risks(t, mc.completion)
+        assert c["p_false"] == pytest.approx(p_false, abs=1e-12) and c["p_missed"] == pytest.approx(p_missed)
+        assert c["max_false"] == mc.max_false and c["max_missed"] == mc.max_missed
+        assert set(c["needed"]) == set(np.flatnonzero(need(t, mc.completion) >= 1e-3).tolist())
+        assert c["complete"] == (p_false <= mc.max_false and p_missed <= mc.max_missed)
+    # the target-like cell holds the missed probability up until the test declares it
+    assert history[5] > 0.5 and history[-1] < mc.max_missed
+    assert c["declared"] == [5 * W + 6] and c["complete"] and c["needed"] == []
+    assert [h[0] for h in c["history"]] == list(range(1, 12))
