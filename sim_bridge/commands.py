@@ -141,12 +141,18 @@ def swarm(
         f"{res['scenario']} / {label(res['policy'], res)} / {res['fusion']} swarm of {len(res['agent_exit_codes'])}: "
         f"{'FOUND' if res['found'] else 'not found'} in {res['search_time']} steps"
         f"{' (collision)' if res['collided'] else ''}; success={res['success']} exact={res['exact']}; "
-        f"messages dropped by the world: {res['dropped'] or 'none'}",
+        + (
+            f"field complete at {res['field_time']} (success={res['field_success']}, "
+            f"P false {res['completion']['p_false']:.2g}, P missed {res['completion']['p_missed']:.2g}); "
+            if res.get("protocol") == "field" and "completion" in res
+            else ""
+        )
+        + f"messages dropped by the world: {res['dropped'] or 'none'}",
         err=err,
     )
     click.echo(f"episode log: {out / 'episode.json'}; picture: {out / 'episode.png'}", err=err)
     write_json(json_path, res)
-    if not res["success"]:
+    if not (res["field_success"] if res.get("protocol") == "field" else res["success"]):
         sys.exit(EXIT_MISSION)
 
 
