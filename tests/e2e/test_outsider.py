@@ -138,7 +138,17 @@ def test_an_outside_program_joins_a_running_swarm_and_decodes_everything(tmp_pat
     assert done and done[-1]["steps"] == done[-1]["step"] == log["outcome"]["steps"]
     assert {b["state"] for b in world} == {"running", "done"} and done[-1]["found"] == log["outcome"]["found"]
     for b in (b for b in world if b["state"] == "running"):
-        assert set(b) == {"state", "step"}
+        assert set(b) == {"state", "step", "completion"}
+        assert set(b["completion"]) == {
+            "max_false",
+            "max_missed",
+            "p_false",
+            "p_missed",
+            "open",
+            "complete",
+            "declared",
+        }
+        assert 0.0 <= b["completion"]["p_missed"] <= 1.0 and b["completion"]["open"] >= 0
     agent_status = [msg["body"] for k, msg in msgs if re.fullmatch(r"usv/[^/]+/\d+/status", k)]
     assert agent_status
     for b in agent_status:
