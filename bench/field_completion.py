@@ -25,11 +25,15 @@ from trainer.evaluate import for_policy, run, summarize
 from trainer.reproduce import TABLES
 
 SCENARIOS = TABLES[1] + TABLES[2]
+ORDER = ("finish", "revisit", "lookagain", "lawnmower", "coverage", "ddqn", "random")
+"""The table's rows: the best rule first, then the others as docs/results.md lists them."""
 
 
 def table(rows: list[dict]) -> str:
     """Markdown: one row per (policy, episode set), one cell per scenario: mean / p90 (success)."""
-    sets = sorted({(r["policy"], r["first_episode"], r["episodes"]) for r in rows}, key=str)
+    order = {p: i for i, p in enumerate(ORDER)}
+    sets = sorted({(r["policy"], r["first_episode"], r["episodes"]) for r in rows},
+                  key=lambda k: (order.get(k[0], len(order)), -k[1]))  # fmt: skip
     by = {(r["policy"], r["first_episode"], r["scenario"]): r for r in rows}
     sweep = {r["scenario"]: r["full_sweep"] for r in rows}
     head = "| policy | episodes | " + " | ".join(SCENARIOS) + " |"
