@@ -98,7 +98,14 @@ def markdown(table: int, rows: list[dict[str, Any]], policies: list[str]) -> str
     """A Markdown table in the paper's layout, the paper's figures beside ours."""
     by = {(r["scenario"], r["policy"]): r for r in rows}
     fusion, protocol, episodes = rows[0]["fusion"], rows[0]["protocol"], rows[0]["episodes"]
-    head = f"*{episodes} episodes per cell, fusion {fusion}, {protocol} protocol; time = mean search time in steps (accuracy).*\n\n"
+    what = (
+        "time = mean search time in steps (accuracy)"
+        if protocol == "paper"
+        else f"time = mean completion time in steps (success) at <= {100 * rows[0]['max_false']:g} % false "
+        f"declaration and <= {100 * rows[0]['max_missed']:g} % missed target, k_max {rows[0]['k_max']}; "
+        f"the paper's figures are its own protocol's"
+    )
+    head = f"*{episodes} episodes per cell, fusion {fusion}, {protocol} protocol; {what}.*\n\n"
     if table == 2:
         lines = [
             "| USVs | targets | obstacles | "
