@@ -110,12 +110,21 @@ def terms(t: np.ndarray, c: Completion) -> tuple[np.ndarray, np.ndarray]:
     return np.where(d, _softplus(-logit), 0.0), np.where(d, 0.0, _softplus(logit))
 
 
-def risks(t: np.ndarray, c: Completion, inside: np.ndarray | None = None) -> tuple[float, float]:
-    """(P(a declared cell is empty), P(an undeclared target remains)) of one map ``t``."""
+def sums(t: np.ndarray, c: Completion) -> tuple[float, float]:
+    """The two sums of :func:`terms` over one map ``t``: what :func:`is_complete` bounds."""
     f, m = terms(t, c)
-    if inside is not None:
-        f, m = f[inside], m[inside]
-    return float(-np.expm1(-f.sum())), float(-np.expm1(-m.sum()))
+    return float(f.sum()), float(m.sum())
+
+
+def probability_of(total: np.ndarray | float) -> np.ndarray:
+    """The probability ``1 - exp(-total)`` that a sum of :func:`terms` stands for."""
+    return -np.expm1(-np.maximum(total, 0.0))
+
+
+def risks(t: np.ndarray, c: Completion) -> tuple[float, float]:
+    """(P(a declared cell is empty), P(an undeclared target remains)) of one map ``t``."""
+    f, m = sums(t, c)
+    return float(probability_of(f)), float(probability_of(m))
 
 
 def is_complete(false_sum: np.ndarray | float, missed_sum: np.ndarray | float, c: Completion) -> np.ndarray:

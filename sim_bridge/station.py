@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from runtime.belief import SensorModel, from_counts
-from runtime.completion import Completion, is_complete, open_cells, terms
+from runtime.completion import Completion, is_complete, open_cells, probability_of, terms
 
 PACKED_INC = np.array([0, 0, 1 << 16, 1], dtype=np.int32)
 """Packed increment by ``z + 2 * valid``: nothing outside the area, z=0 -> 1 << 16, z=1 -> 1."""
@@ -81,11 +81,11 @@ class Station:
 
     def p_false(self, b: np.ndarray | int = slice(None)) -> np.ndarray:
         """P(a declared cell is empty) of episodes ``b``."""
-        return -np.expm1(-np.maximum(self.false_sum[b], 0.0))
+        return probability_of(self.false_sum[b])
 
     def p_missed(self, b: np.ndarray | int = slice(None)) -> np.ndarray:
         """P(an undeclared target remains) of episodes ``b``."""
-        return -np.expm1(-np.maximum(self.missed_sum[b], 0.0))
+        return probability_of(self.missed_sum[b])
 
     def complete(self, b: np.ndarray | int = slice(None)) -> np.ndarray:
         """Whether episodes ``b`` pass the completion test (after at least one scan)."""

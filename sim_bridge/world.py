@@ -60,7 +60,6 @@ class World:
         self.seq = 0
         # the ground station hears every scan: the field protocol's default completion test
         self.station = Station(1, np.ones(self.mc.cells, dtype=bool), self.mc.sensor, self.mc.completion)
-        self.slack = int(self.mc.field_tolerance * self.mc.cells)
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         self.inbox.put(sample.payload.to_bytes())

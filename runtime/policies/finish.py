@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from runtime.completion import need
+from runtime.completion import Completion, need
 from runtime.policies.base import Situation
 from runtime.policies.lawnmower import LawnmowerPolicy, steer_towards
 from runtime.policies.lookagain import LookAgainPolicy
@@ -41,23 +41,25 @@ FINISH_REACH = 2.0
 FINISH_TAU = 1.0
 """Look-again: a leaving cell with ``T < -FINISH_TAU`` (more hits than one miss outweighs) is
 looked at again before the vehicle moves on."""
-GOAL_STRIDE = 1
-"""Goals at every ``GOAL_STRIDE``-th cell of each axis. Every other cell is a quarter of the
-work, and on tuning episodes 200000..200023 of paper-c2 it cost 20 steps of mean completion
-time and one wrong answer in 24."""
 FINISH_FLOOR = 0.05
 """A window needing less than this share of ``max_missed`` is not worth a goal."""
 
 
-def box_sum(a: np.ndarray, r: int, stride: int = 1) -> np.ndarray:
-    """(V, H', W') sums of ``a`` (V, H, W) over the square window of half-side ``r`` at every
-    ``stride``-th cell of each axis (cells outside count 0), from one integral image."""
+def completion_of(s: Situation) -> Completion:
+    """The mission's completion test, which the rule cannot do without."""
+    if s.completion is None:
+        raise ValueError("the finish rule needs the mission's completion test (Situation.completion)")
+    return s.completion
+
+
+def box_sum(a: np.ndarray, r: int) -> np.ndarray:
+    """(V, H, W) sums of ``a`` (V, H, W) over the square window of half-side ``r`` at every cell
+    (cells outside count 0), from one integral image."""
     v, h, w = a.shape
     c = np.zeros((v, h + 1, w + 1), dtype=a.dtype)
     c[:, 1:, 1:] = a.cumsum(1).cumsum(2)
-    ys, xs = np.arange(0, h, stride), np.arange(0, w, stride)
-    y0, y1 = np.clip(ys - r, 0, h), np.clip(ys + r + 1, 0, h)
-    x0, x1 = np.clip(xs - r, 0, w), np.clip(xs + r + 1, 0, w)
+    y0, y1 = np.clip(np.arange(h) - r, 0, h), np.clip(np.arange(h) + r + 1, 0, h)
+    x0, x1 = np.clip(np.arange(w) - r, 0, w), np.clip(np.arange(w) + r + 1, 0, w)
     return c[:, y1][:, :, x1] - c[:, y0][:, :, x1] - c[:, y1][:, :, x0] + c[:, y0][:, :, x0]
 
 
@@ -66,8 +68,7 @@ def need_goals(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(has (V,) bool, goal (V, 2)): each row's goal, for rows in their pass back; holds the
     stall clock of the rows that have one."""
-    if s.completion is None:
-        raise ValueError("the finish rule needs the mission's completion test (Situation.completion)")
+    test = completion_of(s)
     v = len(s.pos)
     has = np.zeros(v, dtype=bool)
     goal = np.zeros((v, 2), dtype=np.int64)
@@ -82,19 +83,16 @@ def need_goals(
     read = np.minimum(cx, x1[:, None] - 1)
     idx = (np.arange(h)[None, :, None] + pad) * wp + read[:, None, :] + pad  # (R, h, span)
     t = s.belief_p.reshape(v, -1)[rows[:, None, None], idx]
-    n = (need(t, s.completion) * in_strip[:, None, :]).astype(np.float32)
-    gain = box_sum(n, max(1, r_s - 2), GOAL_STRIDE)  # (R, h', span')
-    gx, gy = cx[:, ::GOAL_STRIDE], np.arange(0, h, GOAL_STRIDE)
-    d = np.sqrt((gx[:, None, :] - s.pos[rows, 0, None, None]) ** 2
-                + (gy[None, :, None] - s.pos[rows, 1, None, None]) ** 2)  # fmt: skip
-    ok = in_strip[:, None, ::GOAL_STRIDE]
-    score = np.where(ok, gain / (1.0 + d / (reach * r_s)), -1.0).reshape(rows.size, -1)
+    n = (need(t, test) * in_strip[:, None, :]).astype(np.float32)
+    gain = box_sum(n, max(1, r_s - 2))  # (R, h, span)
+    d = np.sqrt((cx[:, None, :] - s.pos[rows, 0, None, None]) ** 2
+                + (np.arange(h)[None, :, None] - s.pos[rows, 1, None, None]) ** 2)  # fmt: skip
+    score = np.where(in_strip[:, None, :], gain / (1.0 + d / (reach * r_s)), -1.0).reshape(rows.size, -1)
     j = np.argmax(score, axis=1)
     best = gain.reshape(rows.size, -1)[np.arange(rows.size), j]
-    found = best >= floor * s.completion.max_missed
+    found = best >= floor * test.max_missed
     has[rows] = found
-    w = gx.shape[1]
-    goal[rows] = np.stack([gx[np.arange(rows.size), j % w], gy[j // w]], axis=-1)
+    goal[rows] = np.stack([cx[np.arange(rows.size), j % span], j // span], axis=-1)
     held = rows[found]
     planner.since[held] = 0
     planner.best[held] = np.inf
@@ -120,9 +118,7 @@ class FinishPolicy(LookAgainPolicy):
     def decided(self, s: Situation) -> float:
         """The completion test's declaration threshold: a target is looked at until the test
         declares it, not only until ``p_bar``."""
-        if s.completion is None:
-            raise ValueError("the finish rule needs the mission's completion test (Situation.completion)")
-        return s.completion.t_declare
+        return completion_of(s).t_declare
 
     def act(self, s: Situation) -> np.ndarray:
         heading = super().act(s)

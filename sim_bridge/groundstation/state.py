@@ -28,7 +28,7 @@ from runtime import codec, keys
 from runtime.belief import from_counts, probability
 from runtime.codec import DecodeError, MsgType
 from runtime.completion import declared as test_declared
-from runtime.completion import need, risks
+from runtime.completion import is_complete, need, probability_of, sums
 from runtime.mapstate import apply_map
 from runtime.net import Counters
 from runtime.swarm_config import SwarmConfig
@@ -204,7 +204,8 @@ class StationState:
         that still carry at least ``NEEDED_P`` of a target (most likely first, at most
         ``NEEDED_MAX``): what the boats still have to look at."""
         c = self.mc.completion
-        p_false, p_missed = risks(t, c)
+        false_sum, missed_sum = sums(t, c)
+        p_false, p_missed = float(probability_of(false_sum)), float(probability_of(missed_sum))
         n = need(t, c)
         needed = np.flatnonzero(n >= NEEDED_P)
         needed = needed[np.argsort(-n[needed], kind="stable")][:NEEDED_MAX]
@@ -213,7 +214,7 @@ class StationState:
             self.risk_history.append((step, p_false, p_missed))
         return {
             "max_false": c.max_false, "max_missed": c.max_missed, "p_false": p_false, "p_missed": p_missed,
-            "complete": p_false <= c.max_false and p_missed <= c.max_missed,
+            "complete": bool(is_complete(false_sum, missed_sum, c)),
             "declared": np.flatnonzero(test_declared(t, c)).tolist(), "needed": needed.tolist(),
             "open": int((n > 0).sum()), "history": [list(h) for h in self.risk_history],
         }  # fmt: skip
