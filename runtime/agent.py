@@ -18,39 +18,24 @@ import json
 import queue
 import sys
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import zenoh
 
 from runtime import codec, keys
-from runtime.avoid import avoid
+from runtime.avoid import collision_rule, rule_applies
 from runtime.clock import StepClock
 from runtime.codec import DecodeError, MapKind, MsgType
 from runtime.fusion import fusable, pose_ages
-from runtime.grid import allowed_mask, nearest_allowed
+from runtime.grid import M, allowed_mask, nearest_allowed
 from runtime.mapexchange import MapExchange, Served
-from runtime.mapstate import VehicleMap, apply_map
+from runtime.mapstate import VehicleMap, take_map
 from runtime.net import Counters, session
 from runtime.observe import block_uncertainty, observe, pad_map
+from runtime.peer import Peer
 from runtime.policies import Situation, make_policy
 from runtime.policies.onnx import model_layout
 from runtime.swarm_config import SwarmConfig
-
-
-@dataclass
-class Peer:
-    """What this agent knows of another vehicle."""
-
-    pose: tuple[int, int, int] | None = None
-    pose_step: int = -1
-    heard: float = 0.0
-    counts: np.ndarray | None = None  # evidence: its own counts as reconstructed
-    t: np.ndarray | None = None  # consensus: its map
-    map_step: int = -1
-    fused_map: int = -1  # consensus out of lock-step: the step of its map last fused (each once)
-    alive: bool = False
-    left: bool = False  # its liveliness token was held and is gone: lost, or restarting
 
 
 class Agent(MapExchange):
@@ -81,6 +66,9 @@ class Agent(MapExchange):
         self.scans: dict[int, dict] = {}
         self.step, self.heading = -1, 0
         self._seqs = itertools.count(1)  # next() is atomic: the query threads number replies too
+        # a restarted process is a new epoch of its vehicle's map stream: its start time (after
+        # recovery, later than any epoch of it the swarm holds)
+        self.epoch = codec.new_epoch(time.time_ns())
         self.pos: tuple[int, int] | None = None
         self.published_own = np.zeros_like(self.map.own)
         self.published_t = np.zeros(self.shape, dtype=np.float32)
@@ -218,15 +206,9 @@ class Agent(MapExchange):
         ):
             return
         try:
-            held = apply_map(peer.counts if evidence else peer.t, peer.map_step, msg, self.mc.width, evidence)
+            take_map(peer, msg, self.mc.width, evidence)
         except DecodeError as exc:
             self.counters.drop(exc.reason)
-            return
-        if evidence:
-            peer.counts = held
-        else:
-            peer.t = held
-        peer.map_step = msg.step
 
     # ------------------------------------------------------------- a step
     def _pose_ages(self, step: int, now: float) -> tuple[np.ndarray, float]:
@@ -282,18 +264,20 @@ class Agent(MapExchange):
                       shape=(mc.width, mc.height), spec=mc.obs, sensor=mc.sensor, rngs=[self.rng],
                       observation=observation, swarm_alive=alive[None], completion=mc.completion)  # fmt: skip
         a = nearest_allowed(self.policy.act(s), mask, head)
-        if mc.avoidance:
-            # the rule sees the vehicles whose poses are fresh (all of this step, in lock-step)
-            rows = np.flatnonzero(known)
-            sub = swarm[rows][None]
-            heads = np.zeros((1, rows.size), dtype=np.int64)
-            heads[0, rows == self.me] = self.heading
-            masks = np.ones((1, rows.size, 8), dtype=bool)
-            masks[0, rows == self.me] = mask[0]
-            esc, active = avoid(sub, heads, masks, mc.obs.r_d)
-            i = int(np.flatnonzero(rows == self.me)[0])
-            if active[0, i]:
-                a = esc[:, i]
+        rows = np.flatnonzero(known)  # the rule sees the vehicles whose poses are fresh
+        sub = swarm[rows][None]
+        if mc.avoidance and rule_applies(sub, mc.obs.r_d, mc.collision_rule)[0]:
+            # every boat works out the same joint answer from the same poses: each neighbour's
+            # masks from its pose and this boat's known obstacles; a lost boat holds its cell
+            heads = np.array([[self.heading if j == self.me else self.peers[j].pose[2] for j in rows]])
+            obst = self.map.obstacles if mc.safety_filter else None
+            masks = allowed_mask(sub, heads, mc.width, mc.height, mc.turn_limit, obst)
+            wide = allowed_mask(sub, heads, mc.width, mc.height, M // 2, obst)
+            held = ~alive[rows]
+            masks[0, held], wide[0, held] = False, False
+            req = np.where(rows == self.me, a[0], heads[0])[None]
+            taken, _ = collision_rule(mc.collision_rule, sub, heads, masks, wide, req, mc.obs.r_d)
+            a = taken[:, rows == self.me][0]
         return int(a[0])
 
     def status(self) -> dict:
@@ -351,9 +335,7 @@ class Agent(MapExchange):
             # its range (fusion takes the larger of held and new counts, so nothing counts twice);
             # a vehicle that is alive is fused only within R_c, as in the simulator
             gone = [j for j, p in enumerate(self.peers) if p.left and j != self.me]
-            self.map.fuse_evidence(
-                {j: self.peers[j].counts for j in nbrs + gone if self.peers[j].counts is not None}
-            )
+            self.map.fuse_evidence({j: e for j in nbrs + gone if (e := self.peers[j].evidence()) is not None})
         else:
             # in lock-step the maps of this step; out of lock-step each map received once
             new = (

@@ -1,4 +1,4 @@
-"""The wire format, version 1: every message the world, the agents, the bridge and outside tools
+"""The wire format, version 2: every message the world, the agents, the bridge and outside tools
 exchange (byte layout in docs/protocol.md). Little-endian throughout.
 
 Every message starts with a 24-byte header ``<4sBBHIIII``: magic ``b"USVM"``, version, type,
@@ -20,7 +20,7 @@ import numpy as np
 import zstandard
 
 MAGIC = b"USVM"
-VERSION = 1
+VERSION = 2
 HEADER = struct.Struct("<4sBBHIIII")
 MAX_CELLS = 4096 * 4096
 ZSTD_LEVEL = 3
@@ -60,12 +60,38 @@ class MapKind(IntEnum):
     """Log-odds as float32: consensus fusion, lossless."""
 
 
+class MapRole(IntEnum):
+    """What a keyframe's counts are, within the sender's epoch (docs/protocol.md, "Epochs")."""
+
+    STREAM = 0
+    """The sender's map of this epoch: under evidence fusion, its own counts since it started."""
+    EARLIER = 1
+    """Evidence fusion: the sender's own counts from before this epoch, as it recovered them."""
+    COPY = 2
+    """Evidence fusion: all the counts of vehicle ``vehicle`` the sender holds (a copy reply)."""
+
+
 class DecodeError(ValueError):
     """A message that must be dropped; ``reason`` names the counter it goes to."""
 
     def __init__(self, reason: str, detail: str = "") -> None:
         super().__init__(f"{reason}: {detail}" if detail else reason)
         self.reason = reason
+
+
+def new_epoch(now_ns: int) -> int:
+    """A (re)started process's epoch: its start, in milliseconds, modulo 2**32."""
+    return (now_ns // 1_000_000) & 0xFFFFFFFF
+
+
+def next_epoch(epoch: int) -> int:
+    return (epoch + 1) & 0xFFFFFFFF
+
+
+def epoch_after(a: int, b: int) -> bool:
+    """Epoch ``a`` is later than ``b`` (serial-number arithmetic, RFC 1982: right while one
+    vehicle's restarts are less than 24.8 days apart)."""
+    return 0 < (a - b) & 0xFFFFFFFF < 2**31
 
 
 def mission_id(name: str) -> int:
@@ -138,27 +164,30 @@ def _map_values(kind: MapKind, values: np.ndarray) -> bytes:
     return np.asarray(values).astype(F32).tobytes()
 
 
-def encode_map(mission: int, vehicle: int, seq: int, step: int, kind: MapKind, values: np.ndarray) -> bytes:
-    """A keyframe: counts (2, H, W) or log-odds (H, W)."""
+def encode_map(
+    mission: int, vehicle: int, seq: int, step: int, kind: MapKind, values: np.ndarray, epoch: int = 0,
+    role: MapRole = MapRole.STREAM,
+) -> bytes:  # fmt: skip
+    """A keyframe: counts (2, H, W) or log-odds (H, W), of the sender's ``epoch``."""
     h, w = values.shape[-2:]
     raw = _map_values(kind, values)
     return (
         _header(MsgType.MAP_KEY, mission, vehicle, seq, step)
-        + struct.pack("<BHHI", kind, h, w, len(raw))
+        + struct.pack("<BHHIBI", kind, h, w, epoch, role, len(raw))
         + _compress(raw)
     )
 
 
 def encode_delta(
     mission: int, vehicle: int, seq: int, step: int, kind: MapKind, shape: tuple[int, int], base: int,
-    cells: np.ndarray, values: np.ndarray,
+    cells: np.ndarray, values: np.ndarray, epoch: int = 0,
 ) -> bytes:  # fmt: skip
-    """A delta on top of the map as of step ``base``: new values at flat cells (sorted, unique).
-    values: (2, n) counts or (n,) log-odds."""
+    """A delta on top of the map as of step ``base`` of the same ``epoch``: new values at flat
+    cells (sorted, unique). values: (2, n) counts or (n,) log-odds."""
     cells = np.asarray(cells, dtype=np.int64)
     gaps = np.diff(cells, prepend=0).astype(U32)  # delta-coded indices compress well
     raw = gaps.tobytes() + _map_values(kind, values)
-    head = struct.pack("<BHHIII", kind, shape[0], shape[1], base, cells.size, len(raw))
+    head = struct.pack("<BHHIIII", kind, shape[0], shape[1], epoch, base, cells.size, len(raw))
     return _header(MsgType.MAP_DELTA, mission, vehicle, seq, step) + head + _compress(raw)
 
 
@@ -270,12 +299,17 @@ def _decode(
 
 
 def _decode_map(mtype: MsgType, p: bytes, shape: tuple[int, int] | None) -> dict:
+    role = MapRole.STREAM
     if mtype == MsgType.MAP_KEY:
-        kind, h, w, size = struct.unpack_from("<BHHI", p)
-        blob, base, n = p[9:], None, h * w
+        kind, h, w, epoch, r, size = struct.unpack_from("<BHHIBI", p)
+        blob, base, n = p[14:], None, h * w
+        try:
+            role = MapRole(r)
+        except ValueError:
+            raise DecodeError("payload", f"map role {r}") from None
     else:
-        kind, h, w, base, n, size = struct.unpack_from("<BHHIII", p)
-        blob = p[17:]
+        kind, h, w, epoch, base, n, size = struct.unpack_from("<BHHIIII", p)
+        blob = p[21:]
     if shape is not None and (h, w) != tuple(shape):
         raise DecodeError("shape", f"{h}x{w}")
     if h * w == 0 or h * w > MAX_CELLS or n > h * w:
@@ -286,6 +320,8 @@ def _decode_map(mtype: MsgType, p: bytes, shape: tuple[int, int] | None) -> dict
         return {
             "kind": MapKind(kind),
             "shape": (h, w),
+            "epoch": epoch,
+            "role": role,
             "values": v.reshape((2, h, w) if kind == MapKind.COUNTS else (h, w)),
         }
     if len(raw) < 4 * n:
@@ -296,6 +332,7 @@ def _decode_map(mtype: MsgType, p: bytes, shape: tuple[int, int] | None) -> dict
     return {
         "kind": MapKind(kind),
         "shape": (h, w),
+        "epoch": epoch,
         "base": base,
         "cells": cells,
         "values": _values(kind, raw[4 * n :], n),

@@ -14,6 +14,7 @@ from typing import Any
 import click
 
 from runtime.fusion import FUSION_MODES
+from runtime.mission import COLLISION_RULES
 from runtime.policies.base import POLICY_NAMES
 
 POLICY = click.Choice(POLICY_NAMES)
@@ -76,15 +77,27 @@ def to_stdout(path: Path | None) -> bool:
     return path is not None and str(path) == "-"
 
 
-def named_mission(name: str, fusion: str | None, protocol: str | None) -> Any:
+def named_mission(
+    name: str, fusion: str | None, protocol: str | None, collision_rule: str | None = None
+) -> Any:
     from runtime.mission import scenario
 
-    overrides = {k: v for k, v in {"fusion": fusion, "protocol": protocol}.items() if v is not None}
-    return scenario(name, **overrides)
+    return scenario(name, **given(fusion=fusion, protocol=protocol, collision_rule=collision_rule))
+
+
+def given(**overrides: object) -> dict[str, object]:
+    """The mission overrides a command was given (those not None)."""
+    return {k: v for k, v in overrides.items() if v is not None}
 
 
 def mission_overrides(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """The ``--fusion`` and ``--protocol`` options that override a scenario's."""
+    """The ``--fusion``, ``--protocol`` and ``--collision-rule`` options that override a scenario's."""
+    fn = click.option(
+        "--collision-rule",
+        type=click.Choice(COLLISION_RULES),
+        default=None,
+        help="Override the collision rule (joint: safe, COLREGs; paper: eq. 8-9).",
+    )(fn)
     fn = click.option(
         "--protocol", type=click.Choice(["paper", "field"]), default=None, help="Override the protocol."
     )(fn)

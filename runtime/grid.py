@@ -140,6 +140,12 @@ def mask_from_patterns(
     return out
 
 
+def wide_mask(free: np.ndarray, inside: np.ndarray) -> np.ndarray:
+    """(..., 8) every free move whatever the turn limit (the collision rule's emergency turn),
+    from the patterns of ``mask_from_patterns``; boxed in, any inside move."""
+    return _BITS[np.where(free == 0, inside, free)]
+
+
 @functools.lru_cache(maxsize=M)
 def _mask_table(turn_limit: int) -> np.ndarray:
     """(8, 256, 8) allowed headings for each heading and each 8-bit pattern of free moves:

@@ -19,14 +19,14 @@ import numpy as np
 import zenoh
 
 from runtime import codec, keys
-from runtime.codec import DecodeError, MapKind, MsgType
+from runtime.codec import DecodeError, MapKind, MapRole, MsgType
 from runtime.net import query
 
 if TYPE_CHECKING:
-    from runtime.agent import Peer
     from runtime.mapstate import VehicleMap
     from runtime.mission import MissionConfig
     from runtime.net import Counters
+    from runtime.peer import Peer
     from runtime.swarm_config import SwarmConfig
 
 
@@ -36,8 +36,9 @@ class Served:
     on its own threads, so they read these copies, which nothing mutates, never the live map."""
 
     step: int = 0
-    values: np.ndarray | None = None  # own counts (evidence) or belief T (consensus)
-    copies: dict[int, np.ndarray] = field(default_factory=dict)  # evidence: freshest of each other
+    values: np.ndarray | None = None  # own counts of this epoch (evidence) or belief T (consensus)
+    copies: dict[int, tuple[int, np.ndarray]] = field(default_factory=dict)  # evidence: (epoch, all counts)
+    earlier: np.ndarray | None = None  # evidence: own counts from before this epoch, if any
 
 
 class MapExchange:
@@ -57,6 +58,7 @@ class MapExchange:
     published_t: np.ndarray
     published_step: int
     last_key: int
+    epoch: int
     _seqs: itertools.count
     _absorb_map: Callable[[Peer, codec.Message], None]  # the agent's intake of another's map
     _counts_plausible: Callable[[np.ndarray, int], bool]
@@ -65,9 +67,10 @@ class MapExchange:
         return MapKind.COUNTS if self.mc.fusion == "evidence" else MapKind.LOGODDS_F32
 
     def keyframe(self, step: int) -> bytes:
-        """This vehicle's map as a keyframe: its own counts (evidence) or its belief (consensus)."""
-        values = self.map.own if self.mc.fusion == "evidence" else self.map.t
-        return codec.encode_map(self.mid, self.me, self._seq(), step, self._map_kind(), values)
+        """This vehicle's map as a keyframe: its own counts of this epoch (evidence) or its belief
+        (consensus)."""
+        values = self.map.stream() if self.mc.fusion == "evidence" else self.map.t
+        return codec.encode_map(self.mid, self.me, self._seq(), step, self._map_kind(), values, self.epoch)
 
     def _latest(self) -> tuple[int, np.ndarray]:
         """(step, values) of what ``map/latest`` answers: the map this vehicle last published
@@ -75,18 +78,19 @@ class MapExchange:
         evidence = self.mc.fusion == "evidence"
         if self.published_step >= 0:
             return self.published_step, self.published_own if evidence else self.published_t
-        return max(self.step, 0), (self.map.own if evidence else self.map.t).copy()
+        return max(self.step, 0), self.map.stream() if evidence else self.map.t.copy()
 
     def serve(self) -> None:
         """Refresh what the queryables answer (main loop only)."""
-        copies = {}
+        copies, earlier = {}, None
         if self.mc.fusion == "evidence":
             for u, p in enumerate(self.peers):
                 if u != self.me:
                     # the freshest evidence of u held here: fused, or received and not yet fused
-                    held = self.map.copies[u]
-                    copies[u] = np.maximum(held, p.counts) if p.counts is not None else held.copy()
-        self.served = Served(*self._latest(), copies)
+                    held, got = self.map.copies[u], p.evidence()
+                    copies[u] = (p.epoch or 0, np.maximum(held, got) if got is not None else held.copy())
+            earlier = self.map.earlier.copy() if self.map.earlier.any() else None
+        self.served = Served(*self._latest(), copies, earlier)
 
     def publish_map(self, pub_key: zenoh.Publisher, pub_delta: zenoh.Publisher, step: int) -> None:
         evidence = self.mc.fusion == "evidence"
@@ -96,20 +100,21 @@ class MapExchange:
             self.last_key = step
         else:
             if evidence:
-                changed = np.flatnonzero((self.map.own != self.published_own).any(0))
-                vals = self.map.own.reshape(2, -1)[:, changed]
+                stream = self.map.stream()
+                changed = np.flatnonzero((stream != self.published_own).any(0))
+                vals = stream.reshape(2, -1)[:, changed]
             else:
                 changed = np.flatnonzero(self.map.t != self.published_t)
                 vals = self.map.t.ravel()[changed]
             pub_delta.put(codec.encode_delta(self.mid, self.me, self._seq(), step, kind, self.shape,
-                                             self.published_step, changed, vals))  # fmt: skip
-        self.published_own = self.map.own.copy()
+                                             self.published_step, changed, vals, self.epoch))  # fmt: skip
+        self.published_own = self.map.stream()
         self.published_t = self.map.t.copy()
         self.published_step = step
         # a late joiner follows the deltas from the map that map/latest answers, so that is this
         # map from the moment it is out: serve() runs at the step's end, in lock-step most of a
         # step later, and a reply of the step before would leave the asker with a gap again
-        self.served = Served(*self._latest(), self.served.copies)
+        self.served = Served(*self._latest(), self.served.copies, self.served.earlier)
 
     def _seq(self) -> int:
         return next(self._seqs)
@@ -121,15 +126,21 @@ class MapExchange:
             return  # not up yet: nothing to tell
         try:
             if key.endswith("/map/latest"):
+                reply_key = keys.vehicle_key(self.cfg.mission, self.me, "map/latest")
                 blob = codec.encode_map(
-                    self.mid, self.me, self._seq(), served.step, self._map_kind(), served.values
+                    self.mid, self.me, self._seq(), served.step, self._map_kind(), served.values, self.epoch
                 )
-                query.reply(keys.vehicle_key(self.cfg.mission, self.me, "map/latest"), blob)
+                query.reply(reply_key, blob)
+                if served.earlier is not None:  # a joiner adds the stream on top of these
+                    blob = codec.encode_map(self.mid, self.me, self._seq(), served.step, MapKind.COUNTS,
+                                            served.earlier, self.epoch, MapRole.EARLIER)  # fmt: skip
+                    query.reply(reply_key, blob)
             elif "/copy/" in key and self.mc.fusion == "evidence":
                 u = int(key.rsplit("/", 1)[1])
                 if u in served.copies:
+                    epoch, counts = served.copies[u]
                     blob = codec.encode_map(
-                        self.mid, u, self._seq(), served.step, MapKind.COUNTS, served.copies[u]
+                        self.mid, u, self._seq(), served.step, MapKind.COUNTS, counts, epoch, MapRole.COPY
                     )
                     query.reply(keys.vehicle_key(self.cfg.mission, self.me, f"copy/{u}"), blob)
         except (ValueError, zenoh.ZError):
@@ -138,33 +149,47 @@ class MapExchange:
     def recover(self, s: zenoh.Session) -> int:
         """A (re)started agent asks the others for their maps and for their copies of its own
         evidence; returns how many replies it used."""
-        used = 0
         m = self.cfg.mission
+        replies = [
+            (reply.ok.payload.to_bytes(), copy)
+            for sel, copy in (
+                (keys.vehicle_key(m, "*", f"copy/{self.me}"), True),
+                (keys.vehicle_key(m, "*", "map/latest"), False),
+            )
+            for reply in query(s, sel)
+        ]
+        return self.recover_from(replies)
+
+    def recover_from(self, replies: list[tuple[bytes, bool]]) -> int:
+        """``recover`` on the replies it got: (payload, whether a copy of this vehicle's own)."""
+        used = 0
         mine: list[np.ndarray] = []
-        for sel, copy in (
-            (keys.vehicle_key(m, "*", f"copy/{self.me}"), True),
-            (keys.vehicle_key(m, "*", "map/latest"), False),
-        ):
-            for reply in query(s, sel):
-                try:
-                    msg = codec.decode(reply.ok.payload.to_bytes(), self.mid, self.shape, self.mc.n_vehicles)
-                except DecodeError as exc:
-                    self.counters.drop(exc.reason)
+        for blob, copy in replies:
+            try:
+                msg = codec.decode(blob, self.mid, self.shape, self.mc.n_vehicles)
+            except DecodeError as exc:
+                self.counters.drop(exc.reason)
+                continue
+            if msg.type != MsgType.MAP_KEY:
+                continue
+            if copy and msg.vehicle == self.me and msg.body["kind"] == MapKind.COUNTS:
+                if msg.body["role"] != MapRole.COPY or not self._counts_plausible(
+                    msg.body["values"], msg.step
+                ):
                     continue
-                if msg.type != MsgType.MAP_KEY:
-                    continue
-                if copy and msg.vehicle == self.me and msg.body["kind"] == MapKind.COUNTS:
-                    if not self._counts_plausible(msg.body["values"], msg.step):
-                        continue
-                    mine.append(msg.body["values"])
-                    used += 1
-                elif not copy and msg.vehicle != self.me:
-                    self._absorb_map(self.peers[msg.vehicle], msg)
-                    used += 1
+                mine.append(msg.body["values"])
+                if not codec.epoch_after(self.epoch, msg.body["epoch"]):
+                    self.epoch = codec.next_epoch(msg.body["epoch"])  # later than any the others hold
+                used += 1
+            elif not copy and msg.vehicle != self.me:
+                self._absorb_map(self.peers[msg.vehicle], msg)
+                used += 1
         if mine:
             self.map.recover_own(mine)
         if self.mc.fusion == "evidence":
-            self.map.fuse_evidence({j: p.counts for j, p in enumerate(self.peers) if p.counts is not None})
+            self.map.fuse_evidence(
+                {j: e for j, p in enumerate(self.peers) if (e := p.evidence()) is not None}
+            )
         else:
             maps = [p.t for j, p in enumerate(self.peers) if p.t is not None and j != self.me]
             if maps:

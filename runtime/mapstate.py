@@ -9,6 +9,10 @@ under evidence fusion.
   ``T = from_counts(own + sum copies)``. The agent fuses a live vehicle's counts only while it
   is fresh and in range, and the last counts it received of a vehicle that left (liveliness
   token gone) whatever the range: a vehicle's loss loses none of the evidence its peers hold.
+  ``earlier`` is the part of ``own`` from before this process started (recovered from the
+  others' copies after a restart); what the vehicle publishes is ``stream = own - earlier``,
+  the counts of its epoch, on which its peers' base of its earlier epochs adds up without a
+  count taken twice (docs/protocol.md, "Epochs").
 * consensus: ``T`` itself; fusion is ``T_i <- sum_j w_ij T_j`` over the neighbours' maps of the
   same step (their maps after sensing, before fusing). A vehicle that left is not fused any more:
   its information lives on in what its neighbours averaged while it was in range (the weights of
@@ -17,10 +21,12 @@ under evidence fusion.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from runtime.belief import SensorModel, declared, increment, resolved
-from runtime.codec import DecodeError, MapKind, Message, MsgType
+from runtime.codec import DecodeError, MapKind, MapRole, Message, MsgType, epoch_after
 from runtime.fusion import evidence_belief
 from runtime.observe import disc_cells, square_window
 
@@ -34,6 +40,7 @@ class VehicleMap:
         self.me, self.n, self.w, self.h = me, n, width, height
         self.fusion, self.sensor, self.r_s = fusion, sensor, r_s
         self.own = np.zeros((2, height, width), dtype=np.int64)
+        self.earlier = np.zeros((2, height, width), dtype=np.int64)
         self.copies = np.zeros((n, 2, height, width), dtype=np.int64)
         self.t = np.zeros((height, width), dtype=np.float32)
         self.obstacles = np.zeros((height, width), dtype=bool)
@@ -88,10 +95,17 @@ class VehicleMap:
         self.t = evidence_belief(held[None], self.sensor)[0]
 
     def recover_own(self, copies_of_me: list[np.ndarray]) -> None:
-        """After a restart: the freshest copy of this vehicle's own evidence held by others."""
+        """After a restart: the freshest copy of this vehicle's own evidence held by others,
+        kept as ``earlier`` (not in the stream it publishes)."""
         for c in copies_of_me:
-            self.own = np.maximum(self.own, c)
+            gain = np.maximum(self.own, c) - self.own
+            self.own += gain
+            self.earlier += gain
         self._refresh()
+
+    def stream(self) -> np.ndarray:
+        """This vehicle's own counts of its epoch (evidence fusion): what it publishes."""
+        return self.own - self.earlier
 
     # ------------------------------------------------------------------ views
     def declared_cells(self) -> np.ndarray:
@@ -130,3 +144,45 @@ def apply_map(
     else:
         held[ys, xs] = b["values"]
     return held
+
+
+@dataclass
+class HeldMap:
+    """What is held of another vehicle's map stream (an agent's peer, the station's vehicle)."""
+
+    counts: np.ndarray | None = None  # evidence: its own counts of its epoch, as reconstructed
+    base: np.ndarray | None = None  # evidence: its counts of earlier epochs (before a restart)
+    epoch: int | None = None  # the epoch of its stream held here
+    t: np.ndarray | None = None  # consensus: its map
+    map_step: int = -1
+
+    def evidence(self) -> np.ndarray | None:
+        """All of its own counts held here: earlier epochs' and this one's."""
+        if self.base is None:
+            return self.counts
+        return self.base if self.counts is None else self.base + self.counts
+
+
+def take_map(held: HeldMap, msg: Message, width: int, evidence: bool) -> None:
+    """Another vehicle's keyframe or delta onto ``held`` (docs/protocol.md, "Epochs"). A message
+    of a later epoch starts a new stream, with the evidence held so far as its base; an EARLIER
+    keyframe raises the base to the sender's recovered counts. Raises DecodeError ``epoch`` for
+    a message of an earlier epoch, and what ``apply_map`` raises."""
+    epoch = msg.body["epoch"]
+    if held.epoch is not None and epoch != held.epoch and not epoch_after(epoch, held.epoch):
+        raise DecodeError("epoch", "a message of the stream before a restart")
+    if epoch != held.epoch:
+        if held.counts is not None:
+            held.base = held.evidence()
+        held.counts, held.map_step, held.epoch = None, -1, epoch
+    if msg.type == MsgType.MAP_KEY and msg.body["role"] != MapRole.STREAM:
+        if evidence and msg.body["role"] == MapRole.EARLIER:
+            v = msg.body["values"]
+            held.base = v if held.base is None else np.maximum(held.base, v)
+        return
+    got = apply_map(held.counts if evidence else held.t, held.map_step, msg, width, evidence)
+    if evidence:
+        held.counts = got
+    else:
+        held.t = got
+    held.map_step = msg.step

@@ -21,6 +21,7 @@ from runtime.observe import ObsSpec
 
 PROTOCOLS = ("paper", "field")
 FIELD_RULES = ("station", "resolved", "count")
+COLLISION_RULES = ("joint", "paper")
 
 
 @dataclass(frozen=True)
@@ -104,7 +105,11 @@ class MissionConfig:
     """The prior: targets expected in the area (each cell independently), for the completion
     test; 0 = n_targets. The simulator still places exactly n_targets."""
     avoidance: bool = True
-    """Apply the collision-avoidance rule over the policy when vehicles are within R_d."""
+    """Apply the collision rule over the policy where vehicles come close."""
+    collision_rule: str = "joint"
+    """'joint': the vehicles at risk resolved together, COLREGs where the grid allows, never a
+    shared cell or a swap (runtime.avoid.joint_headings); 'paper': the paper's eq. 8-9, each
+    vehicle's escape alone within R_d (for reproducing its tables)."""
     safety_filter: bool = True
     """Mask headings that enter a known obstacle cell (obstacles within R_o are sensed)."""
     sensor: SensorModel = field(default_factory=SensorModel)
@@ -138,6 +143,10 @@ class MissionConfig:
             ),
             (self.fusion in FUSION_MODES, f"fusion must be one of {FUSION_MODES}, got {self.fusion!r}"),
             (self.protocol in PROTOCOLS, f"protocol must be one of {PROTOCOLS}, got {self.protocol!r}"),
+            (
+                self.collision_rule in COLLISION_RULES,
+                f"collision_rule must be one of {COLLISION_RULES}, got {self.collision_rule!r}",
+            ),
             (
                 self.field_rule in FIELD_RULES,
                 f"field_rule must be one of {FIELD_RULES}, got {self.field_rule!r}",

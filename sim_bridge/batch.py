@@ -34,8 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from runtime.avoid import avoid
-from runtime.grid import mask_from_patterns, move, move_patterns, nearest_allowed
+from runtime.avoid import collision_rule, rule_applies
+from runtime.grid import mask_from_patterns, move, move_patterns, nearest_allowed, wide_mask
 from runtime.mission import MissionConfig
 from runtime.observe import block_index, centre_index, disc_offsets, observe, pad_map, window_offsets
 from runtime.policies.base import Situation
@@ -64,13 +64,6 @@ class StepOut:
 
 def _as_seedseq(seed: int | np.random.SeedSequence) -> np.random.SeedSequence:
     return seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
-
-
-def _squared_distance(pos: np.ndarray) -> np.ndarray:
-    """(..., N, N) squared distances between cells ``pos`` (..., N, 2), in integers: for whole
-    radii ``r``, ``d2 < r**2`` is exactly ``runtime.fusion.pairwise_distance(pos) < r``."""
-    d = pos[..., :, None, :] - pos[..., None, :, :]
-    return (d * d).sum(-1)
 
 
 class BatchCore(BeliefBook):
@@ -236,11 +229,13 @@ class BatchCore(BeliefBook):
             return out
         pos, head, mask = self.pos[ix].copy(), self.head[ix], self.mask[ix]
         a = nearest_allowed(np.asarray(actions)[ix], mask, head)
-        # the rule can only act where two vehicles are within R_d: skip it otherwise
-        if cfg.avoidance and ((_squared_distance(pos) < cfg.obs.r_d**2) & self.others).any():
-            esc, active = avoid(pos, head, mask, cfg.obs.r_d)
-            a = np.where(active, esc, a)
-            out.overridden[ix] = active
+        near = np.flatnonzero(rule_applies(pos, cfg.obs.r_d, cfg.collision_rule)) if cfg.avoidance else []
+        if len(near):
+            x, y = pos[near, :, 0], pos[near, :, 1]
+            wide = wide_mask(self.free_pat[e[near][:, None], y, x], self.inside_pat[y, x])
+            a[near], out.overridden[e[near]] = collision_rule(
+                cfg.collision_rule, pos[near], head[near], mask[near], wide, a[near], cfg.obs.r_d
+            )
         out.taken[ix] = a
         new = move(pos, a)
         hit = collisions(pos, new, self.obst[ix])
@@ -265,7 +260,8 @@ class BatchCore(BeliefBook):
             for i in range(n):  # one vehicle per call keeps each episode's cells unique
                 self.station.add(e, cc[:, i], zz[:, i], vv[:, i])
         self.crossed[ix] = 0
-        contact = (_squared_distance(new) < cfg.obs.r_c**2) & self.others  # runtime.fusion.neighbours
+        d = new[..., :, None, :] - new[..., None, :, :]  # integers: runtime.fusion.neighbours exactly
+        contact = ((d * d).sum(-1) < cfg.obs.r_c**2) & self.others
         if cfg.fusion == "evidence":
             inc = self._own_evidence(veh, rows, cells, z, valid)
             self.eta_sensed[ix] = self.eta_sum[ix]

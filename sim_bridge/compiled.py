@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from runtime.avoid import bearing_table
 from runtime.belief import from_counts
-from runtime.grid import _BITS, CIRC, DX, DY, _mask_table, bearing_heading
+from runtime.grid import _BITS, CIRC, DX, DY, _mask_table
 from runtime.mission import MissionConfig
 from runtime.multiscale import PLANES, SIDES, WINDOW, multiscale
 from runtime.observe import _gauss_patches, _offsets
@@ -84,13 +85,13 @@ class CompiledCore:
         self.st = (core.cnt, core.tot, core.T, self.lut, core.decl_start, core.target_flat,
                    core.crossed, core.n_declared, core.n_unresolved, core.eta_sum, core.eta_blocks,
                    core.block_p, core.thr, flags, np.array([core.qh, core.qm, core.neg_beta]))  # fmt: skip
-        r_b = sp.r_d
-        k = np.arange(-r_b, r_b + 1)
-        bearing = bearing_heading(k[None, :], k[:, None])  # [dy + r_b, dx + r_b]
-        self.geo = (core.pad, core.Wp, cfg.width, cfg.height, sp.r_d**2, sp.r_c**2, r_b, cfg.avoidance,
+        r_b = max(sp.r_d, 2)  # the joint rule also looks at vehicles two cells apart
+        rule = {"paper": 1, "joint": 2}[cfg.collision_rule] if cfg.avoidance else 0
+        self.geo = (core.pad, core.Wp, cfg.width, cfg.height, sp.r_d**2, sp.r_c**2, r_b, rule,
                     core.disc, inside, np.float32(cfg.sensor.d), np.float32(cfg.sensor.f))  # fmt: skip
-        self.motion = (core.pos, core.head, core.mask, core.t, core.obst, core.contact_prev, CIRC, bearing,
-                       np.stack([DX, DY], axis=-1))  # fmt: skip
+        self.motion = (core.pos, core.head, core.mask, core.t, core.obst, core.contact_prev, CIRC,
+                       bearing_table(r_b), np.stack([DX, DY], axis=-1), core.free_pat, core.inside_pat,
+                       _BITS)  # fmt: skip
         self.hit = np.zeros((core.B, core.N), dtype=bool)
         self.draws = np.zeros((core.B, core.N * core.disc.size), dtype=np.float32)
         self.centre = np.zeros((core.B, core.N), dtype=np.int64)

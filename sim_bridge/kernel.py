@@ -14,14 +14,21 @@ It serves evidence fusion without the station rule (the paper protocol and the f
 protocol's map rules; the field protocol's completion check stays numpy). It needs numba (the
 ``sim`` extra); without it, or with ``USV_SWARM_JIT=0``, the core takes the numpy path.
 Compiled code is cached beside the module, so only the first process on a machine compiles
-(about 20 s).
+(about 20 s). numba keys that cache on this file alone, while the step also compiles
+``runtime.avoid.joint_headings``: ``_drop_stale_cache`` drops it when that function's source
+changes, so no process runs an old collision rule.
 """
 
 from __future__ import annotations
 
+import hashlib
+import inspect
 import os
+from pathlib import Path
 
 import numpy as np
+
+from runtime.avoid import joint_headings
 
 try:
     import numba
@@ -29,6 +36,25 @@ except ImportError:  # the numpy path serves
     numba = None
 
 ENABLED = numba is not None and os.environ.get("USV_SWARM_JIT", "1") != "0"
+
+
+def _drop_stale_cache() -> None:
+    cache = Path(__file__).parent / "__pycache__"
+    stamp = cache / "kernel.joint.sha256"
+    digest = hashlib.sha256(inspect.getsource(joint_headings).encode()).hexdigest()
+    try:
+        if stamp.is_file() and stamp.read_text() == digest:
+            return
+        for f in cache.glob("kernel.*.nb[ic]"):
+            f.unlink(missing_ok=True)
+        cache.mkdir(exist_ok=True)
+        stamp.write_text(digest)
+    except OSError:  # a read-only install: numba then compiles in memory
+        pass
+
+
+if ENABLED:
+    _drop_stale_cache()
 
 
 def _jit(f):
@@ -178,17 +204,39 @@ def _masked_best(allowed, cost, turn):
     return best
 
 
+_joint = _jit(joint_headings)
+
+
 @_jit
-def _choose(b, actions, mask, head, pos, circ, bearing, r_d2, r_b, avoidance, taken, overridden):
+def _choose(b, actions, motion, r_d2, r_b, rule, taken, overridden):
     """Taken headings of episode b: the nearest allowed to the request, then the collision rule
-    (``runtime.grid.nearest_allowed``, ``runtime.avoid.avoid``)."""
+    (``runtime.grid.nearest_allowed``; ``rule`` 1 ``runtime.avoid.avoid``, 2
+    ``runtime.avoid.joint_headings``)."""
+    (pos, head, mask, _, _, _, circ, bearing, dxy, free_pat, inside_pat, bits) = motion
     n = pos.shape[1]
     for i in range(n):
         if actions[b, i] < 0 or actions[b, i] > 7:
             raise ValueError("headings are 0..7")
         taken[b, i] = _masked_best(mask[b, i], circ[actions[b, i]], circ[head[b, i]])
         overridden[b, i] = False
-    if not avoidance:
+    if rule == 2:
+        near = False  # the rule can act only where two vehicles are within R_d or two cells
+        for i in range(n):
+            for j in range(i + 1, n):
+                dx, dy = pos[b, j, 0] - pos[b, i, 0], pos[b, j, 1] - pos[b, i, 1]
+                near = near or dx * dx + dy * dy < r_d2 or max(abs(dx), abs(dy)) <= 2
+        if near:
+            wide = np.empty((n, 8), dtype=np.bool_)
+            for i in range(n):
+                x, y = pos[b, i, 0], pos[b, i, 1]
+                pat = free_pat[b, y, x] if free_pat[b, y, x] != 0 else inside_pat[y, x]
+                for a in range(8):
+                    wide[i, a] = bits[pat, a]
+            request = taken[b].copy()
+            _joint(pos[b], head[b], mask[b], wide, request, r_d2, bearing, r_b, circ, dxy, taken[b],
+                   overridden[b])  # fmt: skip
+        return
+    if rule != 1:
         return
     for i in range(n):
         cost = np.zeros(8, dtype=np.int64)
@@ -210,8 +258,8 @@ def step(e, actions, u, geo, st, motion, out, work):
     """Steps 1-4 of ``BatchCore.step`` for running episodes ``e``: headings, moves,
     collisions, sensing, own evidence, fusion and the declared-at-start bookkeeping.
     ``work``: scratch buffers (``CompiledCore.work``), reused from call to call."""
-    (pad, wp, width, height, r_d2, r_c2, r_b, avoidance, disc, inside_p, d32, f32) = geo
-    (pos, head, mask, t, obst, contact_prev, circ, bearing, dxy) = motion
+    (pad, wp, width, height, r_d2, r_c2, r_b, rule, disc, inside_p, d32, f32) = geo
+    (pos, head, _, t, obst, contact_prev, _, _, dxy, _, _, _) = motion
     (taken, overridden, hit, centre, eta_sensed) = out
     cnt, tot, T, _, decl_start, target_flat, crossed, _, _, eta_sum, _, _, thr, _, _ = st
     n, s_n = pos.shape[1], disc.size
@@ -220,7 +268,7 @@ def step(e, actions, u, geo, st, motion, out, work):
     for ee in range(e.size):
         b = e[ee]
         n_touched = 0
-        _choose(b, actions, mask, head, pos, circ, bearing, r_d2, r_b, avoidance, taken, overridden)
+        _choose(b, actions, motion, r_d2, r_b, rule, taken, overridden)
         for i in range(n):
             c_old[i] = pos[b, i, 1] * (width + 2) + pos[b, i, 0]
             a = taken[b, i]

@@ -48,6 +48,7 @@ def sim(
     episode: int,
     fusion: str | None,
     protocol: str | None,
+    collision_rule: str | None,
     png: Path,
     json_path: Path | None,
     model: str | None,
@@ -61,7 +62,7 @@ def sim(
     from trainer.evaluate import for_policy
 
     cfg, kwargs = for_policy(
-        named_mission(scenario_name, fusion, protocol), policy, model, fusion is not None
+        named_mission(scenario_name, fusion, protocol, collision_rule), policy, model, fusion is not None
     )
     pol = make_policy(policy, **kwargs)
     core = BatchCore(cfg, 1)
@@ -123,6 +124,7 @@ def evaluate(
     first_episode: int,
     fusion: str | None,
     protocol: str | None,
+    collision_rule: str | None,
     workers: int,
     json_path: Path | None,
     plots: Path | None,
@@ -133,7 +135,7 @@ def evaluate(
     from trainer.evaluate import episode_rows, for_policy, format_summary, run, summarize
 
     cfg, kwargs = for_policy(
-        named_mission(scenario_name, fusion, protocol), policy, model, fusion is not None
+        named_mission(scenario_name, fusion, protocol, collision_rule), policy, model, fusion is not None
     )
     res = run(
         cfg, policy, range(first_episode, first_episode + episodes), workers=workers, policy_kwargs=kwargs
@@ -193,6 +195,7 @@ def compare(
     first_episode: int,
     fusion: str | None,
     protocol: str | None,
+    collision_rule: str | None,
     workers: int,
     model: str | None,
     against_model: str | None,
@@ -210,6 +213,7 @@ def compare(
         range(first_episode, first_episode + episodes),
         fusion=fusion,
         protocol=protocol,
+        collision_rule=collision_rule,
         model=model,
         against_model=against_model,
         workers=workers,

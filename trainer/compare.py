@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from runtime.commandline import given
 from runtime.mission import scenario
 from trainer.evaluate import for_policy, run
 from trainer.reproduce import PAPER_T1, PAPER_T2, TABLES
@@ -65,6 +66,7 @@ def compare(
     protocol: str | None = None,
     model: str | None = None,
     against_model: str | None = None,
+    collision_rule: str | None = None,
     workers: int = 2,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
@@ -74,7 +76,7 @@ def compare(
     (the first side's where both are ``ddqn``; a second model of another mode is refused)."""
     if against_model is not None and against != "ddqn":
         raise ValueError("--against-model applies to --against ddqn only")
-    overrides = {k: v for k, v in {"fusion": fusion, "protocol": protocol}.items() if v is not None}
+    overrides = given(fusion=fusion, protocol=protocol, collision_rule=collision_rule)
     rows = []
     for name in scenarios:
         base = scenario(name, **overrides)

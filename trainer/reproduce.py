@@ -34,6 +34,7 @@ PAPER_T1 = {
     "paper-t1": (198, 99.2, 0.0), "paper-t2": (180, 99.3, 0.0), "paper-t3": (142, 99.5, 0.0),
     "paper-t4": (155, 99.5, 0.0), "paper-t5": (159, 99.4, 0.0), "paper-t6": (166, 99.5, 0.2),
 }  # fmt: skip
+RULE = "paper"  # the tables run the paper's collision rule (eq. 8-9), as the paper's did
 
 
 def table_policies(
@@ -42,7 +43,7 @@ def table_policies(
     """Every policy's mission and arguments on the table's first scenario, checked before any
     episode runs: a ``ddqn`` model must have been trained with the table's ``fusion`` (the table
     says which fusion ran), else one clear error names the fusion to run it at."""
-    first = scenario(TABLES[table][0], fusion=fusion, protocol=protocol)
+    first = scenario(TABLES[table][0], fusion=fusion, protocol=protocol, collision_rule=RULE)
     out = {}
     for pol in policies:
         try:
@@ -79,7 +80,10 @@ def evaluate_table(
     for name in TABLES[table]:
         for pol in policies:
             cfg, kwargs = for_policy(
-                scenario(name, fusion=fusion, protocol=protocol), pol, model if pol == "ddqn" else None, True
+                scenario(name, fusion=fusion, protocol=protocol, collision_rule=RULE),
+                pol,
+                model if pol == "ddqn" else None,
+                True,
             )
             res = run(cfg, pol, range(episodes), workers=workers, policy_kwargs=kwargs)
             row = summarize(res, cfg, pol)

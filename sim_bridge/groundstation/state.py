@@ -29,7 +29,7 @@ from runtime.belief import from_counts, probability
 from runtime.codec import DecodeError, MsgType
 from runtime.completion import declared as test_declared
 from runtime.completion import is_complete, need, probability_of, sums
-from runtime.mapstate import apply_map
+from runtime.mapstate import HeldMap, take_map
 from runtime.net import Counters
 from runtime.swarm_config import SwarmConfig
 from sim_bridge.mavlink.geo import Geo
@@ -43,15 +43,13 @@ TRACK_POINTS = 2000
 
 
 @dataclass
-class VehicleView:
-    """One vehicle as the station sees it."""
+class VehicleView(HeldMap):
+    """One vehicle as the station sees it: its map stream (``HeldMap``), pose, status."""
 
     pose: tuple[int, int, int] | None = None
     pose_step: int = -1
     collided: bool = False
     track: deque = field(default_factory=lambda: deque(maxlen=TRACK_POINTS))
-    map: np.ndarray | None = None  # own counts (2, H, W) or log-odds (H, W)
-    map_step: int = -1
     alive: bool | None = None
     heard: float | None = None  # monotonic time of its own last message (map, cmd, status, bridge)
     declared: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
@@ -149,7 +147,7 @@ class StationState:
             return
         v.heard = now
         if msg.type in (MsgType.MAP_KEY, MsgType.MAP_DELTA):
-            v.map, v.map_step = apply_map(v.map, v.map_step, msg, self.mc.width, self.evidence), msg.step
+            take_map(v, msg, self.mc.width, self.evidence)
             self._map_version += 1
         elif msg.type == MsgType.CMD:
             v.declared = msg.body["declared"]
@@ -176,7 +174,8 @@ class StationState:
     def fused(self) -> tuple[np.ndarray, np.ndarray]:
         """The fused log-odds map (H, W) and which cells have been looked at."""
         with self._lock:  # deltas change the held maps in place: add them up under the lock
-            maps = [v.map for v in self.vehicles if v.map is not None]
+            held = [v.evidence() if self.evidence else v.t for v in self.vehicles]
+            maps = [m for m in held if m is not None]
             if not maps:
                 return np.zeros(self.shape, dtype=np.float32), np.zeros(self.shape, dtype=bool)
             total = np.sum(maps, axis=0) if self.evidence else np.mean(maps, axis=0).astype(np.float32)

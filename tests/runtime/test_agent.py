@@ -5,6 +5,7 @@ import pytest
 
 from runtime import codec, keys
 from runtime.agent import Agent
+from runtime.grid import DX, DY
 from runtime.swarm_config import SwarmConfig
 
 OVER = {"width": 20, "height": 20, "n_vehicles": 3, "n_targets": 1, "n_obstacles": 0, "fusion": "evidence"}
@@ -82,3 +83,23 @@ def test_the_collision_rule_and_the_policy_see_the_vehicles_whose_poses_are_fres
     place(b, 1, (6, 5), step=20, heard=0.0)
     ages, max_age = b._pose_ages(20, now=100.0)
     assert (ages <= max_age).tolist() == [False, True, False]
+
+
+def test_each_boat_works_out_the_same_joint_collision_answer_on_its_own():
+    """Two boats head-on along the north edge and a third closing from the south: each agent,
+    from the poses alone, takes its part of one assignment with no shared cell and no swap."""
+    poses = {0: (5, 0, 0), 1: (7, 0, 4), 2: (6, 2, 2)}
+    taken = {}
+    for me in poses:
+        a = Agent(SwarmConfig(mission="fresh", lockstep=True, overrides=OVER), me)
+        for j, (x, y, h) in poses.items():
+            place(a, j, (x, y), step=4, heard=0.0)
+            a.peers[j].pose = (x, y, h)
+        a.pos, a.heading = poses[me][:2], poses[me][2]
+        taken[me] = a.decide(4, now=0.0)
+    new = {me: (x + int(DX[taken[me]]), y + int(DY[taken[me]])) for me, (x, y, _) in poses.items()}
+    assert len(set(new.values())) == 3, new
+    for i in poses:
+        for j in poses:
+            assert i == j or not (new[i] == poses[j][:2] and new[j] == poses[i][:2]), "a swap"
+    assert all(0 <= y < 20 for _, y in new.values())

@@ -125,7 +125,7 @@ def test_bad_messages_name_their_reason(data, reason, kw):
 def test_header_layout_is_the_documented_one():
     raw = codec.encode_pose(MID, 3, 9, 11, 1, 2, 5, True)
     magic, ver, typ, flags, mid, veh, seq, step = struct.unpack_from("<4sBBHIIII", raw)
-    assert (magic, ver, typ, flags, mid, veh, seq, step) == (b"USVM", 1, 1, 0, MID, 3, 9, 11)
+    assert (magic, ver, typ, flags, mid, veh, seq, step) == (b"USVM", 2, 1, 0, MID, 3, 9, 11)
     assert struct.unpack_from("<iiBB", raw, 24) == (1, 2, 5, 1)
 
 
@@ -162,5 +162,19 @@ def test_encoding_from_many_threads_at_once_is_exact():
 
 def test_arrays_travel_little_endian():
     blob = codec.encode_map(1, 0, 1, 1, codec.MapKind.COUNTS, np.array([[[1, 2]], [[3, 258]]]))
-    raw = zstandard.ZstdDecompressor().decompress(blob[codec.HEADER.size + 9 :])
+    raw = zstandard.ZstdDecompressor().decompress(blob[codec.HEADER.size + 14 :])
     assert raw == bytes([1, 0, 2, 0, 3, 0, 2, 1])
+
+
+def test_map_messages_carry_the_senders_epoch_and_role():
+    counts = np.ones((2, 4, 5), dtype=np.int64)
+    blob = codec.encode_map(MID, 1, 1, 7, MapKind.COUNTS, counts, epoch=2**32 - 1, role=codec.MapRole.EARLIER)
+    assert struct.unpack_from("<BHHIBI", blob, codec.HEADER.size)[:5] == (0, 4, 5, 2**32 - 1, 1)
+    m = codec.decode(blob, shape=(4, 5))
+    assert m.body["epoch"] == 2**32 - 1 and m.body["role"] == codec.MapRole.EARLIER
+    d = codec.encode_delta(MID, 1, 2, 8, MapKind.COUNTS, (4, 5), 7, np.array([3]), np.ones((2, 1)), epoch=9)
+    assert codec.decode(d, shape=(4, 5)).body["epoch"] == 9
+    bad = bytearray(blob)
+    bad[codec.HEADER.size + 9] = 7  # no such role
+    with pytest.raises(codec.DecodeError, match="payload"):
+        codec.decode(bytes(bad))

@@ -83,3 +83,62 @@ def test_a_reply_from_any_point_of_a_step_is_the_map_the_next_delta_applies_to(f
         replies.append(ask(a))  # after its command
         assert [r.step for r in replies] == [k, k]
     assert len(pubs["map"].sent) == 2 and len(pubs["delta"].sent) == 27  # keyframes at 1 and 26
+
+
+def _sense(a: Agent, steps: range, rng: np.random.Generator) -> None:
+    r_o = a.mc.obs.r_o
+    for k in steps:
+        z = rng.random(len(a.map.disc_dx)) < 0.3
+        a.map.sense(3 + k % 10, 4, z, r_o, np.zeros((2 * r_o - 1) ** 2, bool))
+
+
+def _replies(a: Agent, key: str) -> list[bytes]:
+    q = Query(keys.vehicle_key(a.cfg.mission, a.me, key))
+    a.on_query(q)
+    return q.replies
+
+
+@pytest.mark.parametrize("recovered", [True, False])
+def test_a_restarted_vehicle_is_a_new_epoch_that_adds_to_its_earlier_counts_once(recovered):
+    """Vehicle 1 restarts; its recovery from vehicle 0's copy succeeds or fails. Either way
+    vehicle 0 drops nothing of the new stream and holds every count of vehicle 1 once, and a
+    late joiner (vehicle 2) holds what vehicle 1 itself holds."""
+    cfg = SwarmConfig(mission="epoch", lockstep=True, overrides={**OVER, "fusion": "evidence"})
+    rng = np.random.default_rng(5)
+    a, old = Agent(cfg, 0), Agent(cfg, 1)
+    _sense(old, range(1, 6), rng)
+    a.handle(keys.vehicle_key(cfg.mission, 1, "map"), old.keyframe(5))
+    np.testing.assert_array_equal(a.peers[1].evidence(), old.map.own)
+    late_old = codec.encode_delta(a.mid, 1, 99, 6, codec.MapKind.COUNTS, a.shape, 5, np.array([0]),
+                                  np.full((2, 1), 1), epoch=old.epoch)  # fmt: skip
+
+    new = Agent(cfg, 1)
+    new.epoch = old.epoch  # restarted within the same millisecond: recovery must still move it on
+    a.step = 5
+    a.serve()
+    copies = [(b, True) for b in _replies(a, "copy/1")] if recovered else []
+    new.recover_from(copies + [(b, False) for b in _replies(a, "map/latest")])
+    assert codec.epoch_after(new.epoch, old.epoch) or not recovered
+    if not recovered:
+        new.epoch = codec.next_epoch(old.epoch)  # its own clock, a millisecond on
+    np.testing.assert_array_equal(new.map.own, old.map.own if recovered else 0)
+    _sense(new, range(7, 10), rng)
+    pubs = {t: Publisher() for t in ("map", "delta")}
+    for k in (9, 10):  # a keyframe, then a delta on it
+        if k == 10:
+            _sense(new, range(10, 11), rng)
+        new.publish_map(pubs["map"], pubs["delta"], k)
+    a.handle(keys.vehicle_key(cfg.mission, 1, "map"), pubs["map"].sent[-1])
+    a.handle(keys.vehicle_key(cfg.mission, 1, "map/delta"), pubs["delta"].sent[-1])
+    assert a.counters.snapshot() == {}, "nothing of the new stream is dropped"
+    everything = old.map.own + new.map.stream()  # each scan of vehicle 1 once
+    np.testing.assert_array_equal(a.peers[1].evidence(), everything)
+    np.testing.assert_array_equal(new.map.own, everything if recovered else new.map.stream())
+    a.handle(keys.vehicle_key(cfg.mission, 1, "map/delta"), late_old)  # the old stream, late
+    assert a.counters.snapshot() == {"epoch": 1}
+    np.testing.assert_array_equal(a.peers[1].evidence(), everything)
+
+    joiner = Agent(cfg, 2)
+    new.serve()
+    joiner.recover_from([(b, False) for b in _replies(new, "map/latest")])
+    np.testing.assert_array_equal(joiner.peers[1].evidence(), new.map.own)

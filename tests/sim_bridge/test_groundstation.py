@@ -200,7 +200,7 @@ def test_callbacks_on_many_threads_and_snapshots_at_once():
         len(v["track"]) == steps and v["map_step"] == steps and not v["dropped"] for v in snap["vehicles"]
     )
     t, _ = s.fused()
-    assert (s.vehicles[0].map[1].sum(), s.vehicles[2].map[1].sum()) == (steps, steps)
+    assert (s.vehicles[0].counts[1].sum(), s.vehicles[2].counts[1].sum()) == (steps, steps)
     assert np.count_nonzero(t) == 3 * W  # rows 0..2, every column looked at
 
 

@@ -33,6 +33,8 @@ CASES = {
     "field, count rule": scenario(
         "small", fusion="evidence", protocol="field", field_rule="count", n_vehicles=4
     ),
+    "crowded, joint rule": scenario("small", fusion="evidence", n_vehicles=6, n_obstacles=6),
+    "crowded, paper rule": scenario("small", fusion="evidence", n_vehicles=6, collision_rule="paper"),
     "no avoidance, wide turns": scenario("small", fusion="evidence", avoidance=False, turn_limit=2),
     "own-sensing r_g": dataclasses.replace(
         scenario("small", fusion="evidence", n_vehicles=4),
@@ -72,6 +74,8 @@ def test_the_compiled_core_steps_as_the_numpy_core(name):
         np.testing.assert_allclose(b[1], reward, rtol=1e-9, atol=1e-12, err_msg=f"rewards at step {k}")
         for x, y in zip(rest, b[2:], strict=True):
             np.testing.assert_array_equal(y, x, err_msg=f"step {k}")
+    if name.startswith("crowded"):
+        assert any(seen[3].any() for seen in ref_seen), "the collision rule never acted"
     for field in STATE:  # moves, counts and beliefs: the same integers and floats
         np.testing.assert_array_equal(getattr(jit, field), getattr(ref, field), err_msg=field)
     for field in STATS:  # sums in numpy's order: equal within rounding wherever they are read
