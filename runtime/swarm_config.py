@@ -105,12 +105,32 @@ class BridgeConfig:
     """End the mission after this many seconds of search (0 = no limit; k_max always applies)."""
     end_mode: str = "HOLD"
     """The mode every boat is left in when the mission ends: HOLD or RTL."""
+    fence: bool = True
+    """Before arming, make the autopilot keep the area itself: its fence and its failsafe on the
+    bridge's heartbeat (sim_bridge/mavlink/safety.py), read back; refuse to arm otherwise."""
+    fence_buffer_m: float = 10.0
+    """The autopilot's fence lies this far outside the area's edge (room for a turn at the edge
+    cells; the autopilot stops FENCE_MARGIN, 2 m by default, short of its fence)."""
+    fence_action: str = "HOLD"
+    """What the autopilot does at its fence: HOLD or RTL."""
+    failsafe_s: float = 5.0
+    """The autopilot acts when the bridge's heartbeat has been silent this long (FS_GCS_TIMEOUT,
+    in the autopilot's seconds: SITL at speedup S counts S of them in a wall second)."""
+    failsafe_action: str = "HOLD"
+    """What the autopilot does when the bridge falls silent: HOLD or RTL."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("guided", "mission"):
             raise ValueError(f"bridge.mode must be guided or mission, got {self.mode!r}")
-        if self.end_mode not in ("HOLD", "RTL"):
-            raise ValueError(f"bridge.end_mode must be HOLD or RTL, got {self.end_mode!r}")
+        for name in ("end_mode", "fence_action", "failsafe_action"):
+            if getattr(self, name) not in ("HOLD", "RTL"):
+                raise ValueError(f"bridge.{name} must be HOLD or RTL, got {getattr(self, name)!r}")
+        if self.fence_buffer_m < 0:
+            raise ValueError("bridge.fence_buffer_m must be >= 0")
+        if not 2.0 <= self.failsafe_s <= 120.0:
+            raise ValueError(
+                f"bridge.failsafe_s must lie in [2, 120] (FS_GCS_TIMEOUT), got {self.failsafe_s}"
+            )
         for name in ("cell_m", "acceptance_m", "agent_silence_s", "link_timeout_s", "ready_timeout_s",
                      "arm_timeout_s", "retry_s", "position_hz"):  # fmt: skip
             if getattr(self, name) <= 0:

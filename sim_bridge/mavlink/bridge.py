@@ -49,6 +49,7 @@ from sim_bridge.mavlink.ending import MissionEnd
 from sim_bridge.mavlink.geo import Geo
 from sim_bridge.mavlink.link import Link, mode_name
 from sim_bridge.mavlink.mission import upload
+from sim_bridge.mavlink.safety import area_polygon, arm_safely, stand_down
 from sim_bridge.world_model import sample_world, scan
 
 RESEND_SCAN_S = 1.0
@@ -235,10 +236,13 @@ class Bridge:
         cfg, m, me = self.cfg, self.cfg.mission, self.me
         stop = {"now": False}
         signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
-        guided = self.b.mode == "guided"
+        guided, b = self.b.mode == "guided", self.b
+        fence = area_polygon(self.geo, self.mc.width, self.mc.height, b.fence_buffer_m)
+        prepare = (lambda: arm_safely(self.link, fence, b.fence_action, b.failsafe_s, b.failsafe_action,
+                                      self.link.sysid, self.log)) if b.fence else None  # fmt: skip
         self.timing = {k: round(v, 2) for k, v in bring_up(
-            self.link, "GUIDED" if guided else "HOLD", self.b.arm, self.b.ready_timeout_s, self.b.arm_timeout_s,
-            self.b.retry_s, self.b.position_hz, self.log).items()}  # fmt: skip
+            self.link, "GUIDED" if guided else "HOLD", b.arm, b.ready_timeout_s, b.arm_timeout_s, b.retry_s,
+            b.position_hz, self.log, prepare).items()}  # fmt: skip
         self.link_state = "ok"
         with session(cfg.net, name=f"usv-{me}") as s:
             pubs = {t: s.declare_publisher(keys.vehicle_key(m, me, t), congestion_control=zenoh.CongestionControl.BLOCK)
@@ -315,6 +319,8 @@ class Bridge:
                 f"mission over ({self.end_reason or 'stopped'}) at step {self.step}; leaving the boat in {self.b.end_mode}"
             )
             self._leave(self.b.end_mode)
+            if self.b.fence:
+                stand_down(self.link, self.log)
             self.status(pubs)
             del subs
         print(f"bridge {me}: done at step {self.step}; {self.stats}, malformed MAVLink {self.link.malformed} "

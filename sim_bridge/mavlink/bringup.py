@@ -5,7 +5,8 @@ seconds it refuses arming ("Arm: System not initialised", "Gyros inconsistent") 
 changes (one heartbeat in the new mode, then back to MANUAL), and it reports GLOBAL_POSITION_INT
 at lat = lon = 0 until its GPS has a fix. So the bridge
 
-1. waits for a heartbeat, then for a position fix (``Link.fix``: the EKF's absolute horizontal
+1. waits for a heartbeat, sets up the autopilot's own fence and failsafe (``safety``), then
+   waits for a position fix (``Link.fix``: the EKF's absolute horizontal
    position, a 3D GPS fix) and a position with it, up to ``ready_timeout_s``;
 2. asks for its mode (and arming) every ``retry_s`` until the heartbeats show both held
    (``HELD_BEATS`` in a row), up to ``arm_timeout_s``, logging every attempt with the
@@ -84,12 +85,17 @@ def _wait(
 
 
 def bring_up(link: Link, mode: str, arm: bool, ready_timeout_s: float, arm_timeout_s: float, retry_s: float,
-             position_hz: float, log: Callable[[str], None]) -> dict[str, float]:  # fmt: skip
-    """Heartbeat, fix, then ``mode`` (and arming) held; the wall seconds each took from the
-    start. Raises ``RuntimeError`` with the autopilot's state when a bound runs out."""
+             position_hz: float, log: Callable[[str], None],
+             prepare: Callable[[], object] | None = None) -> dict[str, float]:  # fmt: skip
+    """Heartbeat, ``prepare`` (the autopilot's own fence and failsafe), fix, then ``mode`` (and
+    arming) held; the wall seconds each took from the start. Raises ``RuntimeError`` with the
+    autopilot's state when a bound runs out, and what ``prepare`` raises."""
     t0 = time.monotonic()
     _wait(link, lambda: link.last_heartbeat > 0, ready_timeout_s, "no heartbeat from the autopilot", log)
     out = {"heartbeat_s": time.monotonic() - t0}
+    if prepare is not None:
+        prepare()
+        out["safety_s"] = time.monotonic() - t0
     link.request_rates(position_hz)
     _wait(link, lambda: link.fix and link.position is not None, ready_timeout_s, "no position fix", log)
     out["fix_s"] = time.monotonic() - t0

@@ -77,7 +77,7 @@ class Link:
             )
         except Exception as exc:  # pymavlink raises many kinds for a bad connection string
             raise ValueError(f"cannot open MAVLink connection {url!r}: {exc}") from None
-        self.target_system, self.target_component = target_system, 0
+        self.sysid, self.target_system, self.target_component = sysid, target_system, 0
         self.last_heartbeat = 0.0
         self.custom_mode: int | None = None
         self.armed = False
@@ -96,8 +96,9 @@ class Link:
         self._hb_sent = 0.0
 
     # ------------------------------------------------------------------ io
-    def heartbeat(self, now: float, period: float = 1.0) -> None:
-        """Our heartbeat as a companion computer, at most every ``period`` seconds."""
+    def heartbeat(self, now: float, period: float = 0.5) -> None:
+        """Our heartbeat as a companion computer, at most every ``period`` seconds (the
+        autopilot's failsafe counts it: twice a second leaves a 5 s timeout ten beats)."""
         if now - self._hb_sent >= period:
             self.conn.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             self._hb_sent = now

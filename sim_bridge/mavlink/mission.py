@@ -1,12 +1,19 @@
-"""The MAVLink mission protocol (upload), as ArduPilot speaks it.
+"""The MAVLink mission protocol (upload and download), as ArduPilot speaks it, for the mission
+and for the fence (``mission_type``).
 
-MISSION_COUNT, then the autopilot asks for each item by sequence -- ArduPilot with MISSION_REQUEST
-(id 40), newer stacks with MISSION_REQUEST_INT; both are answered with MISSION_ITEM_INT. Item 0
-is home; the waypoints are 1..N. A request may come twice (answered twice); when nothing comes
-for ``item_timeout`` the count is sent again, ``retries`` times at most. MISSION_ACK ends it.
+Upload: MISSION_COUNT, then the autopilot asks for each item by sequence -- ArduPilot with
+MISSION_REQUEST (id 40), newer stacks with MISSION_REQUEST_INT; both are answered with
+MISSION_ITEM_INT. A request may come twice (answered twice); when nothing comes for
+``item_timeout`` the count is sent again, ``retries`` times at most. MISSION_ACK ends it. In a
+mission item 0 is home and the waypoints are 1..N. Download: MISSION_REQUEST_LIST, MISSION_COUNT,
+then MISSION_REQUEST_INT for each item (asked again when it does not come), then our
+MISSION_ACK. The bridge's heartbeat goes on throughout: the autopilot's failsafe watches it.
 """
 
 from __future__ import annotations
+
+import time
+from collections.abc import Callable
 
 from sim_bridge.mavlink.link import Link, mav
 
@@ -19,21 +26,21 @@ def _item(link: Link, seq: int, lat: float, lon: float) -> None:
     )  # fmt: skip
 
 
-def upload(link: Link, home: tuple[float, float], points: list[tuple[float, float]], item_timeout: float = 1.0,
-           retries: int = 5) -> bool:  # fmt: skip
-    """Upload ``points`` (lat, lon) after ``home``; True when the autopilot accepts the mission."""
-    items = [home, *points]
-    link.conn.mav.mission_count_send(
-        link.target_system, link.target_component, len(items), mav.MAV_MISSION_TYPE_MISSION
-    )
+def send_items(link: Link, count: int, send: Callable[[int], None], mission_type: int, item_timeout: float = 1.0,
+               retries: int = 5) -> bool:  # fmt: skip
+    """Upload ``count`` items, item ``s`` sent by ``send(s)``; True when the autopilot accepts."""
+    link.conn.mav.mission_count_send(link.target_system, link.target_component, count, mission_type)
     misses = 0
     while True:
+        link.heartbeat(time.monotonic())
         msgs = link.poll(item_timeout)
         answered = False
         for m in msgs:
             t = m.get_type()
-            if t in ("MISSION_REQUEST", "MISSION_REQUEST_INT") and 0 <= m.seq < len(items):
-                _item(link, m.seq, *items[m.seq])
+            if getattr(m, "mission_type", mission_type) != mission_type:
+                continue
+            if t in ("MISSION_REQUEST", "MISSION_REQUEST_INT") and 0 <= m.seq < count:
+                send(m.seq)
                 answered = True
             elif t == "MISSION_ACK":
                 return m.type == mav.MAV_MISSION_ACCEPTED
@@ -41,8 +48,48 @@ def upload(link: Link, home: tuple[float, float], points: list[tuple[float, floa
             misses += 1
             if misses > retries:
                 return False
-            link.conn.mav.mission_count_send(
-                link.target_system, link.target_component, len(items), mav.MAV_MISSION_TYPE_MISSION
-            )
+            link.conn.mav.mission_count_send(link.target_system, link.target_component, count, mission_type)
         else:
             misses = 0
+
+
+def upload(link: Link, home: tuple[float, float], points: list[tuple[float, float]], item_timeout: float = 1.0,
+           retries: int = 5) -> bool:  # fmt: skip
+    """Upload ``points`` (lat, lon) after ``home``; True when the autopilot accepts the mission."""
+    items = [home, *points]
+    return send_items(link, len(items), lambda s: _item(link, s, *items[s]), mav.MAV_MISSION_TYPE_MISSION,
+                      item_timeout, retries)  # fmt: skip
+
+
+def download(link: Link, mission_type: int, item_timeout: float = 1.0, retries: int = 5) -> list | None:
+    """Every item the autopilot holds of ``mission_type`` (MISSION_ITEM_INT messages, in order);
+    None when it does not answer."""
+    tgt, comp = link.target_system, link.target_component
+
+    def ask(what: Callable[[], None], want: str, seq: int | None = None):
+        for _ in range(retries + 1):
+            what()
+            deadline = time.monotonic() + item_timeout
+            while time.monotonic() < deadline:
+                link.heartbeat(time.monotonic())
+                for m in link.poll(0.05):
+                    same = getattr(m, "mission_type", mission_type) == mission_type
+                    if m.get_type() == want and same and (seq is None or m.seq == seq):
+                        return m
+        return None
+
+    head = ask(lambda: link.conn.mav.mission_request_list_send(tgt, comp, mission_type), "MISSION_COUNT")
+    if head is None:
+        return None
+    items = []
+    for s in range(head.count):
+        it = ask(
+            lambda s=s: link.conn.mav.mission_request_int_send(tgt, comp, s, mission_type),
+            "MISSION_ITEM_INT",
+            s,
+        )
+        if it is None:
+            return None
+        items.append(it)
+    link.conn.mav.mission_ack_send(tgt, comp, mav.MAV_MISSION_ACCEPTED, mission_type)
+    return items

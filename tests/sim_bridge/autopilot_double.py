@@ -1,4 +1,4 @@
-"""An ArduPilot Rover (boat frame) stand-in that speaks real MAVLink over UDP, built on pymavlink.
+"""An ArduPilot Rover (boat frame) stand-in that speaks real MAVLink 2 over UDP, built on pymavlink.
 
 It does what SPEC §4 and the SITL README record of Rover V4.7 SITL, cold start included: it
 starts in MANUAL; until its EKF is "ready" (``ekf_delay`` seconds) it sends GLOBAL_POSITION_INT
@@ -11,10 +11,15 @@ mask 3576) echoed as POSITION_TARGET_GLOBAL_INT with type mask 65016, as SITL ec
 boat driving there at ``speed`` m/s and holding on arrival; the mission protocol answered with MISSION_REQUEST (id 40), home as item 0, one request
 lost and one duplicated to exercise the sender's retries, MISSION_ACK 0; in AUTO it reports
 MISSION_ITEM_REACHED and "Mission Complete". GLOBAL_POSITION_INT goes out at ``gpi_hz``.
+The fence (mission type FENCE) is uploaded as ArduPilot takes it (MISSION_REQUEST with the type)
+and downloaded (MISSION_REQUEST_LIST, MISSION_COUNT, MISSION_ITEM_INT); parameters are set and
+read as ArduPilot answers them (PARAM_VALUE), except those named in ``ignore_params``, which it
+echoes unchanged (a firmware that does not take them).
 ``pause(seconds)`` cuts the link both ways; ``garbage()`` sends bytes that are not MAVLink.
 
 What it does not model: wind, tide and drift; steering dynamics (it moves straight at a constant
-speed); EKF states other than ready/not ready; parameters; any message not listed above.
+speed); EKF states other than ready/not ready; what a fence or a failsafe parameter does; any
+message not listed above.
 """
 
 from __future__ import annotations
@@ -37,11 +42,13 @@ EKF_COLD = 0xA7
 
 class AutopilotDouble(threading.Thread):
     def __init__(self, port: int, sysid: int, lat: float, lon: float, speed: float = 40.0, gpi_hz: float = 10.0,
-                 ekf_delay: float = 0.0, arm_failures: int = 1, lose_first_request: bool = True) -> None:  # fmt: skip
+                 ekf_delay: float = 0.0, arm_failures: int = 1, lose_first_request: bool = True,
+                 ignore_params: tuple[str, ...] = ()) -> None:  # fmt: skip
         super().__init__(daemon=True)
         self.conn = mavutil.mavlink_connection(
             f"udpin:127.0.0.1:{port}", source_system=sysid, source_component=1
         )
+        self.conn.auto_mavlink_version(b"\xfd")  # MAVLink 2 from the first frame, as ArduPilot
         self.sysid, self.lat, self.lon, self.speed, self.gpi_hz = sysid, lat, lon, speed, gpi_hz
         self.mode, self.armed = MODES["MANUAL"], False
         self.revert = False  # a mode change taken before the EKF is ready: shown by one heartbeat
@@ -56,6 +63,12 @@ class AutopilotDouble(threading.Thread):
         self.arm_failures = arm_failures
         self.lose_first_request = lose_first_request
         self.duplicated = False
+        self.params: dict[str, float] = {"FENCE_ENABLE": 0.0, "FENCE_TYPE": 6.0, "FENCE_ACTION": 1.0,
+                                         "FS_GCS_ENABLE": 0.0, "FS_GCS_TIMEOUT": 5.0, "FS_ACTION": 2.0,
+                                         "MAV_GCS_SYSID": 255.0}  # fmt: skip
+        self.ignore_params = ignore_params
+        self.fence: dict[int, tuple[int, int, int]] = {}  # seq -> (command, lat, lon)
+        self.fence_expected = 0
         self.ekf_ready_at = time.monotonic() + ekf_delay
         self.paused_until = 0.0
         self.stop = threading.Event()
@@ -100,6 +113,34 @@ class AutopilotDouble(threading.Thread):
                 self.target = (lat, lon)
                 self.conn.mav.position_target_global_int_send(0, m.coordinate_frame, ECHOED_MASK, m.lat_int, m.lon_int,
                                                               0, 0, 0, 0, 0, 0, 0, 0, 0)  # fmt: skip
+        elif t in ("PARAM_SET", "PARAM_REQUEST_READ"):
+            name = m.param_id
+            if t == "PARAM_SET" and name not in self.ignore_params:
+                self.params[name] = float(m.param_value)
+            if name in self.params:
+                self.conn.mav.param_value_send(name.encode(), self.params[name], mav.MAV_PARAM_TYPE_REAL32,
+                                               len(self.params), 0)  # fmt: skip
+        elif t == "MISSION_COUNT" and m.mission_type == mav.MAV_MISSION_TYPE_FENCE:
+            self.fence, self.fence_expected = {}, m.count
+            self.conn.mav.mission_request_send(0, 0, 0, mav.MAV_MISSION_TYPE_FENCE)
+        elif t == "MISSION_ITEM_INT" and m.mission_type == mav.MAV_MISSION_TYPE_FENCE:
+            self.fence[m.seq] = (m.command, m.x, m.y)
+            if m.seq + 1 < self.fence_expected:
+                self.conn.mav.mission_request_send(0, 0, m.seq + 1, mav.MAV_MISSION_TYPE_FENCE)
+            else:
+                self.conn.mav.mission_ack_send(0, 0, mav.MAV_MISSION_ACCEPTED, mav.MAV_MISSION_TYPE_FENCE)
+        elif t == "MISSION_REQUEST_LIST" and m.mission_type == mav.MAV_MISSION_TYPE_FENCE:
+            self.conn.mav.mission_count_send(0, 0, len(self.fence), mav.MAV_MISSION_TYPE_FENCE)
+        elif (
+            t == "MISSION_REQUEST_INT"
+            and m.mission_type == mav.MAV_MISSION_TYPE_FENCE
+            and m.seq in self.fence
+        ):
+            cmd, lat, lon = self.fence[m.seq]
+            self.conn.mav.mission_item_int_send(0, 0, m.seq, mav.MAV_FRAME_GLOBAL, cmd, 0, 1, len(self.fence), 0, 0, 0,
+                                                lat, lon, 0.0, mav.MAV_MISSION_TYPE_FENCE)  # fmt: skip
+        elif t == "MISSION_ACK":
+            pass
         elif t == "MISSION_COUNT":
             self.expected, self.items, self.duplicated = m.count, {}, False
             self._request(0)

@@ -13,6 +13,7 @@ from sim_bridge.mavlink.bringup import bring_up
 from sim_bridge.mavlink.geo import Geo
 from sim_bridge.mavlink.link import POSITION_ONLY, Link, mode_number
 from sim_bridge.mavlink.mission import upload
+from sim_bridge.mavlink.safety import area_polygon, arm_safely, stand_down
 from tests.sim_bridge.autopilot_double import ECHOED_MASK, MODES, AutopilotDouble
 
 LAT, LON = -35.363261, 149.165230
@@ -291,3 +292,34 @@ def test_the_geofence_aims_beyond_the_target_only_inside_the_area():
     assert b.aim((5, 0)) == (5, 0) and b.aim((5, 3)) == (5, 2)
     assert Bridge(SwarmConfig(scenario="small", bridge=BridgeConfig(lead_cells=0)), 0,
                   f"udpout:127.0.0.1:{free_udp_port()}").aim((5, 5)) == (5, 5)  # fmt: skip
+
+
+def test_the_fence_and_the_failsafe_go_on_the_autopilot_and_are_read_back():
+    geo = Geo(LAT, LON, 10.0, 90.0)
+    fence = area_polygon(geo, 32, 20, 10.0)
+    # the corners lie half a cell plus the buffer outside the outer cell centres
+    x, y = geo.to_grid(fence[2][0] / 1e7, fence[2][1] / 1e7)
+    assert x == pytest.approx(31 + 1.5, abs=1e-3) and y == pytest.approx(19 + 1.5, abs=1e-3)
+    with running(1) as (d, link):
+        assert link.wait_heartbeat(5.0)
+        lines: list[str] = []
+        arm_safely(link, fence, "HOLD", 7.0, "RTL", 1, lines.append)
+        assert [d.fence[s] for s in range(4)] == [(5001, lat, lon) for lat, lon in fence]
+        assert d.params["FENCE_ENABLE"] == 1 and d.params["FENCE_TYPE"] == 4 and d.params["FENCE_ACTION"] == 2
+        assert (
+            d.params["FS_GCS_ENABLE"] == 1 and d.params["FS_GCS_TIMEOUT"] == 7 and d.params["FS_ACTION"] == 1
+        )
+        assert d.params["MAV_GCS_SYSID"] == 1 and "read back" in lines[-1]
+        stand_down(link, lines.append)
+        assert d.params["FS_GCS_ENABLE"] == 0
+
+
+@pytest.mark.parametrize("ignored", ["FENCE_ENABLE", "FS_GCS_ENABLE"])
+def test_the_bridge_refuses_to_arm_when_the_autopilot_does_not_take_its_safety(ignored):
+    with running(1, ignore_params=(ignored,)) as (d, link):
+        assert link.wait_heartbeat(5.0)
+        fence = area_polygon(Geo(LAT, LON), 8, 8, 0.0)
+        with pytest.raises(RuntimeError, match=f"{ignored} reads 0.0, not 1: refusing to arm"):
+            bring_up(link, "GUIDED", True, 5.0, 5.0, 0.5, 10.0, print,
+                     lambda: arm_safely(link, fence, "HOLD", 5.0, "HOLD", 1, print))  # fmt: skip
+        assert not d.armed
