@@ -236,7 +236,7 @@ def sitl_config(
     """The swarm config of docs/sitl.md for ``n`` boats on the small scenario (``overrides``: more
     scenario fields)."""
     b = {"sitl_targets": True, "agent_silence_s": 3.0, "retry_s": 1.0, "ready_timeout_s": 90.0,
-         "arm_timeout_s": 90.0, "time_limit_s": 240.0, **bridge}  # fmt: skip
+         "arm_timeout_s": 90.0, "time_limit_s": 240.0, "failsafe_s": 30.0, **bridge}  # fmt: skip
     return SwarmConfig(
         mission=f"sitl{n}", scenario="small", vehicles=n, policy="lawnmower", lockstep=False, episode=episode,
         world_timeout=60.0, start_timeout=60.0, overrides={"fusion": "evidence", **(overrides or {})},
@@ -244,10 +244,47 @@ def sitl_config(
     )  # fmt: skip
 
 
+def rogue_target(url: str, sysid: int, lat: float, lon: float, seconds: float) -> float | None:
+    """Behind the bridge's back, on another port of the autopilot: heartbeats as the boat's
+    companion (``sysid``), GUIDED, and a position target at (lat, lon), for ``seconds``; when
+    the autopilot first showed GUIDED (monotonic), None if never."""
+    conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=192)
+    guided, last_beat, last_ask = None, 0.0, 0.0
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        now = time.monotonic()
+        if now - last_beat > 0.2:
+            conn.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            last_beat = now
+        if now - last_ask > 0.5:
+            if guided is None:
+                conn.mav.command_long_send(
+                    sysid, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, MODES["GUIDED"], 0, 0, 0, 0, 0
+                )
+            conn.mav.set_position_target_global_int_send(0, sysid, 1, mav.MAV_FRAME_GLOBAL_INT, 3576,
+                                                         round(lat * 1e7), round(lon * 1e7), 0, 0, 0, 0, 0, 0,
+                                                         0, 0, 0)  # fmt: skip
+            last_ask = now
+        m = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.05)
+        if (
+            guided is None
+            and m is not None
+            and m.get_srcSystem() == sysid
+            and m.custom_mode == MODES["GUIDED"]
+        ):
+            guided = time.monotonic()
+    conn.close()
+    return guided
+
+
 def run_mission(folder: Path, n: int, tmp: Path, speedup: int = 10, episode: int = 0, kill_at: int = 0,
-                timeout: float = 240.0, overrides: dict | None = None, **bridge) -> Run:  # fmt: skip
+                timeout: float = 240.0, overrides: dict | None = None, kill_bridge_at: int = 0,
+                **bridge) -> Run:  # fmt: skip
     """One mission on ``n`` cold SITL boats, to its end; with ``kill_at`` > 0 vehicle 1's agent is
-    killed (SIGKILL) at that step, restarted once its boat holds, and the times recorded."""
+    killed (SIGKILL) at that step, restarted once its boat holds, and the times recorded. With
+    ``kill_bridge_at`` > 0 vehicle 1's bridge is killed at that step instead; once its boat
+    holds, a target 300 m beyond the area's north edge goes to its autopilot behind the
+    bridge's back (``rogue_target``, on SERIAL2) for 15 s, and the run stops there."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = subprocess.Popen([*CMD, "router", "--listen", endpoint], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)  # fmt: skip
@@ -282,6 +319,9 @@ def run_mission(folder: Path, n: int, tmp: Path, speedup: int = 10, episode: int
         if kill_at and msg.vehicle == 1 and msg.step >= kill_at and "at" not in run.kill:
             procs["agent1"].send_signal(signal.SIGKILL)
             run.kill.update(at=time.monotonic(), step=msg.step)
+        if kill_bridge_at and msg.vehicle == 1 and msg.step >= kill_bridge_at and "at" not in run.kill:
+            procs["bridge1"].send_signal(signal.SIGKILL)
+            run.kill.update(at=time.monotonic(), step=msg.step)
 
     def on_status(sample) -> None:
         try:
@@ -306,7 +346,17 @@ def run_mission(folder: Path, n: int, tmp: Path, speedup: int = 10, episode: int
                 spawn(f"agent{i}", ["agent", "--vehicle", str(i)])
             deadline = run.started + timeout
             while time.monotonic() < deadline and any(p.poll() is None for p in procs.values()):
-                if "at" in run.kill and "restart" not in run.kill:
+                if kill_bridge_at and "at" in run.kill:
+                    held = run.watchers[1].first(run.kill["at"], MODES["HOLD"])
+                    if held is not None:
+                        run.kill.update(hold=held, rogue=time.monotonic())
+                        lat, lon = geo.to_latlon(mc.width / 2, -30.0)
+                        port = f"tcp:127.0.0.1:{5763 + 10 * run.sitls[1].instance}"
+                        run.kill.update(
+                            guided=rogue_target(port, 2, lat, lon, 15.0), rogue_end=time.monotonic()
+                        )
+                        break
+                elif "at" in run.kill and "restart" not in run.kill:
                     held = run.watchers[1].first(run.kill["at"], MODES["HOLD"])
                     if held is not None:
                         run.kill.update(hold=held)

@@ -91,3 +91,32 @@ def test_a_killed_agent_holds_its_boat_and_the_restarted_one_resumes(tmp_path):
     assert run.watchers[1].moving_after(k["restart"]) is not None
     after = [s for t, s in run.steps[1] if t > k["restart"]]
     assert after and after[-1] > k["step"] + 5
+
+
+def test_the_autopilot_keeps_its_fence_and_holds_when_the_bridge_dies(tmp_path):
+    """The bridge's safety lives on the autopilot: kill -9 of a bridge stops its boat within the
+    failsafe's time, and a target far outside the area sent behind the bridge's back (another
+    port of the autopilot) is stopped at the autopilot's fence."""
+    speedup, failsafe_s, buffer_m = 10, 30.0, 10.0
+    run = run_mission(FOLDER, 2, tmp_path, speedup=speedup, kill_bridge_at=6, failsafe_s=failsafe_s,
+                      fence_buffer_m=buffer_m, timeout=150.0)  # fmt: skip
+    logs = "\n".join(f"--- {k}\n{v[-1500:]}" for k, v in sorted(run.logs.items()))
+    for i in range(2):  # each bridge read its fence and failsafe back before arming
+        assert "fence (4 vertices, HOLD on breach) and failsafe (HOLD after 30 s" in run.logs[f"bridge{i}"], (
+            logs
+        )
+    k = run.kill
+    assert "hold" in k and "rogue_end" in k, (k, logs)
+    # the autopilot's own failsafe: HOLD within its timeout (in wall seconds at this speedup),
+    # plus the heartbeats' period and the watcher's
+    assert k["hold"] - k["at"] <= failsafe_s / speedup + 1.5, k
+    assert k["guided"] is not None, "the autopilot never took GUIDED from the second port"
+    mc, geo, ws = run.cfg.mission_config(), run.geo, run.watchers[1]
+    with ws.lock:
+        after = [(t, *geo.to_grid(lat, lon), v) for t, lat, lon, v in ws.positions if t > k["guided"]]
+    assert after and max(v for *_, v in after) > 1.0, "the boat never went for the target"
+    # never beyond the fence (the area's edge, half a cell out, plus the buffer), within 3 m
+    out_m = max(max(-0.5 - y, -0.5 - x, x - mc.width + 0.5, y - mc.height + 0.5) for _, x, y, _ in after)
+    assert out_m * geo.cell_m <= buffer_m + 3.0, out_m
+    # and it stopped there: the last two seconds at a standstill
+    assert all(v < 0.5 for t, *_, v in after if t > k["rogue_end"] - 2.0), after[-10:]
