@@ -30,27 +30,24 @@ def send_items(link: Link, count: int, send: Callable[[int], None], mission_type
                retries: int = 5) -> bool:  # fmt: skip
     """Upload ``count`` items, item ``s`` sent by ``send(s)``; True when the autopilot accepts."""
     link.conn.mav.mission_count_send(link.target_system, link.target_component, count, mission_type)
-    misses = 0
+    misses, heard = 0, time.monotonic()
     while True:
         link.heartbeat(time.monotonic())
-        msgs = link.poll(item_timeout)
-        answered = False
-        for m in msgs:
-            t = m.get_type()
+        for m in link.poll(0.05):  # the autopilot's other messages do not count as an answer
             if getattr(m, "mission_type", mission_type) != mission_type:
                 continue
+            t = m.get_type()
             if t in ("MISSION_REQUEST", "MISSION_REQUEST_INT") and 0 <= m.seq < count:
                 send(m.seq)
-                answered = True
+                misses, heard = 0, time.monotonic()
             elif t == "MISSION_ACK":
                 return m.type == mav.MAV_MISSION_ACCEPTED
-        if not answered:
+        if time.monotonic() - heard > item_timeout:
             misses += 1
             if misses > retries:
                 return False
             link.conn.mav.mission_count_send(link.target_system, link.target_component, count, mission_type)
-        else:
-            misses = 0
+            heard = time.monotonic()
 
 
 def upload(link: Link, home: tuple[float, float], points: list[tuple[float, float]], item_timeout: float = 1.0,

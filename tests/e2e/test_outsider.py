@@ -42,7 +42,7 @@ def map_values(kind, raw, n):
 
 def decode(data):
     magic, version, mtype, flags, mission, vehicle, seq, step = HEADER.unpack_from(data)
-    assert (magic, version, flags) == (b"USVM", 1, 0)
+    assert (magic, version, flags) == (b"USVM", 2, 0)
     m = {"type": mtype, "mission": mission, "vehicle": vehicle, "seq": seq, "step": step}
     p = data[HEADER.size :]
     if mtype == POSE:
@@ -58,13 +58,13 @@ def decode(data):
         assert len(p) == 6 + 4 * n
         m["declared"] = np.frombuffer(p[6:], dtype="<u4").astype(np.int64)
     elif mtype == MAP_KEY:
-        m["kind"], h, w, size = struct.unpack_from("<BHHI", p)
-        raw = unzstd(p[9:], size)
+        m["kind"], h, w, m["epoch"], m["role"], size = struct.unpack_from("<BHHIBI", p)
+        raw = unzstd(p[14:], size)
         v = map_values(m["kind"], raw, h * w)
         m["shape"], m["values"] = (h, w), v.reshape((2, h, w) if m["kind"] == COUNTS else (h, w))
     elif mtype == MAP_DELTA:
-        m["kind"], h, w, m["base"], n, size = struct.unpack_from("<BHHIII", p)
-        raw = unzstd(p[17:], size)
+        m["kind"], h, w, m["epoch"], m["base"], n, size = struct.unpack_from("<BHHIIII", p)
+        raw = unzstd(p[21:], size)
         m["shape"] = (h, w)
         m["cells"] = np.cumsum(np.frombuffer(raw[: 4 * n], dtype="<u4").astype(np.int64))
         m["values"] = map_values(m["kind"], raw[4 * n :], n)
@@ -207,12 +207,14 @@ def test_an_outside_program_joins_a_running_swarm_and_decodes_everything(tmp_pat
     # the queryables: every agent answers map/latest with its own counts, copy/<u> with u's
     latest = replies[f"usv/{mission}/*/map/latest"]
     assert sorted(decode(d)["vehicle"] for _, d in latest) == list(range(n))
-    for _, data in latest:
-        assert decode(data)["kind"] == COUNTS
+    for _, data in latest:  # no agent restarted: each one's stream of its only epoch
+        assert decode(data)["kind"] == COUNTS and decode(data)["role"] == 0
+    epochs = {msg["vehicle"]: msg["epoch"] for _, msg in msgs if msg["type"] in (MAP_KEY, MAP_DELTA)}
     for u in range(n):
         for key, data in replies[f"usv/{mission}/*/copy/{u}"]:
             msg = decode(data)
             assert msg["vehicle"] == u and msg["kind"] == COUNTS and key.endswith(f"/copy/{u}")
+            assert msg["role"] == 2 and msg["epoch"] == epochs[u]
 
     # the commands of the last step declare every target when the mission found them
     last = max(msg["step"] for _, msg in msgs if msg["type"] == CMD)
