@@ -206,6 +206,8 @@ class Run:
     ended: float = 0.0
     kill: dict = field(default_factory=dict)
     leftover: list[int] = field(default_factory=list)  # pids still alive after the run
+    homes: list[tuple[float, float, float]] = field(default_factory=list)  # each SITL's home
+    sim_params: list[dict] = field(default_factory=list)  # what each SITL read back of sim_params
 
     @property
     def targets(self) -> set[int]:
@@ -277,14 +279,40 @@ def rogue_target(url: str, sysid: int, lat: float, lon: float, seconds: float) -
     return guided
 
 
+def set_sim_params(url: str, sysid: int, params: dict[str, float], timeout: float = 10.0) -> dict[str, float]:
+    """SITL's own parameters (SIM_WIND_SPD, ...) set on another port of the autopilot; the values
+    it reads back."""
+    end = time.monotonic() + timeout
+    conn = None
+    while conn is None:  # SITL opens its other ports once its loop runs
+        try:
+            conn = mavutil.mavlink_connection(url, source_system=250, source_component=191)
+        except OSError:
+            if time.monotonic() > end:
+                return {}
+            time.sleep(0.2)
+    got: dict[str, float] = {}
+    while time.monotonic() < end and len(got) < len(params):
+        for name, value in params.items():
+            if name not in got:
+                conn.mav.param_set_send(sysid, 1, name.encode(), float(value), mav.MAV_PARAM_TYPE_REAL32)
+        m = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+        if m is not None and m.param_id in params and abs(m.param_value - params[m.param_id]) < 1e-3:
+            got[m.param_id] = float(m.param_value)
+    conn.close()
+    return got
+
+
 def run_mission(folder: Path, n: int, tmp: Path, speedup: int = 10, episode: int = 0, kill_at: int = 0,
                 timeout: float = 240.0, overrides: dict | None = None, kill_bridge_at: int = 0,
-                **bridge) -> Run:  # fmt: skip
+                sim_params: dict | None = None, watch_after_s: float = 0.0, **bridge) -> Run:  # fmt: skip
     """One mission on ``n`` cold SITL boats, to its end; with ``kill_at`` > 0 vehicle 1's agent is
     killed (SIGKILL) at that step, restarted once its boat holds, and the times recorded. With
     ``kill_bridge_at`` > 0 vehicle 1's bridge is killed at that step instead; once its boat
     holds, a target 300 m beyond the area's north edge goes to its autopilot behind the
-    bridge's back (``rogue_target``, on SERIAL2) for 15 s, and the run stops there."""
+    bridge's back (``rogue_target``, on SERIAL2) for 15 s, and the run stops there. ``sim_params``
+    go to every SITL once its bridge is up (``set_sim_params``: wind, current); the watchers go
+    on ``watch_after_s`` seconds after the last process exits (an RTL end on its way home)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = subprocess.Popen([*CMD, "router", "--listen", endpoint], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)  # fmt: skip
@@ -334,6 +362,7 @@ def run_mission(folder: Path, n: int, tmp: Path, speedup: int = 10, episode: int
         wait_listening(endpoint, router)
         for i, (inst, home) in enumerate(zip(free_instances(n), homes(cfg), strict=True)):
             run.sitls.append(Sitl.start(folder, inst, speedup, home, i + 1, tmp / f"sitl{i}"))
+            run.homes.append(home)
         for s in run.sitls:
             run.watchers.append(Watcher(s.serial1))
             run.watchers[-1].start()
@@ -344,6 +373,10 @@ def run_mission(folder: Path, n: int, tmp: Path, speedup: int = 10, episode: int
             for i, s in enumerate(run.sitls):
                 spawn(f"bridge{i}", ["bridge", "--vehicle", str(i), "--mavlink", s.serial0])
                 spawn(f"agent{i}", ["agent", "--vehicle", str(i)])
+            for i, s_ in enumerate(run.sitls):  # once its bridge is on SERIAL0, SITL's clock runs
+                if sim_params:
+                    url = f"tcp:127.0.0.1:{5763 + 10 * s_.instance}"
+                    run.sim_params.append(set_sim_params(url, i + 1, sim_params, timeout=30.0))
             deadline = run.started + timeout
             while time.monotonic() < deadline and any(p.poll() is None for p in procs.values()):
                 if kill_bridge_at and "at" in run.kill:
@@ -365,6 +398,7 @@ def run_mission(folder: Path, n: int, tmp: Path, speedup: int = 10, episode: int
                         run.kill.update(restart=time.monotonic())
                 time.sleep(0.1)
             run.ended = time.monotonic()
+            time.sleep(watch_after_s)
             del subs
         run.codes = {name: p.poll() for name, p in procs.items()}
     finally:
