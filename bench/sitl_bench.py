@@ -29,7 +29,7 @@ its bridge is up.
 
     USV_SITL_DIR=../shared/sitl python bench/sitl_bench.py [--boats 3,1] [--speedup 10] [--kill] [--lead-cells 1]
     python bench/sitl_bench.py --boats 3 --wind 5 --end-mode RTL --watch-after 40
-    python bench/sitl_bench.py --boats 1 --mode mission
+    python bench/sitl_bench.py --boats 1 --mode mission --max-missed 1e-9   # the whole plan flown
     python bench/sitl_bench.py --boats 3 --speedup 1 --time-limit 60
 """
 
@@ -128,6 +128,12 @@ def main() -> None:
     ap.add_argument("--mode", choices=["guided", "mission"], default="guided")
     ap.add_argument("--watch-after", type=float, default=0.0, help="watch the boats this long after the end")
     ap.add_argument("--time-limit", type=float, default=240.0, help="bridge.time_limit_s")
+    ap.add_argument(
+        "--max-missed",
+        type=float,
+        default=0.01,
+        help="the completion test's max_missed (1e-9: fly the whole plan)",
+    )
     a = ap.parse_args()
     folder = sitl_dir()
     if folder is None:
@@ -145,7 +151,8 @@ def main() -> None:
     for n, kill in jobs:
         with tempfile.TemporaryDirectory() as tmp:
             run = run_mission(folder, n, Path(tmp), a.speedup, a.episode, kill_at=kill, sim_params=sea or None,
-                              watch_after_s=a.watch_after, timeout=a.time_limit + 120.0, **bridge)  # fmt: skip
+                              watch_after_s=a.watch_after, timeout=a.time_limit + 120.0,
+                              overrides={"max_missed": a.max_missed}, **bridge)  # fmt: skip
             f, ref = figures(run), lockstep(run)
         arm = ", ".join(f"{v:.1f}" for v in f["arm_s"])
         cell = ", ".join(f"{v:.2f}" for v in f["s_per_cell"])
