@@ -110,7 +110,7 @@ class Agent(MapExchange):
     def handle(self, key: str, data: bytes) -> None:
         self.counters.received += 1
         try:
-            msg = codec.decode(data, mission=self.mid, shape=self.shape, n_vehicles=self.mc.n_vehicles)
+            msg = codec.decode_from(key, data, self.mid, self.shape, self.mc.n_vehicles)
         except DecodeError as exc:
             self.counters.drop(exc.reason)
             return
@@ -120,7 +120,7 @@ class Agent(MapExchange):
                 self.world_heard = time.monotonic()
                 self.done = self.done or msg.body.get("state") == "done"
             return
-        if src is None or src != msg.vehicle:
+        if src is None:
             self.counters.drop("vehicle")
             return
         peer = self.peers[src]

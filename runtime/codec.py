@@ -245,6 +245,27 @@ def decode(
         raise DecodeError("payload", exc.__class__.__name__) from None
 
 
+def decode_from(
+    key: str,
+    data: bytes,
+    mission: int | None = None,
+    shape: tuple[int, int] | None = None,
+    n_vehicles: int | None = None,
+) -> Message:
+    """``decode`` of a message received on key expression ``key``, whose vehicle part the router
+    authorised (secure mode: only vehicle v's certificate may write under ``usv/<m>/<v>/``):
+    the header's vehicle must be the key's (under ``copy/<u>``, the ``<u>``), else DecodeError
+    ``vehicle``. The world's status key carries no vehicle and is taken as it is."""
+    msg = decode(data, mission, shape, n_vehicles)
+    parts = str(key).split("/")
+    if len(parts) == 4 and parts[2:] == ["world", "status"]:
+        return msg
+    about = parts[4] if len(parts) == 5 and parts[3] == "copy" else parts[2] if len(parts) > 3 else ""
+    if not about.isdigit() or int(about) != msg.vehicle:
+        raise DecodeError("vehicle", f"header vehicle {msg.vehicle} on {key}")
+    return msg
+
+
 def _decode(
     data: bytes, mission: int | None, shape: tuple[int, int] | None, n_vehicles: int | None
 ) -> Message:

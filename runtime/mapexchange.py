@@ -151,7 +151,7 @@ class MapExchange:
         evidence; returns how many replies it used."""
         m = self.cfg.mission
         replies = [
-            (reply.ok.payload.to_bytes(), copy)
+            (str(reply.ok.key_expr), reply.ok.payload.to_bytes(), copy)
             for sel, copy in (
                 (keys.vehicle_key(m, "*", f"copy/{self.me}"), True),
                 (keys.vehicle_key(m, "*", "map/latest"), False),
@@ -160,13 +160,14 @@ class MapExchange:
         ]
         return self.recover_from(replies)
 
-    def recover_from(self, replies: list[tuple[bytes, bool]]) -> int:
-        """``recover`` on the replies it got: (payload, whether a copy of this vehicle's own)."""
+    def recover_from(self, replies: list[tuple[str, bytes, bool]]) -> int:
+        """``recover`` on the replies it got: (key, payload, whether a copy of this vehicle's
+        own); a reply whose header is not about the vehicle its key names is dropped."""
         used = 0
         mine: list[np.ndarray] = []
-        for blob, copy in replies:
+        for key, blob, copy in replies:
             try:
-                msg = codec.decode(blob, self.mid, self.shape, self.mc.n_vehicles)
+                msg = codec.decode_from(key, blob, self.mid, self.shape, self.mc.n_vehicles)
             except DecodeError as exc:
                 self.counters.drop(exc.reason)
                 continue

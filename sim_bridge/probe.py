@@ -53,7 +53,9 @@ def query_until(
                         tally.count(error=True)
                         continue
                     try:
-                        msg = codec.decode(reply.ok.payload.to_bytes(), mid, shape, n)
+                        msg = codec.decode_from(
+                            str(reply.ok.key_expr), reply.ok.payload.to_bytes(), mid, shape, n
+                        )
                     except DecodeError as exc:
                         tally.count(bad=exc.reason)
                         continue

@@ -62,7 +62,7 @@ class World:
         self.station = Station(1, np.ones(self.mc.cells, dtype=bool), self.mc.sensor, self.mc.completion)
 
     def on_sample(self, sample: zenoh.Sample) -> None:
-        self.inbox.put(sample.payload.to_bytes())
+        self.inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
 
     def on_alive(self, sample: zenoh.Sample) -> None:
         v = keys.parse_vehicle(str(sample.key_expr))
@@ -71,12 +71,14 @@ class World:
 
     def _drain(self, timeout: float) -> None:
         try:
-            data = self.inbox.get(timeout=timeout)
+            key, data = self.inbox.get(timeout=timeout)
         except queue.Empty:
             return
         while True:
-            try:
-                msg = codec.decode(data, self.mid, (self.mc.height, self.mc.width), self.mc.n_vehicles)
+            try:  # the commanded vehicle is the key's, which the router authorised (secure mode)
+                msg = codec.decode_from(
+                    key, data, self.mid, (self.mc.height, self.mc.width), self.mc.n_vehicles
+                )
             except DecodeError as exc:
                 self.counters.drop(exc.reason)
             else:
@@ -85,7 +87,7 @@ class World:
                 elif msg.type == MsgType.CMD:
                     self.counters.drop("stale")
             try:
-                data = self.inbox.get_nowait()
+                key, data = self.inbox.get_nowait()
             except queue.Empty:
                 return
 

@@ -93,7 +93,7 @@ class StationState:
             owner = self.vehicles[src].counters if src is not None and src < self.n else self.world_counters
             owner.received += 1
             try:
-                msg = codec.decode(data, self.mid, self.shape, self.n)
+                msg = codec.decode_from(key, data, self.mid, self.shape, self.n)
                 self._apply(key, src, msg)
             except DecodeError as exc:
                 owner.drop(exc.reason)

@@ -140,7 +140,9 @@ class Bridge:
             except queue.Empty:
                 return
             try:
-                msg = codec.decode(data, self.mid, (self.mc.height, self.mc.width), self.mc.n_vehicles)
+                msg = codec.decode_from(
+                    key, data, self.mid, (self.mc.height, self.mc.width), self.mc.n_vehicles
+                )
             except DecodeError:
                 self.stats["dropped"] += 1
                 continue

@@ -28,10 +28,11 @@ class Query:
     """The two members of ``zenoh.Query`` that ``MapExchange.on_query`` uses."""
 
     def __init__(self, key: str) -> None:
-        self.key_expr, self.replies = key, []
+        self.key_expr, self.replies, self.keyed = key, [], []
 
     def reply(self, key: str, blob: bytes) -> None:
         self.replies.append(blob)
+        self.keyed.append((key, blob))
 
 
 def ask(a: Agent) -> codec.Message:
@@ -92,10 +93,10 @@ def _sense(a: Agent, steps: range, rng: np.random.Generator) -> None:
         a.map.sense(3 + k % 10, 4, z, r_o, np.zeros((2 * r_o - 1) ** 2, bool))
 
 
-def _replies(a: Agent, key: str) -> list[bytes]:
+def _replies(a: Agent, key: str) -> list[tuple[str, bytes]]:
     q = Query(keys.vehicle_key(a.cfg.mission, a.me, key))
     a.on_query(q)
-    return q.replies
+    return q.keyed
 
 
 @pytest.mark.parametrize("recovered", [True, False])
@@ -116,8 +117,8 @@ def test_a_restarted_vehicle_is_a_new_epoch_that_adds_to_its_earlier_counts_once
     new.epoch = old.epoch  # restarted within the same millisecond: recovery must still move it on
     a.step = 5
     a.serve()
-    copies = [(b, True) for b in _replies(a, "copy/1")] if recovered else []
-    new.recover_from(copies + [(b, False) for b in _replies(a, "map/latest")])
+    copies = [(k, b, True) for k, b in _replies(a, "copy/1")] if recovered else []
+    new.recover_from(copies + [(k, b, False) for k, b in _replies(a, "map/latest")])
     assert codec.epoch_after(new.epoch, old.epoch) or not recovered
     if not recovered:
         new.epoch = codec.next_epoch(old.epoch)  # its own clock, a millisecond on
@@ -140,5 +141,29 @@ def test_a_restarted_vehicle_is_a_new_epoch_that_adds_to_its_earlier_counts_once
 
     joiner = Agent(cfg, 2)
     new.serve()
-    joiner.recover_from([(b, False) for b in _replies(new, "map/latest")])
+    joiner.recover_from([(k, b, False) for k, b in _replies(new, "map/latest")])
     np.testing.assert_array_equal(joiner.peers[1].evidence(), new.map.own)
+
+
+def test_recovery_takes_no_reply_whose_header_is_not_about_the_vehicle_its_key_names():
+    """A captured vehicle (3) answers the queries on its own keys with headers about others: a
+    map of vehicle 1 far ahead, and "own evidence" of the asker. The key the router authorised
+    says who sent it; the reply is dropped as ``vehicle`` and the asker holds nothing of it."""
+    cfg = SwarmConfig(
+        mission="forge", lockstep=True, overrides={**OVER, "n_vehicles": 4, "fusion": "evidence"}
+    )
+    a = Agent(cfg, 0)
+    a.step = 201
+    counts = np.zeros((2, 20, 20), dtype=np.int64)
+    counts[0] = 1
+    fake_map = codec.encode_map(a.mid, 1, 1, 201, codec.MapKind.COUNTS, counts, 7)
+    fake_own = codec.encode_map(a.mid, 0, 2, 201, codec.MapKind.COUNTS, counts, 7, codec.MapRole.COPY)
+    used = a.recover_from([
+        (keys.vehicle_key(cfg.mission, 3, "map/latest"), fake_map, False),
+        (keys.vehicle_key(cfg.mission, 3, "copy/2"), fake_own, True),  # about 0, keyed as a copy of 2
+    ])  # fmt: skip
+    assert used == 0 and a.counters.snapshot() == {"vehicle": 2}
+    assert a.peers[1].map_step == -1 and a.peers[1].evidence() is None and not a.map.own.any()
+    # the genuine copy, keyed as a copy of vehicle 0 by its holder, is taken
+    assert a.recover_from([(keys.vehicle_key(cfg.mission, 3, "copy/0"), fake_own, True)]) == 1
+    assert (a.map.own == counts).all()

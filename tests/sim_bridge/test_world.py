@@ -44,3 +44,21 @@ def test_station_counts_every_published_scan_even_at_the_top_left_corner():
         assert w.station.p_missed(0) == pytest.approx(p_missed, rel=1e-9), f"step {k} at {cell}"
         assert w.station.p_false(0) == pytest.approx(p_false, rel=1e-9, abs=1e-12)
     assert n1[0] + n0[0] == len(cells) - 1  # every scan but the far corner's sees cell 0
+
+
+def test_the_world_files_a_command_under_the_vehicle_its_key_names_never_its_header():
+    """A captured boat (3) writes commands on its own key whose headers say vehicles 1 and 2:
+    the world takes none of them (counted ``vehicle``); its own, and vehicle 1's on its key, go."""
+    from runtime import keys
+
+    cfg = SwarmConfig(mission="steer", vehicles=4, overrides={"fusion": "evidence"})
+    w = World(cfg)
+    w.step = 5
+
+    def cmd(v: int, heading: int) -> bytes:
+        return codec.encode_cmd(w.mid, v, 1, 6, heading, False, np.zeros(0, dtype=np.int64))
+
+    for key_v, head_v in ((3, 1), (3, 2), (3, 3), (1, 1)):
+        w.inbox.put((keys.vehicle_key(cfg.mission, key_v, "cmd"), cmd(head_v, 4)))
+    w._drain(0.1)
+    assert sorted(w.cmds) == [1, 3] and w.counters.snapshot() == {"vehicle": 2}
