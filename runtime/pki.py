@@ -4,7 +4,11 @@ alone publishes poses, scans and the mission status, and the ground station only
 
 ``make_keys`` writes a CA and one certificate per identity (``router``, ``world``, ``station``,
 ``usv-<i>``), EC P-256, 30 days, with the identity as the certificate's common name (what the
-router's access control matches). Keys are written to the folder given and never committed.
+router's access control matches). Only the router's certificate may serve: it alone carries the
+hosts as subject alternative names and the serverAuth extended key usage; every other one is
+clientAuth only and names no host, so a member's certificate, stolen with its boat, cannot pass
+for the router (the members' TLS refuses it on both counts). Keys are written to the folder
+given and never committed.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ def make_keys(
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import NameOID
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
     out.mkdir(parents=True, exist_ok=True)
     now = datetime.datetime.now(datetime.UTC)
@@ -50,13 +54,16 @@ def make_keys(
     names = ["router", "world", "station", *(f"usv-{i}" for i in range(vehicles))]
     for name in names:
         key = ec.generate_private_key(ec.SECP256R1())
+        server = name == "router"
+        usage = ExtendedKeyUsageOID.SERVER_AUTH if server else ExtendedKeyUsageOID.CLIENT_AUTH
         cert = (x509.CertificateBuilder().subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))
                 .issuer_name(ca_name).public_key(key.public_key()).serial_number(x509.random_serial_number())
                 .not_valid_before(now).not_valid_after(now + datetime.timedelta(days=days))
-                .add_extension(x509.SubjectAlternativeName(sans), critical=False)
                 .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-                .sign(ca_key, hashes.SHA256()))  # fmt: skip
-        save(key, cert, name)
+                .add_extension(x509.ExtendedKeyUsage([usage]), critical=False))  # fmt: skip
+        if server:
+            cert = cert.add_extension(x509.SubjectAlternativeName(sans), critical=False)
+        save(key, cert.sign(ca_key, hashes.SHA256()), name)
     return ["ca", *names]
 
 

@@ -107,3 +107,29 @@ def test_a_vehicle_cannot_publish_under_another_vehicles_key(secure_router):
     poses = [codec.decode(b).body for k, b in got if k.endswith("/pose")]
     assert poses and all(p["x"] == 6 for p in poses)  # only the world's pose
     assert all(b != forged for _, b in got)
+
+
+def test_a_members_certificate_cannot_pass_for_the_router(tmp_path):
+    """A boat is captured and its certificate read: a router that presents it (with the real
+    CA) gets no member to connect; the same router with the router's certificate does."""
+    make_keys(tmp_path / "keys", 2)
+    k = tmp_path / "keys"
+    for served, opens in (("usv-1", False), ("router", True)):
+        endpoint = f"tls/127.0.0.1:{free_port()}"
+        net = NetConfig(mode="client", connect=[endpoint], tls_ca=str(k / "ca.pem"), tls_cert=str(k / f"{served}.pem"),
+                        tls_key=str(k / f"{served}.key"), lease_ms=1000)  # fmt: skip
+        path = tmp_path / f"{served}.json"
+        path.write_text(SwarmConfig(mission=MISSION, scenario="small", net=net).to_json())
+        p = subprocess.Popen([sys.executable, "-m", "usv_swarm", "router", "--listen", endpoint, "--config", str(path)],
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+        try:
+            assert "mTLS, access control" in p.stdout.readline()
+            member = NetConfig(mode="client", connect=[endpoint], tls_ca=str(k / "ca.pem"),
+                               tls_cert=str(k / "{name}.pem"), tls_key=str(k / "{name}.key"))  # fmt: skip
+            if opens:
+                _open(member, "usv-0").close()
+            else:
+                with pytest.raises(zenoh.ZError):
+                    _open(member, "usv-0")
+        finally:
+            stop([p])
