@@ -56,6 +56,7 @@ def main() -> None:
     ap.add_argument("--first-episode", type=int, default=100000)
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--collision-rule", choices=["joint", "paper"], default="joint")
     ap.add_argument("--out", type=Path, default=Path("out/field.jsonl"))
     ap.add_argument("--table", type=Path, default=None, help="print the table of this JSON-lines file")
     a = ap.parse_args()
@@ -66,7 +67,8 @@ def main() -> None:
     a.out.parent.mkdir(parents=True, exist_ok=True)
     for name in a.scenarios.split(","):
         for pol in a.policies.split(","):
-            cfg, kwargs = for_policy(scenario(name, fusion="evidence", protocol="field"), pol, None, True)
+            base = scenario(name, fusion="evidence", protocol="field", collision_rule=a.collision_rule)
+            cfg, kwargs = for_policy(base, pol, None, True)
             episodes = range(a.first_episode, a.first_episode + a.episodes)
             res = run(cfg, pol, episodes, workers=a.workers, policy_kwargs=kwargs, progress=False)
             row = summarize(res, cfg, pol)
