@@ -58,11 +58,12 @@ def router(listen: str, config: Path | None) -> None:
         cfg = load_config(config)
         net = dataclasses.replace(cfg.net, mode="router", listen=[listen], connect=[])
         if cfg.net.tls_ca:
-            acl = access_control(cfg.mission, cfg.mission_config().n_vehicles)
+            acl = access_control(cfg.mission, cfg.mission_config().n_vehicles, cfg.net.revoked)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with session(net, name="router", acl=acl):
-        click.echo(f"router listening on {listen}{' (mTLS, access control)' if acl else ''}", err=False)
+        revoked = f"; revoked: {', '.join(net.revoked)}" if acl and net.revoked else ""
+        click.echo(f"router listening on {listen}{f' (mTLS, access control{revoked})' if acl else ''}", err=False)
         with contextlib.suppress(KeyboardInterrupt):
             stop.wait()
 

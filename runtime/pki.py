@@ -67,11 +67,12 @@ def make_keys(
     return ["ca", *names]
 
 
-def access_control(mission: str, vehicles: int) -> dict:
+def access_control(mission: str, vehicles: int, revoked: tuple[str, ...] | list[str] = ()) -> dict:
     """The router's ACL (Zenoh 1.x format): deny by default; everyone may read the mission;
     vehicle ``i`` may write only under ``usv/<m>/<i>/`` and its own liveliness token; the world
     alone writes poses, scans and the mission status; the ground station (``station``) may
-    subscribe and query and do nothing else."""
+    subscribe and query and do nothing else. A ``revoked`` identity has no policy: under the
+    default deny it may neither write nor read (revocation of a captured boat's certificate)."""
     m = f"usv/{mission}"
     read = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
     # what the router passes on to a member: data, replies, and the declarations that let a
@@ -94,6 +95,8 @@ def access_control(mission: str, vehicles: int) -> dict:
                       "flows": ["ingress"], "permission": "allow", "key_exprs": [f"{m}/{i}/**", f"{m}/alive/{i}"]})  # fmt: skip
         subjects.append({"id": f"usv-{i}", "cert_common_names": [f"usv-{i}"]})
         policies.append({"rules": ["read", "receive", f"usv-{i}-writes"], "subjects": [f"usv-{i}"]})
+    policies = [p for p in policies if not set(p["subjects"]) & set(revoked)]
+    subjects = [s for s in subjects if s["id"] not in revoked]
     return {
         "enabled": True,
         "default_permission": "deny",

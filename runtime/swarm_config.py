@@ -47,12 +47,18 @@ class NetConfig:
     (``usv-<i>``, ``world``, ``router``)."""
     tls_key: str | None = None
     """Secure mode: this process's private key (PEM); ``{name}`` as for tls_cert."""
+    revoked: list[str] = field(default_factory=list)
+    """Secure mode: identities (certificate common names, e.g. a captured boat's ``usv-3``) the
+    router lets do nothing, neither write nor read, whatever their certificate says; read when
+    the router starts (restart it with the new list: members reconnect within their lease)."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
             raise ValueError(f"net.mode must be peer, client or router, got {self.mode!r}")
         if self.lease_ms < 100:
             raise ValueError("net.lease_ms must be >= 100")
+        if any(not isinstance(r, str) or not r for r in self.revoked):
+            raise ValueError("net.revoked must list certificate common names")
 
 
 @dataclass

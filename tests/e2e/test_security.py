@@ -133,3 +133,36 @@ def test_a_members_certificate_cannot_pass_for_the_router(tmp_path):
                     _open(member, "usv-0")
         finally:
             stop([p])
+
+
+def test_a_revoked_identity_may_neither_write_nor_read(tmp_path):
+    """The operator revokes a captured boat (``net.revoked``) and restarts the router: that
+    certificate still completes TLS, but nothing it writes reaches anyone and nothing reaches
+    it; the other members go on."""
+    make_keys(tmp_path / "keys", 3)
+    k = tmp_path / "keys"
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    net = NetConfig(mode="client", connect=[endpoint], tls_ca=str(k / "ca.pem"), tls_cert=str(k / "{name}.pem"),
+                    tls_key=str(k / "{name}.key"), lease_ms=1000, revoked=["usv-1"])  # fmt: skip
+    path = tmp_path / "swarm.json"
+    path.write_text(SwarmConfig(mission=MISSION, scenario="small", net=net).to_json())
+    p = subprocess.Popen([sys.executable, "-m", "usv_swarm", "router", "--listen", endpoint, "--config", str(path)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    got: dict[str, list[str]] = {"usv-1": [], "usv-2": []}
+    mid = codec.mission_id(MISSION)
+    try:
+        assert "revoked: usv-1" in p.stdout.readline()
+        with _open(net, "usv-1") as revoked, _open(net, "usv-2") as member, _open(net, "world") as world:
+            subs = [s.declare_subscriber(f"usv/{MISSION}/**", lambda smp, n=n: got[n].append(str(smp.key_expr)))
+                    for n, s in (("usv-1", revoked), ("usv-2", member))]  # fmt: skip
+            time.sleep(1.0)
+            blob = codec.encode_map(mid, 1, 1, 3, MapKind.COUNTS, np.ones((2, 32, 32), dtype=np.int64))
+            revoked.put(keys.vehicle_key(MISSION, 1, "map"), blob)  # its own prefix, but revoked
+            world.put(keys.vehicle_key(MISSION, 2, "pose"), codec.encode_pose(mid, 2, 1, 3, 6, 6, 0, False))
+            time.sleep(1.0)
+            del subs
+    finally:
+        stop([p])
+    assert got["usv-2"] == [keys.vehicle_key(MISSION, 2, "pose")]  # the world's pose, not the revoked map
+    # and the revoked boat hears nothing from anyone (its own put comes back within its session)
+    assert got["usv-1"] == [keys.vehicle_key(MISSION, 1, "map")]
