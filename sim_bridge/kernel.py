@@ -41,15 +41,15 @@ ENABLED = numba is not None and os.environ.get("USV_SWARM_JIT", "1") != "0"
 def _drop_stale_cache() -> None:
     cache = Path(__file__).parent / "__pycache__"
     stamp = cache / "kernel.joint.sha256"
-    digest = hashlib.sha256(inspect.getsource(joint_headings).encode()).hexdigest()
     try:
+        digest = hashlib.sha256(inspect.getsource(joint_headings).encode()).hexdigest()
         if stamp.is_file() and stamp.read_text() == digest:
             return
         for f in cache.glob("kernel.*.nb[ic]"):
             f.unlink(missing_ok=True)
         cache.mkdir(exist_ok=True)
         stamp.write_text(digest)
-    except OSError:  # a read-only install: numba then compiles in memory
+    except (OSError, TypeError):  # no source or a read-only install: numba keeps its own checks
         pass
 
 
