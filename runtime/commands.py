@@ -63,7 +63,9 @@ def router(listen: str, config: Path | None) -> None:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with session(net, name="router", acl=acl):
         revoked = f"; revoked: {', '.join(net.revoked)}" if acl and net.revoked else ""
-        click.echo(f"router listening on {listen}{f' (mTLS, access control{revoked})' if acl else ''}", err=False)
+        click.echo(
+            f"router listening on {listen}{f' (mTLS, access control{revoked})' if acl else ''}", err=False
+        )
         with contextlib.suppress(KeyboardInterrupt):
             stop.wait()
 
