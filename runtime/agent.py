@@ -120,7 +120,7 @@ class Agent(MapExchange):
                 self.world_heard = time.monotonic()
                 self.done = self.done or msg.body.get("state") == "done"
             return
-        if src is None:
+        if src is None or src != msg.vehicle:  # a put on a copy/<u> key is about u, not from it
             self.counters.drop("vehicle")
             return
         peer = self.peers[src]

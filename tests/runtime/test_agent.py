@@ -1,6 +1,7 @@
 """The agent's freshness rule for fusing a neighbour, in and out of lock-step, and how it takes
 the steps of peers whose boats count their own (the real codec on its ``handle`` path)."""
 
+import numpy as np
 import pytest
 
 from runtime import codec, keys
@@ -103,3 +104,13 @@ def test_each_boat_works_out_the_same_joint_collision_answer_on_its_own():
         for j in poses:
             assert i == j or not (new[i] == poses[j][:2] and new[j] == poses[i][:2]), "a swap"
     assert all(0 <= y < 20 for _, y in new.values())
+
+
+def test_a_put_on_a_copy_key_is_from_nobody_it_names():
+    """``copy/<u>`` keys carry query replies about u: a put there (vehicle 1 writing a map
+    headed vehicle 2 under its own copy/2) is neither 1's map nor 2's."""
+    a = agent(True)
+    blob = codec.encode_map(a.mid, 2, 1, 1, codec.MapKind.COUNTS, np.zeros((2, 20, 20), dtype=np.int64))
+    a.handle(keys.vehicle_key(a.cfg.mission, 1, "copy/2"), blob)
+    assert a.counters.snapshot() == {"vehicle": 1}
+    assert a.peers[1].map_step == -1 and a.peers[2].map_step == -1
