@@ -19,6 +19,8 @@ from enum import IntEnum
 import numpy as np
 import zstandard
 
+from runtime import keys
+
 MAGIC = b"USVM"
 VERSION = 2
 HEADER = struct.Struct("<4sBBHIIII")
@@ -257,11 +259,9 @@ def decode_from(
     the header's vehicle must be the key's (under ``copy/<u>``, the ``<u>``), else DecodeError
     ``vehicle``. The world's status key carries no vehicle and is taken as it is."""
     msg = decode(data, mission, shape, n_vehicles)
-    parts = str(key).split("/")
-    if len(parts) == 4 and parts[2:] == ["world", "status"]:
+    if str(key).split("/")[2:] == ["world", "status"]:
         return msg
-    about = parts[4] if len(parts) == 5 and parts[3] == "copy" else parts[2] if len(parts) > 3 else ""
-    if not about.isdigit() or int(about) != msg.vehicle:
+    if keys.about_vehicle(key) != msg.vehicle:
         raise DecodeError("vehicle", f"header vehicle {msg.vehicle} on {key}")
     return msg
 

@@ -41,6 +41,14 @@ def alive(mission: str, who: int | str = "*") -> str:
     return f"usv/{_check(mission)}/alive/{who}"
 
 
+def about_vehicle(key: str) -> int | None:
+    """The vehicle a message on ``key`` is about: ``<v>`` of ``usv/<m>/<v>/...``, ``<u>`` of a
+    ``usv/<m>/<v>/copy/<u>`` reply; None for any other key."""
+    parts = str(key).split("/")
+    cand = parts[4] if len(parts) == 5 and parts[3] == "copy" else parts[2] if len(parts) > 3 else ""
+    return int(cand) if cand.isdigit() else None
+
+
 def parse_vehicle(key: str) -> int | None:
     """The vehicle number of a ``usv/<m>/<v>/...`` or ``usv/<m>/alive/<v>`` key, else None."""
     parts = str(key).split("/")
