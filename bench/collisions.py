@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from field_completion import ORDER, SCENARIOS
+from field_completion import ORDER, SCENARIOS, read_rows
 from machine import machine
 
 from runtime.mission import COLLISION_RULES, scenario
@@ -75,7 +75,7 @@ def main() -> None:
     ap.add_argument("--table", type=Path, default=None, help="print the table of this JSON-lines file")
     a = ap.parse_args()
     if a.table is not None:
-        print(table([json.loads(line) for line in a.table.read_text().splitlines() if line.strip()]))
+        print(table(read_rows(a.table)))
         return
     print(machine())
     a.out.parent.mkdir(parents=True, exist_ok=True)

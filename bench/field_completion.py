@@ -20,13 +20,18 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import machine
 
-from runtime.mission import scenario
+from runtime.mission import COLLISION_RULES, scenario
 from trainer.evaluate import for_policy, run, summarize
 from trainer.reproduce import TABLES
 
 SCENARIOS = TABLES[1] + TABLES[2]
 ORDER = ("finish", "revisit", "lookagain", "lawnmower", "coverage", "ddqn", "random")
 """The table's rows: the best rule first, then the others as docs/results.md lists them."""
+
+
+def read_rows(path: Path) -> list[dict]:
+    """The rows of a JSON-lines file these benches write."""
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
 def table(rows: list[dict]) -> str:
@@ -56,12 +61,12 @@ def main() -> None:
     ap.add_argument("--first-episode", type=int, default=100000)
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--collision-rule", choices=["joint", "paper"], default="joint")
+    ap.add_argument("--collision-rule", choices=COLLISION_RULES, default="joint")
     ap.add_argument("--out", type=Path, default=Path("out/field.jsonl"))
     ap.add_argument("--table", type=Path, default=None, help="print the table of this JSON-lines file")
     a = ap.parse_args()
     if a.table is not None:
-        print(table([json.loads(line) for line in a.table.read_text().splitlines() if line.strip()]))
+        print(table(read_rows(a.table)))
         return
     print(machine())
     a.out.parent.mkdir(parents=True, exist_ok=True)
