@@ -22,7 +22,7 @@ import time
 import numpy as np
 import zenoh
 
-from runtime import codec, keys
+from runtime import codec, keys, signing
 from runtime.avoid import collision_rule, rule_applies
 from runtime.clock import StepClock
 from runtime.codec import DecodeError, MapKind, MsgType
@@ -61,6 +61,7 @@ class Agent(MapExchange):
         else:
             self.policy = make_policy(cfg.policy)
         self.peers = [Peer() for _ in range(self.mc.n_vehicles)]
+        self.signer, self.keyring = signing.for_vehicle(cfg.net, vehicle, self.mc.n_vehicles)
         self.counters = Counters()
         self.inbox: queue.Queue = queue.Queue()
         self.scans: dict[int, dict] = {}
@@ -141,7 +142,7 @@ class Agent(MapExchange):
             if self._plausible(msg.step) and msg.step > self.step:
                 self.scans[msg.step] = msg.body
         elif msg.type in (MsgType.MAP_KEY, MsgType.MAP_DELTA) and src != self.me:
-            self._absorb_map(peer, msg)
+            self._absorb_map(peer, msg, data)
 
     def _plausible(self, step: int, src: int | None = None) -> bool:
         """A step not far ahead of the world's as heard here (runtime.clock); else dropped.
@@ -194,7 +195,7 @@ class Agent(MapExchange):
         self.counters.drop("counts")
         return False
 
-    def _absorb_map(self, peer: Peer, msg: codec.Message) -> None:
+    def _absorb_map(self, peer: Peer, msg: codec.Message, data: bytes) -> None:
         if not self._plausible(msg.step, msg.vehicle):
             return
         evidence = self.mc.fusion == "evidence"
@@ -209,6 +210,9 @@ class Agent(MapExchange):
             take_map(peer, msg, self.mc.width, evidence)
         except DecodeError as exc:
             self.counters.drop(exc.reason)
+            return
+        if evidence:
+            peer.keep(msg, data)
 
     # ------------------------------------------------------------- a step
     def _pose_ages(self, step: int, now: float) -> tuple[np.ndarray, float]:

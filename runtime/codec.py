@@ -2,7 +2,8 @@
 exchange (byte layout in docs/protocol.md). Little-endian throughout.
 
 Every message starts with a 24-byte header ``<4sBBHIIII``: magic ``b"USVM"``, version, type,
-flags (reserved, 0), mission id (CRC-32 of the mission name), vehicle id, sequence number, step.
+flags (bit 0: signed, the message ends in a 64-byte signature, ``runtime.signing``; the
+others 0), mission id (CRC-32 of the mission name), vehicle id, sequence number, step.
 :func:`decode` checks all of it and raises :class:`DecodeError` (with a short ``reason`` used as
 a counter name) and nothing else, whatever the bytes.
 """
@@ -25,6 +26,8 @@ MAGIC = b"USVM"
 VERSION = 2
 HEADER = struct.Struct("<4sBBHIIII")
 MAX_CELLS = 4096 * 4096
+SIGNED = 1  # header flag: the message ends in a signature of everything before it
+SIGNATURE = 64  # ECDSA P-256, r and s as 32 bytes each, big-endian
 ZSTD_LEVEL = 3
 _MAX_RAW = 64 * 1024 * 1024
 # python-zstandard's (de)compressor objects are not thread-safe, and the agents encode on their
@@ -69,8 +72,6 @@ class MapRole(IntEnum):
     """The sender's map of this epoch: under evidence fusion, its own counts since it started."""
     EARLIER = 1
     """Evidence fusion: the sender's own counts from before this epoch, as it recovered them."""
-    COPY = 2
-    """Evidence fusion: all the counts of vehicle ``vehicle`` the sender holds (a copy reply)."""
 
 
 class DecodeError(ValueError):
@@ -114,6 +115,23 @@ class Message:
 
 def _header(t: MsgType, mission: int, vehicle: int, seq: int, step: int) -> bytes:
     return HEADER.pack(MAGIC, VERSION, int(t), 0, mission, vehicle, seq & 0xFFFFFFFF, step)
+
+
+def with_signature(data: bytes, sign) -> bytes:
+    """``data`` with the signed flag set and ``sign(...)`` of the flagged bytes appended."""
+    flags = struct.unpack_from("<H", data, 6)[0] | SIGNED
+    covered = data[:6] + struct.pack("<H", flags) + data[8:]
+    sig = sign(covered)
+    if len(sig) != SIGNATURE:
+        raise ValueError(f"a signature is {SIGNATURE} bytes, not {len(sig)}")
+    return covered + sig
+
+
+def signature_of(data: bytes) -> tuple[bytes, bytes] | None:
+    """(signed bytes, signature) of a message with the signed flag, else None."""
+    if len(data) < HEADER.size + SIGNATURE or not struct.unpack_from("<H", data, 6)[0] & SIGNED:
+        return None
+    return data[:-SIGNATURE], data[-SIGNATURE:]
 
 
 def _bits(a: np.ndarray) -> bytes:
@@ -271,7 +289,7 @@ def _decode(
 ) -> Message:
     if len(data) < HEADER.size:
         raise DecodeError("short")
-    magic, version, t, _flags, mis, veh, seq, step = HEADER.unpack_from(data)
+    magic, version, t, flags, mis, veh, seq, step = HEADER.unpack_from(data)
     if magic != MAGIC:
         raise DecodeError("magic")
     if version != VERSION:
@@ -284,7 +302,11 @@ def _decode(
         raise DecodeError("mission")
     if n_vehicles is not None and mtype != MsgType.STATUS and veh >= n_vehicles:
         raise DecodeError("vehicle", str(veh))
-    p = data[HEADER.size :]
+    if flags & ~SIGNED:
+        raise DecodeError("payload", f"flags {flags:#x}")
+    if flags & SIGNED and len(data) < HEADER.size + SIGNATURE:
+        raise DecodeError("short", "signed message without its signature")
+    p = data[HEADER.size : len(data) - SIGNATURE if flags & SIGNED else None]
     msg = Message(mtype, mis, veh, seq, step)
     if mtype == MsgType.POSE:
         if len(p) != 10:

@@ -1,11 +1,18 @@
 """How one vehicle's map travels: its keyframes and deltas out, the queryables that answer a
-late joiner (its own map, and its copies of the others' evidence), and the recovery a
+late joiner (its own map, and the others' evidence as they sent it), and the recovery a
 (re)started agent makes from those answers. A mixin of :class:`runtime.agent.Agent`, kept
 apart so the vehicle's step loop reads on its own; it uses the agent's map, peers, counters and
 mission.
 
 Zenoh runs query handlers on its own threads: they answer from :class:`Served`, copies made on
 the main loop once per step that nothing mutates, never from the live map.
+
+A ``copy/<u>`` reply is not a summary the replier makes: it is ``u``'s own map messages of each
+epoch (its EARLIER keyframe, its latest keyframe and the deltas since), the bytes as they came
+(``runtime.peer.Peer.keep``). The asker rebuilds ``u``'s evidence from them with the receivers'
+own ``take_map``; in secure mode each message carries ``u``'s signature (``runtime.signing``),
+checked against ``u``'s certificate, so a replier can withhold or delay ``u``'s evidence but
+not forge it.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ import zenoh
 
 from runtime import codec, keys
 from runtime.codec import DecodeError, MapKind, MapRole, MsgType
+from runtime.mapstate import HeldMap, take_map
 from runtime.net import query
 
 if TYPE_CHECKING:
@@ -27,6 +35,7 @@ if TYPE_CHECKING:
     from runtime.mission import MissionConfig
     from runtime.net import Counters
     from runtime.peer import Peer
+    from runtime.signing import Keyring, Signer
     from runtime.swarm_config import SwarmConfig
 
 
@@ -37,7 +46,9 @@ class Served:
 
     step: int = 0
     values: np.ndarray | None = None  # own counts of this epoch (evidence) or belief T (consensus)
-    copies: dict[int, tuple[int, np.ndarray]] = field(default_factory=dict)  # evidence: (epoch, all counts)
+    copies: dict[int, tuple[bytes, ...]] = field(
+        default_factory=dict
+    )  # evidence: u's messages (Peer.relayed)
     earlier: np.ndarray | None = None  # evidence: own counts from before this epoch, if any
 
 
@@ -59,18 +70,25 @@ class MapExchange:
     published_step: int
     last_key: int
     epoch: int
+    signer: Signer | None  # secure mode: signs this vehicle's map messages
+    keyring: Keyring | None  # secure mode: checks relayed evidence against its maker's certificate
     _seqs: itertools.count
-    _absorb_map: Callable[[Peer, codec.Message], None]  # the agent's intake of another's map
+    _absorb_map: Callable[[Peer, codec.Message, bytes], None]  # the agent's intake of another's map
     _counts_plausible: Callable[[np.ndarray, int], bool]
 
     def _map_kind(self) -> MapKind:
         return MapKind.COUNTS if self.mc.fusion == "evidence" else MapKind.LOGODDS_F32
 
+    def _signed(self, blob: bytes) -> bytes:
+        return self.signer(blob) if self.signer is not None else blob
+
     def keyframe(self, step: int) -> bytes:
         """This vehicle's map as a keyframe: its own counts of this epoch (evidence) or its belief
         (consensus)."""
         values = self.map.stream() if self.mc.fusion == "evidence" else self.map.t
-        return codec.encode_map(self.mid, self.me, self._seq(), step, self._map_kind(), values, self.epoch)
+        return self._signed(
+            codec.encode_map(self.mid, self.me, self._seq(), step, self._map_kind(), values, self.epoch)
+        )
 
     def _latest(self) -> tuple[int, np.ndarray]:
         """(step, values) of what ``map/latest`` answers: the map this vehicle last published
@@ -84,11 +102,7 @@ class MapExchange:
         """Refresh what the queryables answer (main loop only)."""
         copies, earlier = {}, None
         if self.mc.fusion == "evidence":
-            for u, p in enumerate(self.peers):
-                if u != self.me:
-                    # the freshest evidence of u held here: fused, or received and not yet fused
-                    held, got = self.map.copies[u], p.evidence()
-                    copies[u] = (p.epoch or 0, np.maximum(held, got) if got is not None else held.copy())
+            copies = {u: got for u, p in enumerate(self.peers) if u != self.me and (got := p.relayed())}
             earlier = self.map.earlier.copy() if self.map.earlier.any() else None
         self.served = Served(*self._latest(), copies, earlier)
 
@@ -106,8 +120,8 @@ class MapExchange:
             else:
                 changed = np.flatnonzero(self.map.t != self.published_t)
                 vals = self.map.t.ravel()[changed]
-            pub_delta.put(codec.encode_delta(self.mid, self.me, self._seq(), step, kind, self.shape,
-                                             self.published_step, changed, vals, self.epoch))  # fmt: skip
+            pub_delta.put(self._signed(codec.encode_delta(self.mid, self.me, self._seq(), step, kind, self.shape,
+                                                          self.published_step, changed, vals, self.epoch)))  # fmt: skip
         self.published_own = self.map.stream()
         self.published_t = self.map.t.copy()
         self.published_step = step
@@ -130,18 +144,14 @@ class MapExchange:
                 blob = codec.encode_map(
                     self.mid, self.me, self._seq(), served.step, self._map_kind(), served.values, self.epoch
                 )
-                query.reply(reply_key, blob)
+                query.reply(reply_key, self._signed(blob))
                 if served.earlier is not None:  # a joiner adds the stream on top of these
                     blob = codec.encode_map(self.mid, self.me, self._seq(), served.step, MapKind.COUNTS,
                                             served.earlier, self.epoch, MapRole.EARLIER)  # fmt: skip
-                    query.reply(reply_key, blob)
+                    query.reply(reply_key, self._signed(blob))
             elif "/copy/" in key and self.mc.fusion == "evidence":
                 u = int(key.rsplit("/", 1)[1])
-                if u in served.copies:
-                    epoch, counts = served.copies[u]
-                    blob = codec.encode_map(
-                        self.mid, u, self._seq(), served.step, MapKind.COUNTS, counts, epoch, MapRole.COPY
-                    )
+                for blob in served.copies.get(u, ()):
                     query.reply(keys.vehicle_key(self.cfg.mission, self.me, f"copy/{u}"), blob)
         except (ValueError, zenoh.ZError):
             self.counters.drop("query")
@@ -162,31 +172,40 @@ class MapExchange:
 
     def recover_from(self, replies: list[tuple[str, bytes, bool]]) -> int:
         """``recover`` on the replies it got: (key, payload, whether a copy of this vehicle's
-        own); a reply whose header is not about the vehicle its key names is dropped."""
+        own); a reply whose header is not about the vehicle its key names is dropped, and so, in
+        secure mode, is a copy this vehicle did not sign."""
         used = 0
-        mine: list[np.ndarray] = []
+        rebuilt: dict[str, HeldMap] = {}  # this vehicle's evidence as each replier relayed it
+        latest: dict[str, int] = {}  # the step of the latest message each replier relayed
         for key, blob, copy in replies:
             try:
                 msg = codec.decode_from(key, blob, self.mid, self.shape, self.mc.n_vehicles)
             except DecodeError as exc:
                 self.counters.drop(exc.reason)
                 continue
-            if msg.type != MsgType.MAP_KEY:
+            if msg.type not in (MsgType.MAP_KEY, MsgType.MAP_DELTA):
                 continue
             if copy and msg.vehicle == self.me and msg.body["kind"] == MapKind.COUNTS:
-                if msg.body["role"] != MapRole.COPY or not self._counts_plausible(
-                    msg.body["values"], msg.step
-                ):
+                if self.keyring is not None and not self.keyring.verify(self.me, blob):
+                    self.counters.drop("signature")
                     continue
-                mine.append(msg.body["values"])
-                if not codec.epoch_after(self.epoch, msg.body["epoch"]):
-                    self.epoch = codec.next_epoch(msg.body["epoch"])  # later than any the others hold
+                try:
+                    take_map(rebuilt.setdefault(key, HeldMap()), msg, self.mc.width, True)
+                except DecodeError as exc:
+                    self.counters.drop(exc.reason)
+                    continue
+                latest[key] = max(latest.get(key, 0), msg.step)
                 used += 1
-            elif not copy and msg.vehicle != self.me:
-                self._absorb_map(self.peers[msg.vehicle], msg)
+            elif not copy and msg.vehicle != self.me and msg.type == MsgType.MAP_KEY:
+                self._absorb_map(self.peers[msg.vehicle], msg, blob)
                 used += 1
+        mine = [(h, e) for k, h in rebuilt.items()
+                if (e := h.evidence()) is not None and self._counts_plausible(e, latest[k])]  # fmt: skip
+        for h, _ in mine:
+            if h.epoch is not None and not codec.epoch_after(self.epoch, h.epoch):
+                self.epoch = codec.next_epoch(h.epoch)  # later than any the others hold
         if mine:
-            self.map.recover_own(mine)
+            self.map.recover_own([e for _, e in mine])
         if self.mc.fusion == "evidence":
             self.map.fuse_evidence(
                 {j: e for j, p in enumerate(self.peers) if (e := p.evidence()) is not None}

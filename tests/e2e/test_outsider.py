@@ -210,11 +210,14 @@ def test_an_outside_program_joins_a_running_swarm_and_decodes_everything(tmp_pat
     for _, data in latest:  # no agent restarted: each one's stream of its only epoch
         assert decode(data)["kind"] == COUNTS and decode(data)["role"] == 0
     epochs = {msg["vehicle"]: msg["epoch"] for _, msg in msgs if msg["type"] in (MAP_KEY, MAP_DELTA)}
-    for u in range(n):
-        for key, data in replies[f"usv/{mission}/*/copy/{u}"]:
-            msg = decode(data)
-            assert msg["vehicle"] == u and msg["kind"] == COUNTS and key.endswith(f"/copy/{u}")
-            assert msg["role"] == 2 and msg["epoch"] == epochs[u]
+    for u in range(n):  # u's own messages, relayed as they came: a keyframe, then deltas
+        relayed = [
+            decode(data) for key, data in replies[f"usv/{mission}/*/copy/{u}"] if key.endswith(f"/copy/{u}")
+        ]
+        assert len(relayed) == len(replies[f"usv/{mission}/*/copy/{u}"])
+        for msg in relayed:
+            assert msg["vehicle"] == u and msg["kind"] == COUNTS and msg["epoch"] == epochs[u]
+            assert msg["type"] == MAP_DELTA or msg["role"] == 0
 
     # the commands of the last step declare every target when the mission found them
     last = max(msg["step"] for _, msg in msgs if msg["type"] == CMD)

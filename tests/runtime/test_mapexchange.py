@@ -9,7 +9,8 @@ import pytest
 from runtime import codec, keys
 from runtime.agent import Agent
 from runtime.mapstate import apply_map
-from runtime.swarm_config import SwarmConfig
+from runtime.pki import make_keys
+from runtime.swarm_config import NetConfig, SwarmConfig
 
 OVER = {"width": 20, "height": 20, "n_vehicles": 3, "n_targets": 1, "n_obstacles": 0}
 
@@ -157,13 +158,76 @@ def test_recovery_takes_no_reply_whose_header_is_not_about_the_vehicle_its_key_n
     counts = np.zeros((2, 20, 20), dtype=np.int64)
     counts[0] = 1
     fake_map = codec.encode_map(a.mid, 1, 1, 201, codec.MapKind.COUNTS, counts, 7)
-    fake_own = codec.encode_map(a.mid, 0, 2, 201, codec.MapKind.COUNTS, counts, 7, codec.MapRole.COPY)
+    fake_own = codec.encode_map(a.mid, 0, 2, 201, codec.MapKind.COUNTS, counts, 7)
     used = a.recover_from([
         (keys.vehicle_key(cfg.mission, 3, "map/latest"), fake_map, False),
         (keys.vehicle_key(cfg.mission, 3, "copy/2"), fake_own, True),  # about 0, keyed as a copy of 2
     ])  # fmt: skip
     assert used == 0 and a.counters.snapshot() == {"vehicle": 2}
     assert a.peers[1].map_step == -1 and a.peers[1].evidence() is None and not a.map.own.any()
-    # the genuine copy, keyed as a copy of vehicle 0 by its holder, is taken
+    # keyed as a copy of vehicle 0 by its holder it is taken: nothing but a signature (secure
+    # mode, below) tells the asker's own messages from a replier's forgery
     assert a.recover_from([(keys.vehicle_key(cfg.mission, 3, "copy/0"), fake_own, True)]) == 1
     assert (a.map.own == counts).all()
+
+
+def _secure(tmp_path, n: int) -> SwarmConfig:
+    make_keys(tmp_path / "keys", n)
+    k = tmp_path / "keys"
+    net = NetConfig(
+        mode="client", tls_ca=str(k / "ca.pem"), tls_cert=str(k / "{name}.pem"), tls_key=str(k / "{name}.key")
+    )
+    return SwarmConfig(mission="signed", lockstep=True, net=net,
+                       overrides={**OVER, "n_vehicles": n, "fusion": "evidence"})  # fmt: skip
+
+
+def test_a_relayed_copy_is_the_vehicles_own_signed_word_and_nothing_else(tmp_path):
+    """Secure mode: vehicle 0's map messages carry its signature; vehicle 2 relays them verbatim
+    on ``copy/0`` and a restarted vehicle 0 rebuilds exactly its own evidence from them. What a
+    captured vehicle (1) makes up (unsigned, signed with its own key, or 0's message with one
+    count changed) is dropped as ``signature`` and adds nothing."""
+    cfg, rng = _secure(tmp_path, 3), np.random.default_rng(8)
+    old, holder, thief = Agent(cfg, 0), Agent(cfg, 2), Agent(cfg, 1)
+    pubs = {t: Publisher() for t in ("map", "delta")}
+    for k in range(1, 8):  # a keyframe at 1, deltas after it
+        _sense(old, range(k, k + 1), rng)
+        old.publish_map(pubs["map"], pubs["delta"], k)
+    for blob in pubs["map"].sent[:1] + pubs["delta"].sent:
+        assert codec.signature_of(blob) is not None and holder.keyring.verify(0, blob)
+        assert not holder.keyring.verify(1, blob)
+        holder.handle(
+            keys.vehicle_key(cfg.mission, 0, "map/delta" if blob in pubs["delta"].sent else "map"), blob
+        )
+    assert holder.counters.snapshot() == {}
+    holder.serve()
+    relayed = _replies(holder, "copy/0")
+    assert len(relayed) == 7 and all(k.endswith("/2/copy/0") for k, _ in relayed)
+
+    counts = np.zeros((2, 20, 20), dtype=np.int64)
+    counts[0] = 3
+    forged = codec.encode_map(thief.mid, 0, 1, 7, codec.MapKind.COUNTS, counts, old.epoch)
+    tampered = bytearray(relayed[-1][1])
+    tampered[20] ^= 1  # the header's step: still a well-formed message
+    lies = [forged, thief.signer(forged), bytes(tampered)]
+    new = Agent(cfg, 0)
+    used = new.recover_from([(keys.vehicle_key(cfg.mission, 1, "copy/0"), b, True) for b in lies])
+    assert used == 0 and new.counters.snapshot() == {"signature": 3} and not new.map.own.any()
+    new = Agent(cfg, 0)
+    replies = [(k, b, True) for k, b in relayed] + [
+        (keys.vehicle_key(cfg.mission, 1, "copy/0"), b, True) for b in lies
+    ]
+    assert new.recover_from(replies) == 7
+    np.testing.assert_array_equal(new.map.own, old.map.own)
+    np.testing.assert_array_equal(new.map.earlier, old.map.own)
+    assert codec.epoch_after(new.epoch, old.epoch) or new.epoch != old.epoch
+
+
+def test_secure_mode_refuses_a_certificate_the_swarms_ca_did_not_issue(tmp_path):
+    cfg = _secure(tmp_path, 2)
+    make_keys(tmp_path / "other", 2)
+    (tmp_path / "keys" / "usv-1.pem").write_bytes((tmp_path / "other" / "usv-1.pem").read_bytes())
+    with pytest.raises(ValueError, match="usv-1's certificate is not issued by the swarm's CA"):
+        Agent(cfg, 0)
+    (tmp_path / "keys" / "usv-1.pem").write_bytes((tmp_path / "keys" / "world.pem").read_bytes())
+    with pytest.raises(ValueError, match="the certificate given for usv-1 names"):
+        Agent(cfg, 0)
