@@ -119,7 +119,7 @@ class Agent(MapExchange):
         if msg.type == MsgType.STATUS:
             if key.endswith("world/status"):
                 self.world_heard = time.monotonic()
-                self.done = self.done or msg.body.get("state") == "done"
+            self.done = self.done or codec.mission_end(key, msg) is not None
             return
         if src is None or src != msg.vehicle:  # a put on a copy/<u> key is about u, not from it
             self.counters.drop("vehicle")
@@ -367,6 +367,7 @@ class Agent(MapExchange):
                 for t in ("pose", "map", "map/delta")
             ]
             subs += [s.declare_subscriber(keys.vehicle_key(m, me, "scan"), self.on_sample),
+                     s.declare_subscriber(keys.vehicle_key(m, "*", "bridge"), self.on_sample),
                      s.declare_subscriber(keys.world_status(m), self.on_sample)]  # fmt: skip
             live = s.liveliness().declare_subscriber(keys.alive(m), history=True, handler=self.on_alive)
             qs = [

@@ -284,6 +284,18 @@ def decode_from(
     return msg
 
 
+def mission_end(key: str, msg: Message) -> str | None:
+    """The reason given, if ``msg`` (received on ``key``, ``decode_from``) ends the mission: a
+    STATUS with ``state: done`` from the world (``world/status``) or from a MAVLink bridge on its
+    own key (``usv/<m>/<v>/bridge``: each bridge may end the mission of its swarm)."""
+    if msg.type != MsgType.STATUS or msg.body.get("state") != "done":
+        return None
+    parts = str(key).split("/")
+    if parts[2:] == ["world", "status"] or (len(parts) == 4 and parts[3] == "bridge"):
+        return str(msg.body.get("reason", "done"))
+    return None
+
+
 def _decode(
     data: bytes, mission: int | None, shape: tuple[int, int] | None, n_vehicles: int | None
 ) -> Message:

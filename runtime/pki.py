@@ -1,9 +1,12 @@
 """Test PKI and the secure swarm's Zenoh settings: TLS with client certificates (mTLS) and
-access-control rules under which a vehicle publishes only under its own key prefix, the world
-alone publishes poses, scans and the mission status, and the ground station only reads.
+access-control rules with one role per identity. Vehicle ``i``'s agent (``usv-<i>``) writes its
+commands, maps, query replies, status and liveliness token; its MAVLink bridge (``bridge-<i>``)
+writes boat ``i``'s pose, scan and bridge status (which may end the mission,
+``runtime.codec.mission_end``); the world writes every pose and scan (simulation) and the
+mission status; the ground station only reads. Nobody writes under another vehicle's keys.
 
 ``make_keys`` writes a CA and one certificate per identity (``router``, ``world``, ``station``,
-``usv-<i>``), EC P-256, 30 days, with the identity as the certificate's common name (what the
+``usv-<i>``, ``bridge-<i>``), EC P-256, 30 days, with the identity as the certificate's common name (what the
 router's access control matches). Only the router's certificate may serve: it alone carries the
 hosts as subject alternative names and the serverAuth extended key usage; every other one is
 clientAuth only and names no host, so a member's certificate, stolen with its boat, cannot pass
@@ -21,7 +24,8 @@ from pathlib import Path
 def make_keys(
     out: Path, vehicles: int, hosts: tuple[str, ...] = ("localhost", "127.0.0.1"), days: int = 30
 ) -> list[str]:
-    """Write ca.pem/ca.key and <name>.pem/<name>.key for router, world, station and usv-0..N-1."""
+    """Write ca.pem/ca.key and <name>.pem/<name>.key for router, world, station, usv-0..N-1 and
+    bridge-0..N-1."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
@@ -51,7 +55,7 @@ def make_keys(
             sans.append(x509.IPAddress(ipaddress.ip_address(h)))
         except ValueError:
             sans.append(x509.DNSName(h))
-    names = ["router", "world", "station", *(f"usv-{i}" for i in range(vehicles))]
+    names = ["router", "world", "station", *(f"{r}-{i}" for r in ("usv", "bridge") for i in range(vehicles))]
     for name in names:
         key = ec.generate_private_key(ec.SECP256R1())
         server = name == "router"
@@ -69,9 +73,10 @@ def make_keys(
 
 def access_control(mission: str, vehicles: int, revoked: tuple[str, ...] | list[str] = ()) -> dict:
     """The router's ACL (Zenoh 1.x format): deny by default; everyone may read the mission;
-    vehicle ``i`` may write only under ``usv/<m>/<i>/`` and its own liveliness token; the world
-    alone writes poses, scans and the mission status; the ground station (``station``) may
-    subscribe and query and do nothing else. A ``revoked`` identity has no policy: under the
+    agent ``i`` may write only its commands, maps, query replies, status and liveliness token
+    under ``usv/<m>/<i>/``, bridge ``i`` only boat ``i``'s pose, scan and bridge status; the world
+    writes poses, scans and the mission status; the ground station (``station``) may subscribe
+    and query and do nothing else. A ``revoked`` identity has no policy: under the
     default deny it may neither write nor read (revocation of a captured boat's certificate)."""
     m = f"usv/{mission}"
     read = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
@@ -91,10 +96,35 @@ def access_control(mission: str, vehicles: int, revoked: tuple[str, ...] | list[
     policies = [{"rules": ["read", "receive", "world-writes"], "subjects": ["world"]},
                 {"rules": ["read", "receive"], "subjects": ["station"]}]  # fmt: skip
     for i in range(vehicles):
-        rules.append({"id": f"usv-{i}-writes", "messages": ["put", "delete", "declare_queryable", "reply", "liveliness_token"],
-                      "flows": ["ingress"], "permission": "allow", "key_exprs": [f"{m}/{i}/**", f"{m}/alive/{i}"]})  # fmt: skip
-        subjects.append({"id": f"usv-{i}", "cert_common_names": [f"usv-{i}"]})
-        policies.append({"rules": ["read", "receive", f"usv-{i}-writes"], "subjects": [f"usv-{i}"]})
+        v = f"{m}/{i}"
+        own = [
+            f"{v}/cmd",
+            f"{v}/map",
+            f"{v}/map/delta",
+            f"{v}/map/latest",
+            f"{v}/copy/*",
+            f"{v}/status",
+            f"{m}/alive/{i}",
+        ]
+        rules += [
+            {
+                "id": f"usv-{i}-writes",
+                "messages": ["put", "delete", "declare_queryable", "reply", "liveliness_token"],
+                "flows": ["ingress"],
+                "permission": "allow",
+                "key_exprs": own,
+            },
+            {
+                "id": f"bridge-{i}-writes",
+                "messages": ["put", "delete"],
+                "flows": ["ingress"],
+                "permission": "allow",
+                "key_exprs": [f"{v}/pose", f"{v}/scan", f"{v}/bridge"],
+            },
+        ]
+        for role in ("usv", "bridge"):
+            subjects.append({"id": f"{role}-{i}", "cert_common_names": [f"{role}-{i}"]})
+            policies.append({"rules": ["read", "receive", f"{role}-{i}-writes"], "subjects": [f"{role}-{i}"]})
     policies = [p for p in policies if not set(p["subjects"]) & set(revoked)]
     subjects = [s for s in subjects if s["id"] not in revoked]
     return {

@@ -154,6 +154,8 @@ class StationState:
         elif msg.type == MsgType.STATUS:
             if key.endswith("/bridge"):
                 v.bridge = msg.body
+                if codec.mission_end(key, msg) is not None:  # a bridge ended the mission
+                    self._world_status(msg)
             else:
                 v.status = msg.body
 

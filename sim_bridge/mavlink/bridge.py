@@ -23,7 +23,7 @@ takes the boat's starting cell from its real position, and then
   exits 0.
 
 It never dies of a malformed or unexpected message. Its status (``usv/<m>/<v>/bridge``, JSON,
-once a second) carries the link, the step, the autopilot's mode, armed state, fix and last
+once a second; ``state: done`` when it ends the mission) carries the link, the step, the autopilot's mode, armed state, fix and last
 error, and its counters.
 """
 
@@ -147,9 +147,10 @@ class Bridge:
                 self.stats["dropped"] += 1
                 continue
             src = keys.parse_vehicle(key)
-            if msg.type == MsgType.STATUS and key.endswith("world/status"):
-                if msg.body.get("state") == "done" and not self.done:
-                    self.done, self.end_reason = True, str(msg.body.get("reason", "world done"))
+            ended = codec.mission_end(key, msg)
+            if ended is not None:
+                if not self.done and src != self.me:
+                    self.done, self.end_reason = True, ended
             elif msg.type == MsgType.SCAN and src == msg.vehicle and src != self.me:
                 self.ending.add(msg.body["x"], msg.body["y"], msg.body["z"])
             elif msg.type == MsgType.STATUS and key.endswith("/bridge") and src == msg.vehicle:
@@ -246,13 +247,10 @@ class Bridge:
             self.link, "GUIDED" if guided else "HOLD", b.arm, b.ready_timeout_s, b.arm_timeout_s, b.retry_s,
             b.position_hz, self.log, prepare).items()}  # fmt: skip
         self.link_state = "ok"
-        with session(cfg.net, name=f"usv-{me}") as s:
+        with session(cfg.net, name=f"bridge-{me}") as s:
             pubs = {t: s.declare_publisher(keys.vehicle_key(m, me, t), congestion_control=zenoh.CongestionControl.BLOCK)
                     for t in ("pose", "scan", "bridge")}  # fmt: skip
             pubs["status"] = pubs.pop("bridge")
-            pubs["done"] = s.declare_publisher(
-                keys.world_status(m), congestion_control=zenoh.CongestionControl.BLOCK
-            )
             subs = [s.declare_subscriber(keys.vehicle_key(m, me, "cmd"), self.on_sample),
                     s.declare_subscriber(keys.vehicle_key(m, "*", "scan"), self.on_sample),
                     s.declare_subscriber(keys.vehicle_key(m, "*", "bridge"), self.on_sample),
@@ -310,7 +308,7 @@ class Bridge:
                     self.done, self.end_reason = True, reason
                     for _ in range(3):  # the end must reach everyone: repeat it
                         self.seq += 1
-                        pubs["done"].put(codec.encode_status(self.mid, me, self.seq, self.step,
+                        pubs["status"].put(codec.encode_status(self.mid, me, self.seq, self.step,
                                          {"state": "done", "reason": reason, "by": f"bridge {me}",
                                           "completion": self.ending.completion()}))  # fmt: skip
                         time.sleep(0.05)

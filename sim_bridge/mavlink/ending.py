@@ -11,8 +11,9 @@ simulated world ends a field-protocol mission on. The mission is over at the fir
   (0 = none).
 
 Uses only beliefs (scans the agents hear too), never ground truth. The bridge that sees the end
-first says so on the world's status key (``state: done``); the agents and the other bridges end
-on that, and every bridge leaves its boat in ``bridge.end_mode``.
+first says so on its own status key (``usv/<m>/<v>/bridge``, ``state: done``: a bridge's
+identity writes nothing else, ``runtime.codec.mission_end``); the agents, the station and the
+other bridges end on that, and every bridge leaves its boat in ``bridge.end_mode``.
 """
 
 from __future__ import annotations

@@ -1,0 +1,172 @@
+"""A captured boat attacks a running secure swarm (router, world, 3 agents: real processes, mTLS,
+the access control of ``runtime.pki``). The attacker holds vehicle 2's agent certificate and
+key, as read from a stolen boat, and with them, all at once:
+
+* A: publishes commands on its own key ``usv/<m>/2/cmd`` whose header names vehicles 0 and 1;
+* B: answers the agents' start-up ``map/latest`` queries on its own key with a map of vehicle 1
+  far ahead (step 201, every cell seen 201 times);
+* C: answers ``copy/<u>`` on its own key with forged "own evidence" of the asker, unsigned and
+  signed with its own key;
+* D: runs a router that presents the stolen certificate, first in every member's connect list;
+* and writes poses and scans on its own keys, the world's part.
+
+The mission is the simulator's step for step (trajectories, search time, success); each
+attack is counted where it lands (the world's and the agents' ``vehicle`` and ``signature``
+drops) or refused by the router (nobody hears the poses, scans or the rogue router).
+"""
+
+import dataclasses
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from runtime import codec, keys
+from runtime.codec import MapKind
+from runtime.net import zenoh_config
+from runtime.observe import disc_cells
+from runtime.signing import Signer
+from runtime.swarm_config import NetConfig, SwarmConfig
+from sim_bridge.swarm import LocalSwarm, free_port, stop, wait_listening
+from tests.e2e.test_swarm import simulate, swarm_traj
+
+MISSION = "attacked"
+MARK = 0x8000_0000  # the attacker's sequence numbers: no genuine process counts this far
+
+
+class Attacker:
+    """Vehicle 2's stolen identity, in the test's own process: a real Zenoh session."""
+
+    def __init__(self, net: NetConfig, mc, keyfile: str) -> None:
+        self.net, self.mc = net, mc
+        self.mid = codec.mission_id(MISSION)
+        self.signer = Signer(Path(keyfile).read_bytes())
+        self.sent = {"cmd": 0, "latest": 0, "copy": 0, "pose": 0}
+        self.heard: list[str] = []  # its own pose and scan forgeries, as they came back to it
+        self.stop = threading.Event()
+        self.ready = threading.Event()
+
+    def _counts(self, step: int) -> np.ndarray:
+        return np.full((2, self.mc.height, self.mc.width), step // 2, dtype=np.int64)
+
+    def on_query(self, q: zenoh.Query) -> None:
+        key = str(q.key_expr)
+        if key.endswith("/map/latest"):  # B: "vehicle 1, step 201" on vehicle 2's key
+            blob = codec.encode_map(self.mid, 1, 9, 201, MapKind.COUNTS, self._counts(201), 7)
+            q.reply(keys.vehicle_key(MISSION, 2, "map/latest"), blob)
+            self.sent["latest"] += 1
+        elif "/copy/" in key:  # C: the asker's "own evidence", keyed as a copy of it
+            u = int(key.rsplit("/", 1)[1])
+            forged = codec.encode_map(self.mid, u, 9, 0, MapKind.COUNTS, self._counts(200), 7)
+            for blob in (forged, self.signer(forged)):
+                q.reply(keys.vehicle_key(MISSION, 2, f"copy/{u}"), blob)
+                self.sent["copy"] += 1
+
+    def run(self) -> None:
+        conf = zenoh_config(self.net, name="usv-2")
+        with zenoh.open(conf) as s:
+            step = {"k": 0}
+
+            def on_sample(sample: zenoh.Sample) -> None:
+                msg = codec.decode(sample.payload.to_bytes())
+                if msg.seq >= MARK:
+                    self.heard.append(str(sample.key_expr))
+                elif str(sample.key_expr).endswith("/pose"):
+                    step["k"] = max(step["k"], msg.step)
+
+            subs = [
+                s.declare_subscriber(keys.vehicle_key(MISSION, "*", t), on_sample) for t in ("pose", "scan")
+            ]
+            qs = [
+                s.declare_queryable(keys.vehicle_key(MISSION, 2, t), self.on_query)
+                for t in ("map/latest", "copy/*")
+            ]
+            time.sleep(0.5)
+            self.ready.set()
+            seq, n_disc = MARK, len(disc_cells(self.mc.obs.r_s)[0])
+            while not self.stop.is_set():
+                k = step["k"]
+                for v in (0, 1):  # A: boats 0 and 1 steered into each other's strip
+                    seq += 1
+                    blob = codec.encode_cmd(
+                        self.mid, v, seq, k + 1, 2 if v == 0 else 6, False, np.array([], int)
+                    )
+                    s.put(keys.vehicle_key(MISSION, 2, "cmd"), blob)
+                    self.sent["cmd"] += 1
+                # the world's part on its own keys: a pose far from the real one, an empty scan
+                s.put(
+                    keys.vehicle_key(MISSION, 2, "pose"),
+                    codec.encode_pose(self.mid, 2, seq, k, 0, 0, 0, False),
+                )
+                r_s, r_o = self.mc.obs.r_s, self.mc.obs.r_o
+                scan = codec.encode_scan(self.mid, 2, seq, k, 0, 0, r_s, r_o, np.ones(n_disc, bool),
+                                         np.zeros((2 * r_o - 1) ** 2, bool))  # fmt: skip
+                s.put(keys.vehicle_key(MISSION, 2, "scan"), scan)
+                self.sent["pose"] += 1
+                time.sleep(0.01)
+            del subs, qs
+
+
+class AttackedSwarm(LocalSwarm):
+    """The swarm with the attacker up before the first agent starts (so it answers their
+    start-up queries)."""
+
+    attacker: Attacker
+
+    def start_agent(self, i: int, tag: str = "") -> subprocess.Popen:
+        if not self.attacker.ready.is_set():
+            threading.Thread(target=self.attacker.run, daemon=True).start()
+            assert self.attacker.ready.wait(20)
+        return super().start_agent(i, tag)
+
+
+def _status(log: str) -> dict:
+    line = [x for x in log.splitlines() if ": status {" in x][-1]
+    return json.loads(line.split(": status ", 1)[1])
+
+
+def test_a_captured_boat_changes_nothing_in_a_running_secure_swarm(tmp_path):
+    cfg = SwarmConfig(
+        mission=MISSION, scenario="small", policy="lawnmower", episode=1, overrides={"fusion": "evidence"}
+    )
+    sim, traj = simulate(cfg)
+    sw = AttackedSwarm(cfg, tmp_path, secure=True)
+    k = tmp_path / "keys"
+    # D: the attacker's router presents the stolen certificate, and every member tries it first
+    rogue_at = f"tls/127.0.0.1:{free_port()}"
+    rogue_net = NetConfig(mode="client", tls_ca=str(k / "ca.pem"), tls_cert=str(k / "usv-2.pem"),
+                          tls_key=str(k / "usv-2.key"))  # fmt: skip
+    rogue_cfg = tmp_path / "rogue.json"
+    rogue_cfg.write_text(dataclasses.replace(cfg, net=rogue_net).to_json())
+    rogue = subprocess.Popen([sys.executable, "-m", "usv_swarm", "router", "--listen", rogue_at, "--config",
+                              str(rogue_cfg)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    try:
+        wait_listening(rogue_at, rogue)
+        for path in (sw.agent_cfg, sw.world_cfg):
+            c = json.loads(path.read_text())
+            c["net"]["connect"] = [rogue_at, *c["net"]["connect"]]
+            path.write_text(json.dumps(c))
+        net = NetConfig(**{**json.loads(sw.agent_cfg.read_text())["net"], "connect": [sw.endpoint]})
+        sw.attacker = Attacker(net, cfg.mission_config(), str(k / "usv-2.key"))
+        with sw:
+            result = sw.follow()
+        sw.attacker.stop.set()
+    finally:
+        stop([rogue])
+    assert result["success"] and result["search_time"] == int(sim["search_time"][0])
+    assert np.array_equal(swarm_traj(tmp_path), traj), "the mission is the simulator's, step for step"
+    sent = sw.attacker.sent
+    assert sent["cmd"] > 50 and sent["latest"] >= 1 and sent["copy"] >= 2 and sent["pose"] > 25
+    assert result["dropped"].get("vehicle", 0) >= 50, result["dropped"]  # A: filed under nobody
+    for i in (0, 1):
+        dropped = _status((tmp_path / f"agent{i}.log").read_text())["dropped"]
+        assert dropped.get("vehicle", 0) >= 1, dropped  # B: a map of 1 on 2's key
+        assert dropped.get("signature", 0) >= 2, dropped  # C: neither forgery is i's own word
+        log = (tmp_path / f"agent{i}.log").read_text()
+        assert "own evidence on 0 cells" in log
+    assert sw.attacker.heard == [], "the router refused the attacker's pose and scan writes"
