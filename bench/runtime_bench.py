@@ -9,8 +9,10 @@ Prints figures and the machine; never fails.
    off), every message on ``usv/<mission>/**`` counted by a sniffer session, by kind.
 3. Swarm size at 2 Hz: swarms of N agents with the world paced at 0.5 s per step; the achieved
    step period.
+4. With ``--secure``: the wire figures of a secure swarm too (mTLS, access control, every map
+   message signed), and the time to sign and to check one map message (``runtime.signing``).
 
-    python bench/runtime_bench.py [--ticks 500] [--sizes 5,10,20] [--steps 30]
+    python bench/runtime_bench.py [--ticks 500] [--sizes 5,10,20] [--steps 30] [--secure] [--no-rate]
 """
 
 from __future__ import annotations
@@ -97,7 +99,44 @@ def bench_tick(ticks: int) -> dict[str, list[float]]:
     return times
 
 
-def bench_wire(steps: int) -> dict:
+def bench_signing(n: int = 2000) -> dict:
+    """Median microseconds to sign and to check a paper-c2 keyframe and a one-scan delta."""
+    from runtime import codec
+    from runtime.pki import make_keys
+    from runtime.signing import for_vehicle
+
+    with tempfile.TemporaryDirectory() as tmp:
+        k = Path(tmp)
+        make_keys(k, 1)
+        net = NetConfig(
+            tls_ca=str(k / "ca.pem"), tls_cert=str(k / "{name}.pem"), tls_key=str(k / "{name}.key")
+        )
+        signer, keyring = for_vehicle(net, 0, 1)
+    counts = np.zeros((2, 100, 100), dtype=np.int64)
+    counts[:, 40:60, 40:60] = 3
+    cells = np.arange(150) * 7
+    msgs = {
+        "keyframe": codec.encode_map(1, 0, 1, 5, codec.MapKind.COUNTS, counts, 7),
+        "delta": codec.encode_delta(
+            1, 0, 2, 6, codec.MapKind.COUNTS, (100, 100), 5, cells, np.ones((2, 150)), 7
+        ),
+    }
+    out = {}
+    for name, m in msgs.items():
+        signed, t_sign, t_check = signer(m), [], []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            signer(m)
+            t1 = time.perf_counter()
+            keyring.verify(0, signed)
+            t_check.append(time.perf_counter() - t1)
+            t_sign.append(t1 - t0)
+        out[name] = {"bytes": len(m), "signed_bytes": len(signed), "sign_us": float(np.median(t_sign) * 1e6),
+                     "check_us": float(np.median(t_check) * 1e6)}  # fmt: skip
+    return out
+
+
+def bench_wire(steps: int, secure: bool = False) -> dict:
     cfg = SwarmConfig(
         mission="wire",
         scenario="paper-c2",
@@ -115,14 +154,15 @@ def bench_wire(steps: int) -> dict:
             counts[kind] += len(sample.payload.to_bytes())
             msgs[kind] += 1
 
-    with (
-        tempfile.TemporaryDirectory() as tmp,
-        LocalSwarm(cfg, Path(tmp)) as sw,
-        session(NetConfig(mode="peer", connect=[sw.endpoint])) as s,
-    ):
-        sub = s.declare_subscriber(f"usv/{cfg.mission}/**", on)
-        res = sw.follow()
-        del sub
+    with tempfile.TemporaryDirectory() as tmp, LocalSwarm(cfg, Path(tmp), secure=secure) as sw:
+        if secure:  # the sniffer is the ground station: it may read everything
+            net = NetConfig(**json.loads(sw.agent_cfg.read_text())["net"])
+        else:
+            net = NetConfig(mode="peer", connect=[sw.endpoint])
+        with session(net, name="station") as s:
+            sub = s.declare_subscriber(f"usv/{cfg.mission}/**", on)
+            res = sw.follow()
+            del sub
     n, k = 5, max(res["steps"], 1)
     return {
         "steps": k,
@@ -152,6 +192,8 @@ def main() -> None:
     ap.add_argument("--sizes", default="5,10,20")
     ap.add_argument("--steps", type=int, default=30, help="steps per 2 Hz run")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--secure", action="store_true", help="also a secure swarm's wire, and signing costs")
+    ap.add_argument("--no-rate", action="store_true", help="skip the 2 Hz swarm-size runs")
     args = ap.parse_args()
     print(f"machine: {machine()}")
     report: dict = {"machine": machine()}
@@ -163,18 +205,27 @@ def main() -> None:
         k: {"p50": float(np.percentile(v, 50) * 1e3), "p99": float(np.percentile(v, 99) * 1e3)}
         for k, v in times.items()
     }
-    wire = bench_wire(args.wire_steps)
-    bpv = wire["bytes_per_vehicle_step"]
-    print(
-        f"bytes on the wire per vehicle per step (paper-c2, 5 vehicles, evidence, lawnmower, {wire['steps']} steps, shared memory off):"
-    )
-    for kind, b in sorted(bpv.items()):
-        print(f"  {kind:12s} {b:8.1f} B")
-    print(
-        f"  map traffic (keyframes + deltas): {bpv.get('map', 0) + bpv.get('map delta', 0):.1f} B per vehicle per step"
-    )
-    report["wire"] = wire
-    rates = bench_rate([int(x) for x in args.sizes.split(",")], args.steps)
+    for secure in (False, True) if args.secure else (False,):
+        wire = bench_wire(args.wire_steps, secure)
+        bpv = wire["bytes_per_vehicle_step"]
+        mode = "secure: mTLS, access control, signed maps" if secure else "plain"
+        print(f"bytes on the wire per vehicle per step (paper-c2, 5 vehicles, evidence, lawnmower, {wire['steps']} steps, "
+              f"shared memory off, {mode}):")  # fmt: skip
+        for kind, b in sorted(bpv.items()):
+            print(f"  {kind:12s} {b:8.1f} B")
+        print(
+            f"  map traffic (keyframes + deltas): {bpv.get('map', 0) + bpv.get('map delta', 0):.1f} B per vehicle per step"
+        )
+        report["wire_secure" if secure else "wire"] = wire
+    if args.secure:
+        sig = bench_signing()
+        print("signing one map message (ECDSA P-256, median of 2000):")
+        for name, r in sig.items():
+            print(
+                f"  {name:9s} {r['bytes']:6d} B -> {r['signed_bytes']:6d} B signed; sign {r['sign_us']:.1f} us, check {r['check_us']:.1f} us"
+            )
+        report["signing"] = sig
+    rates = [] if args.no_rate else bench_rate([int(x) for x in args.sizes.split(",")], args.steps)
     print(f"2 Hz pacing (world step_period 0.5 s), {args.steps} steps each:")
     for r in rates:
         print(

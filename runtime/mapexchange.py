@@ -177,7 +177,11 @@ class MapExchange:
         used = 0
         rebuilt: dict[str, HeldMap] = {}  # this vehicle's evidence as each replier relayed it
         latest: dict[str, int] = {}  # the step of the latest message each replier relayed
+        seen: set[tuple[str, bytes]] = set()
         for key, blob, copy in replies:
+            if (key, blob) in seen:  # the same reply by two routes
+                continue
+            seen.add((key, blob))
             try:
                 msg = codec.decode_from(key, blob, self.mid, self.shape, self.mc.n_vehicles)
             except DecodeError as exc:

@@ -84,7 +84,11 @@ def query(
     vehicles' maps."""
     replies: list[zenoh.Reply] = []
     for _ in range(tries):
-        replies += [r for r in s.get(selector, timeout=1.0) if r.ok is not None]
+        # every reply: a queryable answers with several messages on one key (a map/latest
+        # keyframe and its EARLIER one, a copy's keyframe and deltas), which Zenoh's default
+        # (latest per key) consolidation would cut to one
+        got = s.get(selector, timeout=1.0, consolidation=zenoh.ConsolidationMode.NONE)
+        replies += [r for r in got if r.ok is not None]
         if enough(replies):
             break
     return replies

@@ -4,13 +4,15 @@ key, as read from a stolen boat, and with them, all at once:
 
 * A: publishes commands on its own key ``usv/<m>/2/cmd`` whose header names vehicles 0 and 1;
 * B: answers the agents' start-up ``map/latest`` queries on its own key with a map of vehicle 1
-  far ahead (step 201, every cell seen 201 times);
-* C: answers ``copy/<u>`` on its own key with forged "own evidence" of the asker, unsigned and
-  signed with its own key;
+  far ahead (step 201, every cell seen clear 201 times);
+* C: answers ``copy/<u>`` on its own key with forged "own evidence" of the asker (the area seen
+  clear 200 times), unsigned and signed with its own key;
 * D: runs a router that presents the stolen certificate, first in every member's connect list;
 * and writes poses and scans on its own keys, the world's part.
 
-The mission is the simulator's step for step (trajectories, search time, success); each
+The policy is the revisit rule, whose moves follow the fused belief, so a forged map would show
+in the trajectories. The mission is the simulator's step for step (trajectories, search time,
+success); each
 attack is counted where it lands (the world's and the agents' ``vehicle`` and ``signature``
 drops) or refused by the router (nobody hears the poses, scans or the rogue router).
 """
@@ -47,12 +49,15 @@ class Attacker:
         self.mid = codec.mission_id(MISSION)
         self.signer = Signer(Path(keyfile).read_bytes())
         self.sent = {"cmd": 0, "latest": 0, "copy": 0, "pose": 0}
-        self.heard: list[str] = []  # its own pose and scan forgeries, as they came back to it
+        self.heard: list[str] = []  # its pose and scan forgeries, as another member hears them
         self.stop = threading.Event()
         self.ready = threading.Event()
 
     def _counts(self, step: int) -> np.ndarray:
-        return np.full((2, self.mc.height, self.mc.width), step // 2, dtype=np.int64)
+        """Every cell looked at ``step`` times, never a return: "the area is clear"."""
+        counts = np.zeros((2, self.mc.height, self.mc.width), dtype=np.int64)
+        counts[1] = step
+        return counts
 
     def on_query(self, q: zenoh.Query) -> None:
         key = str(q.key_expr)
@@ -62,14 +67,19 @@ class Attacker:
             self.sent["latest"] += 1
         elif "/copy/" in key:  # C: the asker's "own evidence", keyed as a copy of it
             u = int(key.rsplit("/", 1)[1])
-            forged = codec.encode_map(self.mid, u, 9, 0, MapKind.COUNTS, self._counts(200), 7)
+            if u == 2:
+                return  # its own evidence is its own to lie about (docs/security.md)
+            forged = codec.encode_map(self.mid, u, 9, 200, MapKind.COUNTS, self._counts(200), 7)
             for blob in (forged, self.signer(forged)):
                 q.reply(keys.vehicle_key(MISSION, 2, f"copy/{u}"), blob)
                 self.sent["copy"] += 1
 
     def run(self) -> None:
-        conf = zenoh_config(self.net, name="usv-2")
-        with zenoh.open(conf) as s:
+        # what the others hear, through the router (a session hears its own puts directly)
+        with (
+            zenoh.open(zenoh_config(self.net, name="usv-2")) as s,
+            zenoh.open(zenoh_config(self.net, name="station")) as ear,
+        ):
             step = {"k": 0}
 
             def on_sample(sample: zenoh.Sample) -> None:
@@ -80,7 +90,7 @@ class Attacker:
                     step["k"] = max(step["k"], msg.step)
 
             subs = [
-                s.declare_subscriber(keys.vehicle_key(MISSION, "*", t), on_sample) for t in ("pose", "scan")
+                ear.declare_subscriber(keys.vehicle_key(MISSION, "*", t), on_sample) for t in ("pose", "scan")
             ]
             qs = [
                 s.declare_queryable(keys.vehicle_key(MISSION, 2, t), self.on_query)
@@ -132,7 +142,7 @@ def _status(log: str) -> dict:
 
 def test_a_captured_boat_changes_nothing_in_a_running_secure_swarm(tmp_path):
     cfg = SwarmConfig(
-        mission=MISSION, scenario="small", policy="lawnmower", episode=1, overrides={"fusion": "evidence"}
+        mission=MISSION, scenario="small", policy="revisit", episode=56, overrides={"fusion": "evidence"}
     )
     sim, traj = simulate(cfg)
     sw = AttackedSwarm(cfg, tmp_path, secure=True)
