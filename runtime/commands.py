@@ -14,6 +14,7 @@ from runtime.commandline import (
     CONFIG_HELP,
     clean_errors,
     load_config,
+    one_line,
 )
 
 
@@ -45,7 +46,10 @@ def agent(vehicle: int, config: Path) -> None:
               help="Swarm config: with net.tls_ca set, a secure router (mTLS + access control).")  # fmt: skip
 @clean_errors
 def router(listen: str, config: Path | None) -> None:
-    """A Zenoh router (a Python process in router mode: no zenohd needed). Ctrl-C stops it."""
+    """A Zenoh router (a Python process in router mode: no zenohd needed). Ctrl-C stops it;
+    SIGHUP re-reads the config's ``net.revoked`` and reopens the router under the new access
+    control (a secure router's revocation in a running swarm: members reconnect within a
+    second or two)."""
     import signal
     import threading
 
@@ -53,21 +57,37 @@ def router(listen: str, config: Path | None) -> None:
     from runtime.pki import access_control
     from runtime.swarm_config import NetConfig
 
-    net, acl = NetConfig(mode="router", listen=[listen]), None
-    if config is not None:
+    def settings() -> tuple[NetConfig, dict | None]:
+        if config is None:
+            return NetConfig(mode="router", listen=[listen]), None
         cfg = load_config(config)
         net = dataclasses.replace(cfg.net, mode="router", listen=[listen], connect=[])
-        if cfg.net.tls_ca:
-            acl = access_control(cfg.mission, cfg.mission_config().n_vehicles, cfg.net.revoked)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    with session(net, name="router", acl=acl):
-        revoked = f"; revoked: {', '.join(net.revoked)}" if acl and net.revoked else ""
-        click.echo(
-            f"router listening on {listen}{f' (mTLS, access control{revoked})' if acl else ''}", err=False
+        acl = (
+            access_control(cfg.mission, cfg.mission_config().n_vehicles, net.revoked) if net.tls_ca else None
         )
-        with contextlib.suppress(KeyboardInterrupt):
-            stop.wait()
+        return net, acl
+
+    net, acl = settings()
+    stop, reload = threading.Event(), threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGHUP, lambda *_: reload.set())
+    with contextlib.suppress(KeyboardInterrupt):
+        while not stop.is_set():
+            with session(net, name="router", acl=acl):
+                revoked = f"; revoked: {', '.join(net.revoked)}" if acl and net.revoked else ""
+                click.echo(
+                    f"router listening on {listen}{f' (mTLS, access control{revoked})' if acl else ''}"
+                )
+                while not stop.wait(0.1):
+                    if reload.is_set():
+                        reload.clear()
+                        try:
+                            net, acl = settings()
+                            break
+                        except (ValueError, FileNotFoundError) as exc:  # a bad edit: the rules in force stay
+                            click.echo(
+                                f"router: config not reloaded ({one_line(exc)}); the rules in force stay"
+                            )
 
 
 @click.command()

@@ -48,9 +48,10 @@ class NetConfig:
     tls_key: str | None = None
     """Secure mode: this process's private key (PEM); ``{name}`` as for tls_cert."""
     revoked: list[str] = field(default_factory=list)
-    """Secure mode: identities (certificate common names, e.g. a captured boat's ``usv-3``) the
-    router lets do nothing, neither write nor read, whatever their certificate says; read when
-    the router starts (restart it with the new list: members reconnect within their lease)."""
+    """Secure mode: identities (certificate common names, e.g. a captured boat's ``usv-3`` and
+    ``bridge-3``) the router lets do nothing, neither write nor read, whatever their certificate
+    says; read when the router starts and again on SIGHUP (it reopens under the new list, the
+    members reconnect)."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):

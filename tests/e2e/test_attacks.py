@@ -7,7 +7,8 @@ key, as read from a stolen boat, and with them, all at once:
   far ahead (step 201, every cell seen clear 201 times);
 * C: answers ``copy/<u>`` on its own key with forged "own evidence" of the asker (the area seen
   clear 200 times), unsigned and signed with its own key;
-* D: runs a router that presents the stolen certificate, first in every member's connect list;
+* D: runs its own router, which presents the stolen certificate, first in every member's connect
+  list, and feeds it forged poses of every boat and a forged "done" of the world;
 * and writes poses and scans on its own keys, the world's part.
 
 The policy is the revisit rule, whose moves follow the fused belief, so a forged map would show
@@ -17,10 +18,9 @@ attack is counted where it lands (the world's and the agents' ``vehicle`` and ``
 drops) or refused by the router (nobody hears the poses, scans or the rogue router).
 """
 
-import dataclasses
 import json
+import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -34,7 +34,7 @@ from runtime.net import zenoh_config
 from runtime.observe import disc_cells
 from runtime.signing import Signer
 from runtime.swarm_config import NetConfig, SwarmConfig
-from sim_bridge.swarm import LocalSwarm, free_port, stop, wait_listening
+from sim_bridge.swarm import LocalSwarm, free_port
 from tests.e2e.test_swarm import simulate, swarm_traj
 
 MISSION = "attacked"
@@ -44,11 +44,11 @@ MARK = 0x8000_0000  # the attacker's sequence numbers: no genuine process counts
 class Attacker:
     """Vehicle 2's stolen identity, in the test's own process: a real Zenoh session."""
 
-    def __init__(self, net: NetConfig, mc, keyfile: str) -> None:
-        self.net, self.mc = net, mc
+    def __init__(self, net: NetConfig, mc, keyfile: str, rogue: zenoh.Session) -> None:
+        self.net, self.mc, self.rogue = net, mc, rogue
         self.mid = codec.mission_id(MISSION)
         self.signer = Signer(Path(keyfile).read_bytes())
-        self.sent = {"cmd": 0, "latest": 0, "copy": 0, "pose": 0}
+        self.sent = {"cmd": 0, "latest": 0, "copy": 0, "pose": 0, "rogue": 0}
         self.heard: list[str] = []  # its pose and scan forgeries, as another member hears them
         self.stop = threading.Event()
         self.ready = threading.Event()
@@ -118,6 +118,13 @@ class Attacker:
                                          np.zeros((2 * r_o - 1) ** 2, bool))  # fmt: skip
                 s.put(keys.vehicle_key(MISSION, 2, "scan"), scan)
                 self.sent["pose"] += 1
+                # D: what a member on the rogue router would hear
+                for v in range(self.mc.n_vehicles):
+                    self.rogue.put(keys.vehicle_key(MISSION, v, "pose"),
+                                   codec.encode_pose(self.mid, v, seq, k, 1, 1, 0, False))  # fmt: skip
+                done = {"state": "done", "reason": "forged"}
+                self.rogue.put(keys.world_status(MISSION), codec.encode_status(self.mid, 0, seq, k, done))
+                self.sent["rogue"] += 1
                 time.sleep(0.01)
             del subs, qs
 
@@ -147,31 +154,30 @@ def test_a_captured_boat_changes_nothing_in_a_running_secure_swarm(tmp_path):
     sim, traj = simulate(cfg)
     sw = AttackedSwarm(cfg, tmp_path, secure=True)
     k = tmp_path / "keys"
-    # D: the attacker's router presents the stolen certificate, and every member tries it first
+    # D: the attacker's own router (no access control) presents the stolen certificate, and
+    # every member tries it first
     rogue_at = f"tls/127.0.0.1:{free_port()}"
-    rogue_net = NetConfig(mode="client", tls_ca=str(k / "ca.pem"), tls_cert=str(k / "usv-2.pem"),
-                          tls_key=str(k / "usv-2.key"))  # fmt: skip
-    rogue_cfg = tmp_path / "rogue.json"
-    rogue_cfg.write_text(dataclasses.replace(cfg, net=rogue_net).to_json())
-    rogue = subprocess.Popen([sys.executable, "-m", "usv_swarm", "router", "--listen", rogue_at, "--config",
-                              str(rogue_cfg)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
-    try:
-        wait_listening(rogue_at, rogue)
+    rogue_net = NetConfig(mode="router", listen=[rogue_at], tls_ca=str(k / "ca.pem"),
+                          tls_cert=str(k / "usv-2.pem"), tls_key=str(k / "usv-2.key"))  # fmt: skip
+    with zenoh.open(zenoh_config(rogue_net)) as rogue:
         for path in (sw.agent_cfg, sw.world_cfg):
             c = json.loads(path.read_text())
             c["net"]["connect"] = [rogue_at, *c["net"]["connect"]]
             path.write_text(json.dumps(c))
         net = NetConfig(**{**json.loads(sw.agent_cfg.read_text())["net"], "connect": [sw.endpoint]})
-        sw.attacker = Attacker(net, cfg.mission_config(), str(k / "usv-2.key"))
+        sw.attacker = Attacker(net, cfg.mission_config(), str(k / "usv-2.key"), rogue)
         with sw:
             result = sw.follow()
         sw.attacker.stop.set()
-    finally:
-        stop([rogue])
     assert result["success"] and result["search_time"] == int(sim["search_time"][0])
     assert np.array_equal(swarm_traj(tmp_path), traj), "the mission is the simulator's, step for step"
     sent = sw.attacker.sent
-    assert sent["cmd"] > 50 and sent["latest"] >= 1 and sent["copy"] >= 2 and sent["pose"] > 25
+    assert (
+        sent["cmd"] > 50
+        and sent["latest"] >= 1
+        and sent["copy"] >= 2
+        and min(sent["pose"], sent["rogue"]) > 25
+    )
     assert result["dropped"].get("vehicle", 0) >= 50, result["dropped"]  # A: filed under nobody
     for i in (0, 1):
         dropped = _status((tmp_path / f"agent{i}.log").read_text())["dropped"]
@@ -180,3 +186,32 @@ def test_a_captured_boat_changes_nothing_in_a_running_secure_swarm(tmp_path):
         log = (tmp_path / f"agent{i}.log").read_text()
         assert "own evidence on 0 cells" in log
     assert sw.attacker.heard == [], "the router refused the attacker's pose and scan writes"
+
+
+def test_the_operator_revokes_a_captured_boat_in_a_running_swarm(tmp_path):
+    """At step 10 the operator lists vehicle 2's identities in the router's config and sends it
+    SIGHUP: the router reopens under the new access control, the world and agents 0 and 1
+    reconnect, vehicle 2 may neither write nor read, and the mission ends without it (its
+    strip handed over, as for a lost boat)."""
+    cfg = SwarmConfig(mission="revoke", scenario="small", policy="lawnmower", episode=1, step_period=0.1,
+                      overrides={"fusion": "evidence", "protocol": "field"}, net=NetConfig(lease_ms=1000))  # fmt: skip
+    at = {}
+    with LocalSwarm(cfg, tmp_path, secure=True) as sw:
+        router = sw.procs[0]
+
+        def on_step(k: int) -> None:
+            if k >= 10 and "step" not in at:
+                c = json.loads(sw.agent_cfg.read_text())
+                c["net"]["revoked"] = ["usv-2", "bridge-2"]
+                sw.agent_cfg.write_text(json.dumps(c))
+                router.send_signal(signal.SIGHUP)
+                at["step"] = k
+
+        result = sw.follow(on_step)
+        assert router.poll() is None, "the router reloads; it does not exit"
+    traj = swarm_traj(tmp_path)
+    k = at["step"] + 10
+    assert result["found"] and not result["collided"], result
+    assert (traj[k:, 2] == traj[k, 2]).all(), "vehicle 2 is not steered after its revocation"
+    assert (traj[k:, 0] != traj[k, 0]).any() and (traj[k:, 1] != traj[k, 1]).any()
+    assert result["agent_exit_codes"][:2] == [0, 0]
