@@ -226,7 +226,8 @@ def main() -> None:
             )
         report["signing"] = sig
     rates = [] if args.no_rate else bench_rate([int(x) for x in args.sizes.split(",")], args.steps)
-    print(f"2 Hz pacing (world step_period 0.5 s), {args.steps} steps each:")
+    if rates:
+        print(f"2 Hz pacing (world step_period 0.5 s), {args.steps} steps each:")
     for r in rates:
         print(
             f"  {r['vehicles']:3d} vehicles: {r['period_s']:.3f} s per step -> {'keeps' if r['keeps_2hz'] else 'misses'} 2 Hz"

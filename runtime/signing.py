@@ -9,7 +9,7 @@ from ``usv-<u>.pem`` (the ``tls_cert`` path with ``{name}``), taken only after t
 checked: issued by the swarm's CA, common name ``usv-<u>``, clientAuth, valid now. Needs the
 ``cryptography`` package (``pip install -e '.[secure]'``), as the keys themselves do.
 
-What it costs is measured by ``bench/runtime_bench.py --sign`` (docs/results.md, "Secure mode").
+What it costs is measured by ``bench/runtime_bench.py --secure`` (docs/security.md, "Costs").
 """
 
 from __future__ import annotations
