@@ -2,6 +2,7 @@
 doubles (real MAVLink over UDP) + a Zenoh router, searching with simulated sonar until the
 bridges end the mission by the field rule; a dropped link and a silent agent on the way."""
 
+import dataclasses
 import subprocess
 import sys
 import threading
@@ -13,6 +14,7 @@ import pytest
 from runtime import codec, keys
 from runtime.mission import episode_seed
 from runtime.net import session
+from runtime.pki import make_keys
 from runtime.swarm_config import BridgeConfig, NetConfig, SwarmConfig
 from sim_bridge.mavlink.geo import Geo
 from sim_bridge.swarm import free_port, stop, wait_listening
@@ -56,16 +58,30 @@ def router():
     stop([p])
 
 
-def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, router):
+@pytest.mark.parametrize("secure", [False, True])
+def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, secure):
+    """Secure: mTLS and the access control of ``runtime.pki``; each bridge is ``bridge-<i>``,
+    each agent ``usv-<i>``, and a bridge's own mission end reaches everyone."""
     n = 2
+    net = NetConfig(mode="client", lease_ms=1000)
+    if secure:
+        make_keys(tmp_path / "keys", n)
+        k = tmp_path / "keys"
+        net = NetConfig(mode="client", lease_ms=1000, tls_ca=str(k / "ca.pem"), tls_cert=str(k / "{name}.pem"),
+                        tls_key=str(k / "{name}.key"))  # fmt: skip
+    router = f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
+    net = dataclasses.replace(net, connect=[router])
     cfg = SwarmConfig(
         mission="mav", scenario="small", policy="lawnmower", lockstep=False, world_timeout=30.0, episode=3,
         overrides={"width": 20, "height": 20, "n_vehicles": n, "n_targets": 2, "n_obstacles": 0, "fusion": "evidence", "k_max": 120},
-        net=NetConfig(mode="client", connect=[router], lease_ms=1000),
+        net=net,
         bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON, sitl_targets=True, agent_silence_s=1.5, link_timeout_s=1.5),
     )  # fmt: skip
     path = tmp_path / "swarm.json"
     path.write_text(cfg.to_json())
+    rp = subprocess.Popen([*CMD, "router", "--listen", router, "--config", str(path)],
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    wait_listening(router, rp)
     truth, geo, doubles, ports = start(cfg, tmp_path, n)
     target_cells = {int(y) * 20 + int(x) for x, y in truth.targets}
     declared: dict[int, set] = {}
@@ -85,7 +101,7 @@ def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, router):
         if target_cells <= set().union(*declared.values()):
             found.set()
 
-    procs, logs = [], []
+    procs, logs = [rp], []
     try:
         for i in range(n):
             for role, args in (("bridge", ["bridge", "--vehicle", str(i), "--mavlink", f"udpout:127.0.0.1:{ports[i]}"]),
@@ -97,7 +113,7 @@ def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, router):
                         [*CMD, *args, "--config", str(path)], stdout=log, stderr=subprocess.STDOUT
                     )
                 )
-        with session(NetConfig(mode="client", connect=[router])) as s:
+        with session(net, name="station") as s:
             sub = s.declare_subscriber(keys.vehicle_key(cfg.mission, "*", "cmd"), on_cmd)
             links: list[str] = []
             states: list[dict] = []
@@ -108,7 +124,7 @@ def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, router):
 
             bsub = s.declare_subscriber(keys.vehicle_key(cfg.mission, 0, "bridge"), on_status)
             # nobody says "done": the bridges end the mission by the field rule on the swarm's scans
-            codes = [p.wait(timeout=240) for p in procs]
+            codes = [p.wait(timeout=240) for p in procs[1:]]
             del sub, bsub
     finally:
         stop(procs)

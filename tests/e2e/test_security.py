@@ -166,3 +166,33 @@ def test_a_revoked_identity_may_neither_write_nor_read(tmp_path):
     assert got["usv-2"] == [keys.vehicle_key(MISSION, 2, "pose")]  # the world's pose, not the revoked map
     # and the revoked boat hears nothing from anyone (its own put comes back within its session)
     assert got["usv-1"] == [keys.vehicle_key(MISSION, 1, "map")]
+
+
+def test_each_role_writes_only_its_own_part(secure_router):
+    """Agent ``usv-1`` writes its command but not boat 1's pose or scan; bridge ``bridge-1``
+    writes boat 1's pose and its bridge status (a mission end included) but no command, map or
+    world status; neither writes for vehicle 2."""
+    _, net = secure_router
+    mid = codec.mission_id(MISSION)
+    got: list[str] = []
+    lock = threading.Lock()
+
+    def on(sample: zenoh.Sample) -> None:
+        with lock:
+            got.append(str(sample.key_expr))
+
+    pose = codec.encode_pose(mid, 1, 1, 3, 5, 5, 0, False)
+    done = codec.encode_status(mid, 1, 2, 3, {"state": "done", "reason": "field rule"})
+    with _open(net, "usv-1") as agent, _open(net, "bridge-1") as bridge, _open(net, "station") as ear:
+        sub = ear.declare_subscriber(f"usv/{MISSION}/**", on)
+        time.sleep(1.0)
+        agent.put(keys.vehicle_key(MISSION, 1, "cmd"), b"agent")
+        for topic in ("pose", "scan", "bridge"):
+            agent.put(keys.vehicle_key(MISSION, 1, topic), pose)  # the bridge's part: refused
+        bridge.put(keys.vehicle_key(MISSION, 1, "pose"), pose)
+        bridge.put(keys.vehicle_key(MISSION, 1, "bridge"), done)
+        for key in ("1/cmd", "1/map", "2/pose", "world/status"):
+            bridge.put(f"usv/{MISSION}/{key}", done)  # not a bridge's: refused
+        time.sleep(1.0)
+        del sub
+    assert sorted(got) == sorted(keys.vehicle_key(MISSION, 1, t) for t in ("cmd", "pose", "bridge"))

@@ -178,3 +178,31 @@ def test_map_messages_carry_the_senders_epoch_and_role():
     bad[codec.HEADER.size + 9] = 7  # no such role
     with pytest.raises(codec.DecodeError, match="payload"):
         codec.decode(bytes(bad))
+
+
+def test_the_mission_ends_on_the_worlds_or_a_bridges_done_and_nothing_else():
+    mid, m = codec.mission_id("end"), "end"
+    done = codec.decode(codec.encode_status(mid, 1, 1, 9, {"state": "done", "reason": "field rule"}))
+    running = codec.decode(codec.encode_status(mid, 1, 1, 9, {"state": "running"}))
+    assert codec.mission_end(keys.world_status(m), done) == "field rule"
+    assert codec.mission_end(keys.vehicle_key(m, 1, "bridge"), done) == "field rule"
+    for key in (
+        keys.vehicle_key(m, 1, "status"),
+        keys.vehicle_key(m, 1, "cmd"),
+        keys.vehicle_key(m, 1, "copy/2"),
+    ):
+        assert codec.mission_end(key, done) is None  # an agent's status says nothing of the mission
+    assert codec.mission_end(keys.vehicle_key(m, 1, "bridge"), running) is None
+
+
+def test_a_signed_message_decodes_as_the_message_and_other_flags_are_refused():
+    blob = codec.encode_pose(7, 1, 1, 3, 4, 5, 2, False)
+    signed = codec.with_signature(blob, lambda covered: bytes(64))
+    assert codec.signature_of(blob) is None and codec.signature_of(signed)[1] == bytes(64)
+    assert codec.decode(signed).body == codec.decode(blob).body
+    with pytest.raises(codec.DecodeError, match="short"):
+        codec.decode(signed[: codec.HEADER.size + 10])
+    other = bytearray(blob)
+    other[6] = 2  # a flag this version does not define
+    with pytest.raises(codec.DecodeError, match="payload"):
+        codec.decode(bytes(other))
