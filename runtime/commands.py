@@ -48,8 +48,8 @@ def agent(vehicle: int, config: Path) -> None:
 def router(listen: str, config: Path | None) -> None:
     """A Zenoh router (a Python process in router mode: no zenohd needed). Ctrl-C stops it;
     SIGHUP re-reads the config's ``net.revoked`` and reopens the router under the new access
-    control (a secure router's revocation in a running swarm: members reconnect within a
-    second or two)."""
+    control (a secure router's revocation in a running swarm: the members reconnect by
+    themselves)."""
     import signal
     import threading
 
@@ -99,7 +99,8 @@ def router(listen: str, config: Path | None) -> None:
               help="Names and addresses the certificates are valid for.")  # fmt: skip
 @clean_errors
 def keys(out: Path, vehicles: int, hosts: tuple[str, ...]) -> None:
-    """A test CA and certificates for router, world, station and usv-0..N-1 (never commit them)."""
+    """A test CA and certificates for router, world, station, usv-0..N-1 and bridge-0..N-1 (never
+    commit them)."""
     from runtime.pki import make_keys
 
     try:

@@ -8,6 +8,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+import zenoh
+
 from runtime import codec, keys
 from runtime.codec import DecodeError, MsgType
 from runtime.net import session
@@ -48,7 +50,7 @@ def query_until(
     with session(NetConfig(mode="client", connect=[endpoint])) as s:
         while not stop.is_set():
             for sel in sels:
-                for reply in s.get(sel, timeout=1.0):
+                for reply in s.get(sel, timeout=1.0, consolidation=zenoh.ConsolidationMode.NONE):
                     if reply.ok is None:
                         tally.count(error=True)
                         continue
@@ -59,7 +61,7 @@ def query_until(
                     except DecodeError as exc:
                         tally.count(bad=exc.reason)
                         continue
-                    if msg.type == MsgType.MAP_KEY:
+                    if msg.type in (MsgType.MAP_KEY, MsgType.MAP_DELTA):  # a copy relays deltas too
                         tally.count(msg.step)
                     else:
                         tally.count(bad=f"type {msg.type.name}")
