@@ -101,7 +101,8 @@ class BridgeConfig:
     """Steer for this many cells beyond the target cell along the heading (while they are in the
     area), so the boat passes through its cell at speed; 0 = steer for the cell itself."""
     ready_timeout_s: float = 120.0
-    """Give up (exit 1) without a heartbeat, or without a position fix, after this long."""
+    """Give up (exit 1) when no autopilot accepts the connection, sends a heartbeat or gets a
+    position fix within this long (each wait its own)."""
     arm_timeout_s: float = 120.0
     """Give up (exit 1) when the autopilot has not armed and held its mode after this long."""
     retry_s: float = 2.0
@@ -230,13 +231,26 @@ class SwarmConfig:
         return json.dumps(dataclasses.asdict(self), indent=2)
 
 
-def _message(exc: ValidationError, where: str) -> str:
+def _names_at(cls: type, loc: tuple) -> list[str]:
+    """The field names of the dataclass ``loc`` leads to inside ``cls`` (none past a leaf)."""
+    for part in loc:
+        hints = typing.get_type_hints(cls) if dataclasses.is_dataclass(cls) else {}
+        cls = hints.get(str(part))
+        if cls is None:
+            return []
+    return [f.name for f in dataclasses.fields(cls)] if dataclasses.is_dataclass(cls) else []
+
+
+def _message(exc: ValidationError, where: str, cls: type | None = None) -> str:
     """One line for every problem pydantic found: the key's dotted path, what it expects."""
     parts = []
     for e in exc.errors():
         key = ".".join(str(p) for p in (where, *e["loc"]) if p != "")
         if e["type"] == "unexpected_keyword_argument":
-            parts.append(f"{key}: unknown key")
+            close = difflib.get_close_matches(
+                str(e["loc"][-1]), _names_at(cls, e["loc"][:-1]) if cls else [], n=1
+            )
+            parts.append(f"{key}: unknown key" + (f" (did you mean {close[0]!r}?)" if close else ""))
         elif e["type"] == "value_error":
             msg = e["msg"].removeprefix("Value error, ")
             parts.append(f"{key}: {msg}" if key else msg)
@@ -251,7 +265,7 @@ def _validate(cls: type, data: Any, where: str = "") -> Any:
     try:
         return TypeAdapter(cls).validate_json(json.dumps(data), strict=True)
     except ValidationError as exc:
-        raise ValueError(_message(exc, where)) from None
+        raise ValueError(_message(exc, where, cls)) from None
 
 
 def check_overrides(overrides: Any) -> dict[str, Any]:

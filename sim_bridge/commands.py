@@ -178,4 +178,19 @@ def station(config: Path, http: str, rate: float) -> None:
         raise click.ClickException(f"cannot serve on {http}: {exc.strerror or exc}") from None
 
 
-COMMANDS = [scenarios, world, bridge, swarm, station]
+@click.command()
+@click.option(
+    "--config", "config", required=True, type=click.Path(dir_okay=False, path_type=Path), help=CONFIG_HELP
+)
+@clean_errors
+def homes(config: Path) -> None:
+    """Each SITL boat's home: the episode's start cell of every vehicle as ``HOME_LOC`` (for
+    ``start.sh``; ``sim_vehicle.py -l``), so that every boat starts in its own cell."""
+    from sim_bridge.mavlink.homes import home_loc
+    from sim_bridge.mavlink.homes import homes as start_homes
+
+    for v, h in enumerate(start_homes(load_config(config))):
+        click.echo(f"vehicle {v}: HOME_LOC={home_loc(h)}")
+
+
+COMMANDS = [scenarios, world, bridge, swarm, station, homes]

@@ -1,4 +1,5 @@
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -30,6 +31,24 @@ def test_sim_writes_outcome_and_png(tmp_path):
     # same seed, same episode
     run("sim", "--scenario", "small", "--episode", "2", "--png", str(png), "--json", str(tmp_path / "b.json"))
     assert json.loads((tmp_path / "b.json").read_text()) == out
+
+
+@pytest.mark.parametrize("protocol", ["paper", "field"])
+def test_sims_words_json_and_exit_status_say_one_thing(tmp_path, protocol):
+    """The printed verdict, the JSON's ``mission_success`` and the exit status agree, in the
+    words of the protocol that ran (the field's never speaks of ground-truth finding)."""
+    for episode in range(3):
+        js = tmp_path / f"{episode}.json"
+        r = run("sim", "--scenario", "small", "--policy", "random", "--protocol", protocol, "--episode", str(episode),
+                "--png", str(tmp_path / "p.png"), "--json", str(js))  # fmt: skip
+        out, line = json.loads(js.read_text()), r.stdout.splitlines()[0]
+        ok = out["success"] if protocol == "paper" else out["field_success"]
+        assert out["mission_success"] == ok and r.returncode == (0 if ok else 3), (r.returncode, line)
+        assert (": success;" in line) == ok and (": failure;" in line) != ok, line
+        assert f"{protocol} protocol" in line
+        assert ("the swarm" in line) == (protocol == "field") and ("found in" in line) == (
+            protocol == "paper"
+        )
 
 
 def test_sim_plays_the_shipped_model_in_its_own_layout_and_fusion(tmp_path):
@@ -67,6 +86,14 @@ def test_bad_input_is_one_clear_line_and_nonzero():
         errors = [line for line in r.stderr.splitlines() if line.startswith("Error")]
         assert len(errors) == 1, r.stderr
         assert "Traceback" not in r.stderr
+
+
+def test_a_missing_model_named_by_the_environment_says_so(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "usv_swarm", "sim", "--policy", "ddqn", "--png", str(tmp_path / "p.png")],
+                       capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "USV_SWARM_MODEL": str(tmp_path / "gone.onnx")})  # fmt: skip
+    line = _one_error(r, 2)
+    assert "gone.onnx" in line and "$USV_SWARM_MODEL" in line, line
 
 
 def test_scenarios_lists_every_paper_scenario():
@@ -172,3 +199,34 @@ def test_a_bad_onnx_thread_count_is_refused(bad, monkeypatch):
         ort_threads()
     monkeypatch.setenv(ORT_THREADS_ENV, "0")
     assert ort_threads() == 0
+
+
+def test_homes_prints_one_home_per_boat_and_has_help(tmp_path):
+    assert run("homes", "--help").returncode == 0
+    cfg = tmp_path / "swarm.json"
+    cfg.write_text(json.dumps({"scenario": "small", "vehicles": 4}))
+    r = run("homes", "--config", str(cfg))
+    lines = r.stdout.splitlines()
+    assert r.returncode == 0 and [line.split(":")[0] for line in lines] == [f"vehicle {v}" for v in range(4)]
+    assert len({line.split("=")[1] for line in lines}) == 4  # four boats, four homes
+    assert _one_error(run("homes", "--config", str(tmp_path / "none.json")), 2).startswith("Error")
+
+
+def test_a_bridge_with_no_autopilot_yet_retries_then_fails_as_a_runtime_error(tmp_path):
+    """Nothing listens on the autopilot's port: the bridge says so once, asks again until
+    ``ready_timeout_s`` and exits 1 (a runtime failure, not bad input) with one error line and
+    none of pymavlink's own retry chatter; a connection string it cannot open is bad input (2)."""
+    cfg = tmp_path / "swarm.json"
+    cfg.write_text(json.dumps({"scenario": "small", "bridge": {"ready_timeout_s": 2, "retry_s": 0.5},
+                               "net": {"mode": "client", "connect": ["tcp/127.0.0.1:1"]}}))  # fmt: skip
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    r = run("bridge", "--vehicle", "0", "--mavlink", f"tcp:127.0.0.1:{port}", "--config", str(cfg))
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert r.returncode == 1 and "Traceback" not in r.stderr and "sleeping" not in r.stdout + r.stderr, (
+        r.stderr
+    )
+    assert lines[-1].startswith("Error: no autopilot answers") and len(lines) <= 2, r.stderr
+    assert all("no autopilot at" in x for x in lines[:-1]), r.stderr  # said once, while it waits
+    _one_error(run("bridge", "--vehicle", "0", "--mavlink", "bogus:thing", "--config", str(cfg)), 2)

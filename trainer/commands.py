@@ -73,15 +73,10 @@ def sim(
     outcome["final_uncertainty"] = float(res["eta_curve"][0, -1])
     if cfg.protocol == "field":  # the stated confidence beside the achieved p_false, p_missed
         outcome.update(max_false=cfg.max_false, max_missed=cfg.max_missed)
+    outcome["mission_success"] = outcome["success"] if cfg.protocol == "paper" else outcome["field_success"]
     err = to_stdout(json_path)
-    click.echo(
-        f"{cfg.name} / {label(policy, outcome)} / {cfg.fusion} / {cfg.protocol}: episode {episode} "
-        f"{'FOUND' if outcome['found'] else 'not found'} in {outcome['search_time']} steps"
-        f"{' (collision)' if outcome['collided'] else ''}, exact={outcome['exact']}, "
-        f"field complete at {outcome['field_time']} (success={outcome['field_success']}), "
-        f"final uncertainty {outcome['final_uncertainty']:.3f}",
-        err=err,
-    )
+    click.echo(f"{cfg.name} / {label(policy, outcome)} / {cfg.fusion} fusion / {cfg.protocol} protocol: "
+               f"episode {episode}: {outcome_line(outcome, cfg)}", err=err)  # fmt: skip
     path = save(episode_figure(core, 0, title=f"{cfg.name} / {policy}: episode {episode}"), png)
     click.echo(f"map and trajectories: {path}", err=err)
     if "risk_curve" in res:  # the completion test's two probabilities over the episode
@@ -91,9 +86,31 @@ def sim(
         path = save(fig, png.with_name(png.stem + "-completion.png"))
         click.echo(f"completion test over time: {path}", err=err)
     write_json(json_path, outcome)
-    success = outcome["success"] if cfg.protocol == "paper" else outcome["field_success"]
-    if not success:
+    if not outcome["mission_success"]:
         sys.exit(EXIT_MISSION)
+
+
+def outcome_line(o: dict, cfg) -> str:
+    """One episode's outcome in the words of its protocol: under the paper's the simulator's
+    ground truth ends the episode when the targets are found; under the field's the swarm's
+    completion test does, and success means it declared exactly the targets."""
+    ok = "success" if o["mission_success"] else "failure"
+    crash = ", a collision" if o["collided"] else ""
+    if cfg.protocol == "paper":
+        found = (
+            f"targets found in {o['search_time']} steps" if o["found"] else f"not found in {o['steps']} steps"
+        )
+        return (f"{found}{crash} (the simulator knows the targets and ends the episode): {ok}; every target "
+                f"declared at the end: {'yes' if o['exact'] else 'no'}; final uncertainty {o['final_uncertainty']:.3f}")  # fmt: skip
+    if not o["complete"]:
+        verdict = f"the swarm was not done by step {o['steps']}{crash}"
+    elif o["collided"]:
+        verdict = f"the swarm declared itself done at step {o['field_time']}, after a collision"
+    else:
+        right = "exactly" if o["mission_success"] else "not exactly"
+        verdict = f"the swarm declared itself done at step {o['field_time']}, its declared cells {right} the targets"
+    return (f"{verdict}: {ok}; P(a declared cell is empty) {o['p_false']:.2g} (stated {cfg.max_false:g}), "
+            f"P(a target missed) {o['p_missed']:.2g} (stated {cfg.max_missed:g})")  # fmt: skip
 
 
 @click.command(name="eval")

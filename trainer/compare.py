@@ -17,6 +17,7 @@ import numpy as np
 
 from runtime.commandline import given
 from runtime.mission import scenario
+from runtime.policies.identity import model_identity
 from trainer.evaluate import for_policy, run
 from trainer.reproduce import PAPER_T1, PAPER_T2, TABLES
 
@@ -97,31 +98,44 @@ def compare(
                 "policy_fusion": cfg_a.fusion,
                 "against_fusion": cfg_b.fusion,
                 "protocol": base.protocol,
-                **({"model": kw_a["model"]} if "model" in kw_a else {}),
-                **({"against_model": kw_b["model"]} if "model" in kw_b else {}),
+                **(_named("model", kw_a)),
+                **(_named("against_model", kw_b)),
                 **paired(a, b, base.protocol),
             }
         )
     return rows
 
 
+def _named(key: str, kw: dict) -> dict:
+    """``{key: path, key_sha256: hash}`` of the model a policy ran, none without one."""
+    if "model" not in kw:
+        return {}
+    ident = model_identity(kw["model"])
+    return {key: ident["model"], f"{key}_sha256": ident["model_sha256"]}
+
+
 def format_rows(rows: Sequence[dict[str, Any]], policy: str, against: str) -> str:
     """The comparison as a plain-text table, one line per scenario."""
-    head = f"{'scenario':10s} {policy:>14s} {against:>14s}   {'difference ± s.e.':>18s} {'acc %':>13s} {'same end':>8s}"
+    head = (f"{'scenario':10s} {policy:>14s} {against:>14s}   {'difference ± s.e.':>18s} {'success %':>13s} "
+            f"{'same time':>9s}")  # fmt: skip
     lines = [head]
     for r in rows:
         lines.append(
             f"{r['scenario']:10s} {r['policy_mean']:14.1f} {r['against_mean']:14.1f}   "
             f"{r['diff']:+9.1f} ± {r['se']:<6.1f} "
             f"{100 * r['policy_accuracy']:5.1f} / {100 * r['against_accuracy']:5.1f} "
-            f"{100 * r['same_end']:7.0f}%"
+            f"{100 * r['same_end']:8.0f}%"
         )
     if rows:
         r = rows[0]
+        for side, name in (("model", policy), ("against_model", against)):
+            if r.get(side):
+                lines.append(f"{name}: model {r[side]} (sha256 {r[side + '_sha256']})")
         last = r["first_episode"] + r["episodes"] - 1
         lines.append(
             f"episodes {r['first_episode']}..{last} of each scenario, {r['protocol']} protocol; "
-            f"difference = {policy} - {against} search time, per episode, then averaged"
+            f"difference = {policy} - {against} search time, per episode, then averaged; success % = "
+            f"{policy} / {against}; same time = episodes both end at the same step"
         )
     return "\n".join(lines)
 

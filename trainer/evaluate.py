@@ -133,8 +133,14 @@ def format_summary(s: dict[str, Any]) -> str:
         f" ({s.get('first_episode', 0)}..{s.get('first_episode', 0) + s['episodes'] - 1})\n"
         f"  {'search time' if s['protocol'] == 'paper' else 'completion time'}  mean {s['search_time_mean']:.1f}  median {s['search_time_median']:.0f}  "
         f"p90 {s['search_time_p90']:.0f}\n"
-        f"  {'accuracy' if s['protocol'] == 'paper' else 'success'} {100 * s['accuracy']:.1f}% ({s['failures']} failed)  exact {100 * s['exact_rate']:.1f}%  "
-        f"collisions {100 * s['collision_rate']:.1f}%\n"
+        + (
+            f"  accuracy {100 * s['accuracy']:.1f}% ({s['failures']} failed: targets not found, or a collision)  "
+            f"exact {100 * s['exact_rate']:.1f}% (every target declared at the end)  "
+            if s["protocol"] == "paper"
+            else f"  success {100 * s['accuracy']:.1f}% ({s['failures']} failed: not done, not exactly the targets "
+            "declared, or a collision)  "
+        )
+        + f"collisions {100 * s['collision_rate']:.1f}%\n"
         f"  sweep bound mean {s['sweep_bound_mean']:.1f}  search time / bound {s['time_over_bound_mean']:.2f}  "
         f"full sweep {s['full_sweep']}"
         + (

@@ -109,7 +109,12 @@ class OnnxPolicy:
 
         self.path = Path(model) if model is not None else DEFAULT_MODEL
         if not self.path.is_file():
-            raise FileNotFoundError(f"model file not found: {self.path}")
+            named = (
+                " (named by $USV_SWARM_MODEL)"
+                if self.path == DEFAULT_MODEL and os.environ.get("USV_SWARM_MODEL")
+                else ""
+            )
+            raise FileNotFoundError(f"model file not found: {self.path}{named}")
         try:
             opts = ort.SessionOptions()
             opts.intra_op_num_threads = ort_threads()

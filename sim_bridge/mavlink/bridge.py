@@ -64,7 +64,8 @@ class Bridge:
             raise ValueError(f"vehicle {vehicle} out of range for a swarm of {self.mc.n_vehicles}")
         self.geo = Geo(self.b.origin_lat, self.b.origin_lon, self.b.cell_m, self.b.bearing_deg)
         target_sys = self.b.target_system or vehicle + 1
-        self.link = Link(url, self.b.sysid or target_sys, self.b.compid, target_sys)
+        self.link = Link(url, self.b.sysid or target_sys, self.b.compid, target_sys, self.b.ready_timeout_s,
+                         self.b.retry_s, self.log)  # fmt: skip
         self.keeper = Keeper(self.link, self.b.retry_s, self.log)
         self.mid = codec.mission_id(cfg.mission)
         # the scenario episode's ground truth, for the simulated sonar and the charted obstacles

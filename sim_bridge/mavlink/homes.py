@@ -5,18 +5,16 @@ SITL's default home (CMAC, which is also the default mission origin) would all s
 (0, 0). Giving instance ``v`` the home of the episode's start cell of vehicle ``v`` (and its start
 heading as the yaw) starts every boat in its own cell, where the lock-step simulator starts it.
 
-    python -m sim_bridge.mavlink.homes swarm.json
+    usv-swarm homes --config swarm.json
     # prints one line per vehicle: HOME_LOC=lat,lon,0,yaw (start.sh's variable; sim_vehicle.py -l)
 """
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 
 from runtime.mission import episode_seed
-from runtime.swarm_config import SwarmConfig, load
+from runtime.swarm_config import SwarmConfig
 from sim_bridge.mavlink.geo import Geo
 from sim_bridge.world_model import sample_world
 
@@ -37,21 +35,3 @@ def homes(cfg: SwarmConfig) -> list[tuple[float, float, float]]:
 def home_loc(home: tuple[float, float, float]) -> str:
     """start.sh's ``HOME_LOC`` (and sim_vehicle.py's ``-l``): lat,lon,alt,yaw."""
     return f"{home[0]:.7f},{home[1]:.7f},0,{home[2]:.0f}"
-
-
-def main(argv: list[str]) -> int:
-    if len(argv) != 1:
-        print("usage: python -m sim_bridge.mavlink.homes SWARM.json", file=sys.stderr)
-        return 2
-    try:
-        cfg = load(argv[0])
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    for v, h in enumerate(homes(cfg)):
-        print(f"vehicle {v}: HOME_LOC={home_loc(h)}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))

@@ -22,7 +22,10 @@ What a cold autopilot says is tracked here, so that nothing is taken at face val
 
 from __future__ import annotations
 
+import contextlib
+import io
 import time
+from collections.abc import Callable
 
 from pymavlink import mavutil
 
@@ -70,13 +73,35 @@ def is_console_text(data: bytes) -> bool:
 class Link:
     """One autopilot over one pymavlink connection string."""
 
-    def __init__(self, url: str, sysid: int, compid: int, target_system: int) -> None:
-        try:
-            self.conn = mavutil.mavlink_connection(
-                url, source_system=sysid, source_component=compid, autoreconnect=True
-            )
-        except Exception as exc:  # pymavlink raises many kinds for a bad connection string
-            raise ValueError(f"cannot open MAVLink connection {url!r}: {exc}") from None
+    def __init__(
+        self, url: str, sysid: int, compid: int, target_system: int, wait_s: float = 0.0, retry_s: float = 1.0,
+        log: Callable[[str], None] | None = None,
+    ) -> None:  # fmt: skip
+        """Open ``url``; an autopilot that refuses the connection (not up yet) is asked again
+        every ``retry_s`` for ``wait_s`` seconds, then RuntimeError (a runtime failure, not bad
+        input); a connection string pymavlink cannot open is ValueError."""
+        deadline, said = time.monotonic() + wait_s, False
+        while True:
+            try:
+                # pymavlink prints its own retries ("... sleeping"): our one line says it instead
+                with contextlib.redirect_stdout(io.StringIO()):
+                    self.conn = mavutil.mavlink_connection(
+                        url, source_system=sysid, source_component=compid, autoreconnect=True
+                    )
+                break
+            except (ConnectionRefusedError, TimeoutError) as exc:
+                if time.monotonic() >= deadline:
+                    raise RuntimeError(
+                        f"no autopilot answers at {url!r} ({exc.strerror or exc}) after {wait_s:.0f} s"
+                    ) from None
+                if log is not None and not said:
+                    log(
+                        f"no autopilot at {url} yet ({exc.strerror or exc}); asking every {retry_s:g} s for {wait_s:.0f} s"
+                    )
+                    said = True
+                time.sleep(retry_s)
+            except Exception as exc:  # pymavlink raises many kinds for a bad connection string
+                raise ValueError(f"cannot open MAVLink connection {url!r}: {exc}") from None
         self.sysid, self.target_system, self.target_component = sysid, target_system, 0
         self.last_heartbeat = 0.0
         self.custom_mode: int | None = None

@@ -59,3 +59,14 @@ def test_not_an_object_and_not_json_are_clear(tmp_path):
     p.write_text("{")
     with pytest.raises(ValueError, match="not valid JSON"):
         load(p)
+
+
+def test_an_unknown_key_at_any_level_suggests_the_one_meant(tmp_path):
+    for data, said in (({"misson": "x"}, "misson: unknown key (did you mean 'mission'?)"),
+                       ({"net": {"mod": "peer"}}, "net.mod: unknown key (did you mean 'mode'?)"),
+                       ({"bridge": {"orign_lat": 1.0}}, "bridge.orign_lat: unknown key (did you mean 'origin_lat'?)"),
+                       ({"zzzz": 1}, "zzzz: unknown key")):  # fmt: skip
+        with pytest.raises(ValueError) as err:
+            _load(tmp_path, data)
+        assert said in str(err.value) and "\n" not in str(err.value)
+        assert data != {"zzzz": 1} or "did you mean" not in str(err.value)
