@@ -1,4 +1,4 @@
-"""The boat's subcommands: ``agent``, ``router`` and ``keys``. They import nothing above
+"""The boat's subcommands: ``agent``, ``router``, ``keys`` and ``config``. They import nothing above
 ``runtime/`` (numpy, eclipse-zenoh, onnxruntime; never the simulator or torch)."""
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import click
 
 from runtime.commandline import (
     CONFIG_HELP,
+    POLICY,
     clean_errors,
     load_config,
     one_line,
@@ -112,4 +113,47 @@ def keys(out: Path, vehicles: int, hosts: tuple[str, ...]) -> None:
     click.echo(f"{out}: {', '.join(n + '.pem' for n in names)} (+ .key)")
 
 
-COMMANDS = [agent, router, keys]
+@click.command(name="config")
+@click.option("--scenario", "scenario_name", default="small", show_default=True, help="Named scenario.")
+@click.option(
+    "--vehicles", default=None, type=click.IntRange(min=1), help="Swarm size (default: the scenario's)."
+)
+@click.option("--policy", type=POLICY, default="lawnmower", show_default=True, help="The vehicles' policy.")
+@click.option("--fusion", type=click.Choice(["evidence", "consensus"]), default="evidence", show_default=True,
+              help="Map fusion.")  # fmt: skip
+@click.option("--protocol", type=click.Choice(["paper", "field"]), default="field", show_default=True,
+              help="Termination: the swarm's own completion test (field) or ground truth (paper).")  # fmt: skip
+@click.option("--mission", default="demo", show_default=True, help="Mission name (letters, digits, _ and -).")
+@click.option(
+    "--connect", default="tcp/127.0.0.1:7447", show_default=True, help="The router's Zenoh endpoint."
+)
+@click.option("--keys", "keys_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Secure mode: the folder of `usv-swarm keys` (the endpoint becomes tls/).")  # fmt: skip
+@click.option("--out", "out", type=click.Path(dir_okay=False, allow_dash=True, path_type=Path), default=Path("-"),
+              show_default=True, help="Write the config here ('-': stdout).")  # fmt: skip
+@clean_errors
+def config(scenario_name: str, vehicles: int | None, policy: str, fusion: str, protocol: str, mission: str,
+           connect: str, keys_dir: Path | None, out: Path) -> None:  # fmt: skip
+    """A swarm config for the per-process commands (router, world, agent, bridge, station), every
+    process a client of one router; validated as they will load it."""
+    from runtime.swarm_config import NetConfig, SwarmConfig
+
+    net = NetConfig(mode="client", connect=[connect])
+    if keys_dir is not None:
+        if not (keys_dir / "ca.pem").is_file():
+            raise ValueError(f"{keys_dir}: no ca.pem (make the keys with `usv-swarm keys --out {keys_dir}`)")
+        net = NetConfig(mode="client", connect=[connect.replace("tcp/", "tls/", 1)], tls_ca=str(keys_dir / "ca.pem"),
+                        tls_cert=str(keys_dir / "{name}.pem"), tls_key=str(keys_dir / "{name}.key"))  # fmt: skip
+    cfg = SwarmConfig(mission=mission, scenario=scenario_name, vehicles=vehicles, policy=policy, net=net,
+                      overrides={"fusion": fusion, "protocol": protocol})  # fmt: skip
+    cfg.mission_config()  # the scenario, the size and the overrides, checked now
+    text = cfg.to_json() + "\n"
+    if str(out) == "-":
+        click.echo(text, nl=False)
+    else:
+        out.write_text(text)
+        click.echo(f"{out}: mission {mission}, {scenario_name}, {policy}, {fusion} fusion, {protocol} protocol, "
+                   f"router {net.connect[0]}", err=True)  # fmt: skip
+
+
+COMMANDS = [agent, router, keys, config]

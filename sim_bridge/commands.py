@@ -93,9 +93,9 @@ def bridge(vehicle: int, url: str, config: Path, sitl_targets: bool) -> None:
     help="Termination: ground truth (paper) or the swarm's own belief (field).",
 )  # fmt: skip
 @click.option("--router", "use_router", is_flag=True, help="Start a separate Zenoh router process.")
-@click.option(
-    "--secure", is_flag=True, help="mTLS with per-vehicle certificates and access control (keys in OUT/keys)."
-)
+@click.option("--secure", is_flag=True, help="mTLS with per-vehicle certificates and access control.")
+@click.option("--keys", "keys_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Secure mode: the certificates of `usv-swarm keys` (default: a test PKI made in OUT/keys).")  # fmt: skip
 @click.option(
     "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/swarm"), show_default=True,
     help="Folder for the configs, the logs, episode.json, episode.png and result.json.",
@@ -116,6 +116,7 @@ def swarm(
     protocol: str,
     use_router: bool,
     secure: bool,
+    keys_dir: Path | None,
     out: Path,
     json_path: Path | None,
     station: str | None,
@@ -134,7 +135,9 @@ def swarm(
         from sim_bridge.groundstation.server import parse_http
 
         parse_http(station, "--station")
-    res = launch(cfg, use_router, out, secure=secure, station=station, linger=linger)
+    if keys_dir is not None and not secure:
+        raise ValueError("--keys is for --secure")
+    res = launch(cfg, use_router, out, secure=secure, station=station, linger=linger, keys=keys_dir)
     res.update(model_identity((model or DEFAULT_MODEL) if policy == "ddqn" else None))
     err = to_stdout(json_path)
     click.echo(

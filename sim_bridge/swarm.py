@@ -120,6 +120,7 @@ class LocalSwarm:
         router: bool = False,
         secure: bool = False,
         station: str | None = None,
+        keys: Path | None = None,
     ) -> None:
         out.mkdir(parents=True, exist_ok=True)
         for pattern in RUN_FILES:
@@ -132,8 +133,29 @@ class LocalSwarm:
             # mTLS everywhere, through a router that enforces the access rules (runtime/pki.py)
             from runtime.pki import make_keys
 
-            keys = out / "keys"
-            make_keys(keys, self.n)
+            if keys is None:
+                keys = out / "keys"
+                make_keys(keys, self.n)
+                self.keys_note = f"a test PKI made in {keys}"
+            else:
+                names = [
+                    "ca",
+                    "router",
+                    "world",
+                    *(["station"] if station else []),
+                    *(f"usv-{i}" for i in range(self.n)),
+                ]
+                missing = [
+                    f"{n}.{ext}"
+                    for n in names
+                    for ext in ("pem", "key")
+                    if not (keys / f"{n}.{ext}").is_file()
+                ]
+                if missing:
+                    raise ValueError(
+                        f"{keys} lacks {', '.join(missing)} (make them: usv-swarm keys --out {keys} --vehicles {self.n})"
+                    )
+                self.keys_note = f"the keys in {keys}"
             self.endpoint = f"tls/127.0.0.1:{free_port()}"
             tls = {
                 "tls_ca": str(keys / "ca.pem"),
@@ -245,7 +267,7 @@ class LocalSwarm:
 
 def launch(
     cfg: SwarmConfig, router: bool, out: Path, progress: bool = True, secure: bool = False,
-    station: str | None = None, linger: float = 0.0,
+    station: str | None = None, linger: float = 0.0, keys: Path | None = None,
 ) -> dict:  # fmt: skip
     """Run the swarm to the end of its mission; return the world's result. With ``station``
     (HOST:PORT) the ground station serves the live view there, and stays ``linger`` seconds
@@ -253,9 +275,10 @@ def launch(
     from tqdm import tqdm
 
     validate(cfg)
-    with stopped_by_sigterm(), LocalSwarm(cfg, out, router, secure, station) as sw:
+    with stopped_by_sigterm(), LocalSwarm(cfg, out, router, secure, station, keys) as sw:
         if progress:
-            print(f"swarm: mission {cfg.mission}, {sw.n} vehicles; Zenoh clients connect to {sw.endpoint}",
+            mode = f"; secure, with {sw.keys_note}" if secure else ""
+            print(f"swarm: mission {cfg.mission}, {sw.n} vehicles; Zenoh clients connect to {sw.endpoint}{mode}",
                   flush=True)  # fmt: skip
         if station:
             print(f"station: http://{station}/ (the live view; its log {out / 'station.log'})", flush=True)

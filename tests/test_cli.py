@@ -230,3 +230,33 @@ def test_a_bridge_with_no_autopilot_yet_retries_then_fails_as_a_runtime_error(tm
     assert lines[-1].startswith("Error: no autopilot answers") and len(lines) <= 2, r.stderr
     assert all("no autopilot at" in x for x in lines[:-1]), r.stderr  # said once, while it waits
     _one_error(run("bridge", "--vehicle", "0", "--mavlink", "bogus:thing", "--config", str(cfg)), 2)
+
+
+def test_the_readmes_per_process_commands_run_a_mission_from_usv_swarm_config(tmp_path):
+    """``usv-swarm config`` writes the config; router, world and one agent per vehicle, each
+    started as the README says, finish the mission and exit 0."""
+    port = free_port()
+    cfg = tmp_path / "swarm.json"
+    r = run("config", "--scenario", "small", "--vehicles", "2", "--mission", "readme", "--connect",
+            f"tcp/127.0.0.1:{port}", "--out", str(cfg))  # fmt: skip
+    assert r.returncode == 0 and cfg.is_file(), r.stderr
+    data = json.loads(cfg.read_text())
+    data["out"] = str(tmp_path / "out")
+    cfg.write_text(json.dumps(data))
+    cmd = [sys.executable, "-m", "usv_swarm"]
+    router = subprocess.Popen(
+        [*cmd, "router", "--listen", f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE, text=True
+    )
+    procs = [router]
+    try:
+        assert "router listening" in router.stdout.readline()
+        world = subprocess.Popen([*cmd, "world", "--config", str(cfg)], stdout=subprocess.DEVNULL)
+        procs += [world] + [subprocess.Popen([*cmd, "agent", "--vehicle", str(i), "--config", str(cfg)],
+                                             stdout=subprocess.DEVNULL) for i in range(2)]  # fmt: skip
+        codes = [p.wait(timeout=240) for p in procs[1:]]
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(timeout=10)
+    result = json.loads((tmp_path / "out" / "result.json").read_text())
+    assert codes[1:] == [0, 0] and codes[0] == (0 if result["field_success"] else 3), (codes, result)

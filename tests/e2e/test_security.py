@@ -196,3 +196,17 @@ def test_each_role_writes_only_its_own_part(secure_router):
         time.sleep(1.0)
         del sub
     assert sorted(got) == sorted(keys.vehicle_key(MISSION, 1, t) for t in ("cmd", "pose", "bridge"))
+
+
+def test_swarm_secure_runs_on_the_keys_it_is_given_and_says_which(tmp_path):
+    k = tmp_path / "mine"
+    run = [sys.executable, "-m", "usv_swarm"]
+    subprocess.run([*run, "keys", "--out", str(k), "--vehicles", "3"], check=True, capture_output=True)
+    r = subprocess.run([*run, "swarm", "--secure", "--keys", str(k), "--scenario", "small", "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode in (0, 3), r.stderr
+    assert f"secure, with the keys in {k}" in r.stdout and not (tmp_path / "o" / "keys").exists()
+    (k / "usv-2.key").unlink()
+    r = subprocess.run([*run, "swarm", "--secure", "--keys", str(k), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert r.returncode == 2 and "lacks usv-2.key" in r.stderr, r.stderr
