@@ -185,15 +185,23 @@ def station(config: Path, http: str, rate: float) -> None:
 @click.option(
     "--config", "config", required=True, type=click.Path(dir_okay=False, path_type=Path), help=CONFIG_HELP
 )
+@click.option(
+    "--targets", is_flag=True, help="Also the cells of the simulated sonar's targets (sitl_targets)."
+)
 @clean_errors
-def homes(config: Path) -> None:
+def homes(config: Path, targets: bool) -> None:
     """Each SITL boat's home: the episode's start cell of every vehicle as ``HOME_LOC`` (for
-    ``start.sh``; ``sim_vehicle.py -l``), so that every boat starts in its own cell."""
-    from sim_bridge.mavlink.homes import home_loc
+    ``start.sh``; ``sim_vehicle.py -l``), so that every boat starts in its own cell; with
+    ``--targets``, the flat cells (y * W + x) the bridges' simulated sonar holds targets in, to
+    set beside the cells the swarm declares."""
+    from sim_bridge.mavlink.homes import home_loc, sonar_targets
     from sim_bridge.mavlink.homes import homes as start_homes
 
-    for v, h in enumerate(start_homes(load_config(config))):
+    cfg = load_config(config)
+    for v, h in enumerate(start_homes(cfg)):
         click.echo(f"vehicle {v}: HOME_LOC={home_loc(h)}")
+    if targets:
+        click.echo(f"targets: {' '.join(str(c) for c in sonar_targets(cfg))}")
 
 
 COMMANDS = [scenarios, world, bridge, swarm, station, homes]

@@ -29,6 +29,7 @@ error, and its counters.
 
 from __future__ import annotations
 
+import json
 import queue
 import signal
 import sys
@@ -40,17 +41,17 @@ import zenoh
 from runtime import codec, keys
 from runtime.codec import DecodeError, MsgType
 from runtime.grid import move
-from runtime.mission import episode_seed
 from runtime.net import session
 from runtime.observe import disc_cells
 from runtime.swarm_config import SwarmConfig
 from sim_bridge.mavlink.bringup import Keeper, bring_up
 from sim_bridge.mavlink.ending import MissionEnd
 from sim_bridge.mavlink.geo import Geo
+from sim_bridge.mavlink.homes import episode_truth
 from sim_bridge.mavlink.link import Link, mode_name
 from sim_bridge.mavlink.mission import upload
 from sim_bridge.mavlink.safety import area_polygon, arm_safely, stand_down
-from sim_bridge.world_model import sample_world, scan
+from sim_bridge.world_model import scan
 
 RESEND_SCAN_S = 1.0
 """A step unanswered this long gets its scan again (a restarted agent needs the step's scan)."""
@@ -69,9 +70,7 @@ class Bridge:
         self.keeper = Keeper(self.link, self.b.retry_s, self.log)
         self.mid = codec.mission_id(cfg.mission)
         # the scenario episode's ground truth, for the simulated sonar and the charted obstacles
-        self.truth = sample_world(
-            self.mc, np.random.default_rng(episode_seed(self.mc.name, cfg.episode).spawn(2)[0])
-        )
+        self.truth = episode_truth(cfg)
         self.obstacles = self.truth.obstacles
         self.sonar = np.random.default_rng([cfg.episode, vehicle, 7])
         self.disc_size = len(disc_cells(self.mc.obs.r_s)[0])
@@ -326,7 +325,7 @@ class Bridge:
             del subs
         print(f"bridge {me}: done at step {self.step}; {self.stats}, malformed MAVLink {self.link.malformed} "
               f"(console text {self.link.console_bytes} bytes); "
-              f"station map after {self.ending.scans} scans: {self.ending.completion()}", flush=True)  # fmt: skip
+              f"station map after {self.ending.scans} scans: {json.dumps(self.ending.completion())}", flush=True)  # fmt: skip
         return 0
 
     def _await_swarm(self, pubs: dict) -> None:

@@ -19,10 +19,22 @@ from sim_bridge.mavlink.geo import Geo
 from sim_bridge.world_model import sample_world
 
 
+def episode_truth(cfg: SwarmConfig):
+    """``cfg``'s episode as the lock-step simulator and the bridge's simulated sonar
+    (``bridge.sitl_targets``) draw it: start cells, headings, targets, obstacles."""
+    mc = cfg.mission_config()
+    return sample_world(mc, np.random.default_rng(episode_seed(mc.name, cfg.episode).spawn(2)[0]))
+
+
+def sonar_targets(cfg: SwarmConfig) -> list[int]:
+    """The flat cells ``y * W + x`` of the targets the bridges' simulated sonar answers to."""
+    w = cfg.mission_config().width
+    return sorted(int(y) * w + int(x) for x, y in episode_truth(cfg).targets)
+
+
 def homes(cfg: SwarmConfig) -> list[tuple[float, float, float]]:
     """(lat, lon, yaw degrees) of every vehicle's start cell in ``cfg``'s episode."""
-    mc = cfg.mission_config()
-    truth = sample_world(mc, np.random.default_rng(episode_seed(mc.name, cfg.episode).spawn(2)[0]))
+    truth = episode_truth(cfg)
     b = cfg.bridge
     geo = Geo(b.origin_lat, b.origin_lon, b.cell_m, b.bearing_deg)
     out = []
