@@ -28,10 +28,11 @@ $(STAMP): pyproject.toml | $(BIN)/pip
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $(STAMP) $(DEMO_STAMP)
 
-# the live view at http://$(STATION)/ while the swarm searches, and 30 s after the end
+# the live view at http://$(STATION)/ while the swarm searches (0.15 s a step: a pace to watch), and
+# 30 s after the end
 demo: $(DEMO_STAMP)
 	$(BIN)/usv-swarm swarm --vehicles 5 --scenario paper-c2 --policy $(DEMO_POLICY) --out out/demo \
-	  --station $(STATION) --linger 30
+	  --step-period 0.15 --station $(STATION) --linger 30
 
 chromium:
 ifeq ($(CHROMIUM),)

@@ -119,3 +119,29 @@ CONFIG_HELP = "The swarm config file (JSON; runtime/swarm_config.py)."
 
 def label(policy: str, ident: dict) -> str:
     return f"{policy} (model {ident['model']})" if ident.get("model") else policy
+
+
+def outcome_line(o: dict[str, Any], protocol: str, max_false: float, max_missed: float) -> str:
+    """One mission's outcome (``sim``'s or ``swarm``'s JSON) in the words of its protocol: under
+    the paper's the simulator's ground truth ends it when the targets are found; under the
+    field's the swarm's completion test does, and success means it declared exactly the
+    targets. ``o["mission_success"]`` is the protocol's success, as the exit status is."""
+    ok = "success" if o["mission_success"] else "failure"
+    crash = ", a collision" if o["collided"] else ""
+    if protocol == "paper":
+        found = (
+            f"targets found in {o['search_time']} steps" if o["found"] else f"not found in {o['steps']} steps"
+        )
+        tail = f"; final uncertainty {o['final_uncertainty']:.3f}" if "final_uncertainty" in o else ""
+        return (f"{found}{crash} (the simulator knows the targets and ends the mission): {ok}; every target "
+                f"declared at the end: {'yes' if o['exact'] else 'no'}{tail}")  # fmt: skip
+    if not o["complete"]:
+        verdict = f"the swarm was not done by step {o['steps']}{crash}"
+    elif o["collided"]:
+        verdict = f"the swarm declared itself done at step {o['field_time']}, after a collision"
+    else:
+        right = "exactly" if o["mission_success"] else "not exactly"
+        verdict = f"the swarm declared itself done at step {o['field_time']}, its declared cells {right} the targets"
+    achieved = o.get("completion") or o
+    return (f"{verdict}: {ok}; P(a declared cell is empty) {achieved['p_false']:.2g} (stated {max_false:g}), "
+            f"P(a target missed) {achieved['p_missed']:.2g} (stated {max_missed:g})")  # fmt: skip

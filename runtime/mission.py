@@ -84,8 +84,10 @@ class MissionConfig:
     """theta_max in steps of 45 degrees."""
     k_max: int = 500
     """Step limit of an episode."""
-    fusion: str = "consensus"
-    """Map fusion: 'consensus' (paper eq. 7) or 'evidence' (exact, no double counting)."""
+    fusion: str = "evidence"
+    """Map fusion: 'evidence' (exact, no double counting; every command's default and the
+    results' in docs/results.md) or 'consensus' (the paper's eq. 7: ``reproduce`` runs it for
+    the paper's tables unless told otherwise)."""
     protocol: str = "paper"
     """Termination: 'paper' (ground truth: all targets declared) or 'field' (belief only)."""
     field_rule: str = "station"

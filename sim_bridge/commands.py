@@ -18,6 +18,7 @@ from runtime.commandline import (
     json_out,
     label,
     load_config,
+    outcome_line,
     to_stdout,
     write_json,
 )
@@ -93,6 +94,8 @@ def bridge(vehicle: int, url: str, config: Path, sitl_targets: bool) -> None:
     help="Termination: ground truth (paper) or the swarm's own belief (field).",
 )  # fmt: skip
 @click.option("--router", "use_router", is_flag=True, help="Start a separate Zenoh router process.")
+@click.option("--step-period", default=0.0, show_default=True, type=click.FloatRange(min=0),
+              help="The world's seconds per step at least (0: as fast as the agents answer; 0.15: a pace to watch).")  # fmt: skip
 @click.option("--secure", is_flag=True, help="mTLS with per-vehicle certificates and access control.")
 @click.option("--keys", "keys_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Secure mode: the certificates of `usv-swarm keys` (default: a test PKI made in OUT/keys).")  # fmt: skip
@@ -115,6 +118,7 @@ def swarm(
     fusion: str,
     protocol: str,
     use_router: bool,
+    step_period: float,
     secure: bool,
     keys_dir: Path | None,
     out: Path,
@@ -129,7 +133,7 @@ def swarm(
     from sim_bridge.swarm import launch
 
     cfg = SwarmConfig(mission=f"m{episode}", scenario=scenario_name, vehicles=vehicles, policy=policy, model=model,
-                      episode=episode, overrides={"fusion": fusion, "protocol": protocol})  # fmt: skip
+                      episode=episode, step_period=step_period, overrides={"fusion": fusion, "protocol": protocol})  # fmt: skip
     cfg.mission_config()
     if station is not None:
         from sim_bridge.groundstation.server import parse_http
@@ -137,25 +141,22 @@ def swarm(
         parse_http(station, "--station")
     if keys_dir is not None and not secure:
         raise ValueError("--keys is for --secure")
-    res = launch(cfg, use_router, out, secure=secure, station=station, linger=linger, keys=keys_dir)
-    res.update(model_identity((model or DEFAULT_MODEL) if policy == "ddqn" else None))
     err = to_stdout(json_path)
-    click.echo(
-        f"{res['scenario']} / {label(res['policy'], res)} / {res['fusion']} swarm of {len(res['agent_exit_codes'])}: "
-        f"{'FOUND' if res['found'] else 'not found'} in {res['search_time']} steps"
-        f"{' (collision)' if res['collided'] else ''}; success={res['success']} exact={res['exact']}; "
-        + (
-            f"field complete at {res['field_time']} (success={res['field_success']}, "
-            f"P false {res['completion']['p_false']:.2g}, P missed {res['completion']['p_missed']:.2g}); "
-            if res.get("protocol") == "field" and "completion" in res
-            else ""
-        )
-        + f"messages dropped by the world: {res['dropped'] or 'none'}",
-        err=err,
+    mc = cfg.mission_config()
+
+    def report(res: dict) -> None:  # at the mission's end, before the station's linger
+        res.update(model_identity((model or DEFAULT_MODEL) if policy == "ddqn" else None))
+        res["mission_success"] = res["field_success"] if mc.protocol == "field" else res["success"]
+        click.echo(f"{res['scenario']} / {label(res['policy'], res)} / {res['fusion']} fusion / {mc.protocol} protocol, "
+                   f"swarm of {len(res['agent_exit_codes'])}: {outcome_line(res, mc.protocol, mc.max_false, mc.max_missed)}; "
+                   f"messages dropped by the world: {res['dropped'] or 'none'}", err=err)  # fmt: skip
+        click.echo(f"episode log: {out / 'episode.json'}; picture: {out / 'episode.png'}", err=err)
+
+    res = launch(
+        cfg, use_router, out, secure=secure, station=station, linger=linger, keys=keys_dir, report=report
     )
-    click.echo(f"episode log: {out / 'episode.json'}; picture: {out / 'episode.png'}", err=err)
     write_json(json_path, res)
-    if not (res["field_success"] if res.get("protocol") == "field" else res["success"]):
+    if not res["mission_success"]:
         sys.exit(EXIT_MISSION)
 
 

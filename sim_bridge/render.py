@@ -23,12 +23,16 @@ def figure(
     its start and a triangle at its end; with ``belief`` (M, H, W) log-odds maps, per cell the
     P(target) of the map most certain about it and the cells declared in any map. The key lists
     only what the picture shows (no obstacle entry where there is none)."""
-    fig, ax = plt.subplots(figsize=(6.4, 6.4 * height / width + 0.4), dpi=110)
+    fig, ax = plt.subplots(figsize=(6.4, 6.4 * height / width + 1.4), dpi=110)
     extent = (-0.5, width - 0.5, height - 0.5, -0.5)
     if belief is not None:
         best = np.take_along_axis(belief, np.abs(belief).argmax(0)[None], axis=0)[0]
-        im = ax.imshow(probability(best), cmap="Blues", vmin=0, vmax=1, origin="upper", extent=extent)
-        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label=belief_label)
+        # light (clear) to dark red (target); a cell no map has looked at is grey, not a colour
+        # that reads as a probability (or as sea)
+        p = np.ma.masked_where((belief == 0).all(0), probability(best))
+        cmap = plt.get_cmap("YlOrRd").with_extremes(bad="#c8c8c8")
+        im = ax.imshow(p, cmap=cmap, vmin=0, vmax=1, origin="upper", extent=extent)
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label=belief_label + " (grey: never looked at)")
         dy, dx = np.nonzero(declared(belief, sensor).any(0))
         if dx.size:
             ax.scatter(dx, dy, marker="s", s=40, facecolors="none", edgecolors="black", label="declared")
@@ -49,7 +53,9 @@ def figure(
     ax.set_xlabel("x (east)")
     ax.set_ylabel("y (south)")
     ax.set_title(title)
-    ax.legend(loc="upper right", fontsize=7, framealpha=0.8, ncol=2 if traj.shape[1] > 6 else 1)
+    # below the map, where it covers no start, end or target
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), fontsize=7, framealpha=0.8,
+              ncol=min(6, 3 + traj.shape[1]))  # fmt: skip
     fig.tight_layout()
     return fig
 

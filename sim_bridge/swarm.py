@@ -21,7 +21,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -268,6 +268,7 @@ class LocalSwarm:
 def launch(
     cfg: SwarmConfig, router: bool, out: Path, progress: bool = True, secure: bool = False,
     station: str | None = None, linger: float = 0.0, keys: Path | None = None,
+    report: Callable[[dict], None] | None = None,
 ) -> dict:  # fmt: skip
     """Run the swarm to the end of its mission; return the world's result. With ``station``
     (HOST:PORT) the ground station serves the live view there, and stays ``linger`` seconds
@@ -291,6 +292,8 @@ def launch(
         )
         result = sw.follow(lambda k: bar.update(k - bar.n))
         bar.close()
+        if report is not None:  # the outcome now, not after the station's linger
+            report(result)
         if station and linger > 0:
             print(
                 f"station: the view stays at http://{station}/ for {linger:.0f} s (Ctrl-C ends it)",

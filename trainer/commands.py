@@ -17,6 +17,7 @@ from runtime.commandline import (
     label,
     mission_overrides,
     named_mission,
+    outcome_line,
     to_stdout,
     write_json,
 )
@@ -76,8 +77,12 @@ def sim(
     outcome["mission_success"] = outcome["success"] if cfg.protocol == "paper" else outcome["field_success"]
     err = to_stdout(json_path)
     click.echo(f"{cfg.name} / {label(policy, outcome)} / {cfg.fusion} fusion / {cfg.protocol} protocol: "
-               f"episode {episode}: {outcome_line(outcome, cfg)}", err=err)  # fmt: skip
-    path = save(episode_figure(core, 0, title=f"{cfg.name} / {policy}: episode {episode}"), png)
+               f"episode {episode}: {outcome_line(outcome, cfg.protocol, cfg.max_false, cfg.max_missed)}", err=err)  # fmt: skip
+    verdict = "success" if outcome["mission_success"] else "failure"
+    when = (f"found in {outcome['search_time']} steps" if outcome["found"] else "not found") if cfg.protocol == "paper" \
+        else (f"done at step {outcome['field_time']}" if outcome["complete"] else "not done")  # fmt: skip
+    title = f"{cfg.name} / {policy}: episode {episode}, {cfg.protocol} protocol\n{when}: {verdict}"
+    path = save(episode_figure(core, 0, title=title), png)
     click.echo(f"map and trajectories: {path}", err=err)
     if "risk_curve" in res:  # the completion test's two probabilities over the episode
         k = int(outcome["steps"]) + 1
@@ -88,29 +93,6 @@ def sim(
     write_json(json_path, outcome)
     if not outcome["mission_success"]:
         sys.exit(EXIT_MISSION)
-
-
-def outcome_line(o: dict, cfg) -> str:
-    """One episode's outcome in the words of its protocol: under the paper's the simulator's
-    ground truth ends the episode when the targets are found; under the field's the swarm's
-    completion test does, and success means it declared exactly the targets."""
-    ok = "success" if o["mission_success"] else "failure"
-    crash = ", a collision" if o["collided"] else ""
-    if cfg.protocol == "paper":
-        found = (
-            f"targets found in {o['search_time']} steps" if o["found"] else f"not found in {o['steps']} steps"
-        )
-        return (f"{found}{crash} (the simulator knows the targets and ends the episode): {ok}; every target "
-                f"declared at the end: {'yes' if o['exact'] else 'no'}; final uncertainty {o['final_uncertainty']:.3f}")  # fmt: skip
-    if not o["complete"]:
-        verdict = f"the swarm was not done by step {o['steps']}{crash}"
-    elif o["collided"]:
-        verdict = f"the swarm declared itself done at step {o['field_time']}, after a collision"
-    else:
-        right = "exactly" if o["mission_success"] else "not exactly"
-        verdict = f"the swarm declared itself done at step {o['field_time']}, its declared cells {right} the targets"
-    return (f"{verdict}: {ok}; P(a declared cell is empty) {o['p_false']:.2g} (stated {cfg.max_false:g}), "
-            f"P(a target missed) {o['p_missed']:.2g} (stated {cfg.max_missed:g})")  # fmt: skip
 
 
 @click.command(name="eval")

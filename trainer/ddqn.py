@@ -49,7 +49,7 @@ class TrainConfig:
 
     scenarios: tuple[str, ...] = ("paper-t4",)
     """Training scenarios, stepped in turn (a mix generalises across N, m and obstacles)."""
-    fusion: str = "consensus"
+    fusion: str = "evidence"
     """Fusion mode of the training missions."""
     global_summary: bool = False
     """Add the coarse whole-map summary to the observation (off = paper-faithful input)."""

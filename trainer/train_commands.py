@@ -29,7 +29,7 @@ from runtime.policies.base import POLICY_NAMES
 )
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Run folder.")
 @click.option(
-    "--fusion", type=click.Choice(FUSION_MODES), default="consensus", show_default=True,
+    "--fusion", type=click.Choice(FUSION_MODES), default="evidence", show_default=True,
     help="Fusion of the training missions (the model carries it; the runtime must match).",
 )  # fmt: skip
 @click.option(

@@ -51,6 +51,7 @@ class VehicleView(HeldMap):
     collided: bool = False
     track: deque = field(default_factory=lambda: deque(maxlen=TRACK_POINTS))
     alive: bool | None = None
+    lost: bool = False  # its token vanished while the mission ran (not at its end)
     heard: float | None = None  # monotonic time of its own last message (map, cmd, status, bridge)
     declared: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     status: dict | None = None
@@ -124,6 +125,7 @@ class StationState:
                 if v is None or v >= self.n:
                     return
                 self.vehicles[v].alive = alive
+                self.vehicles[v].lost = not alive and self.world["state"] != "done"
             self.event_t = self.wall()
 
     def _apply(self, key: str, src: int | None, msg: codec.Message) -> None:
@@ -171,6 +173,13 @@ class StationState:
             t = b.get("targets")
             if isinstance(t, list):
                 self.world["targets"] = [[int(c) for c in xy][:2] for xy in t if isinstance(xy, list)]
+
+    def _link(self, v) -> str:
+        """unknown, alive, lost; and finished, for a vehicle whose token went with the mission's
+        end (its process exits then: it is not lost)."""
+        if v.alive is None:
+            return "unknown"
+        return "alive" if v.alive else "lost" if v.lost or self.world["state"] != "done" else "finished"
 
     # ----------------------------------------------------------- output
     def fused(self) -> tuple[np.ndarray, np.ndarray]:
@@ -268,7 +277,7 @@ class StationState:
         return {
             "id": i, "x": x, "y": y, "heading": h, "step": v.pose_step, "collided": v.collided,
             "track": [list(p) for p in v.track], "map_step": v.map_step,
-            "link": "unknown" if v.alive is None else "alive" if v.alive else "lost",
+            "link": self._link(v),
             "age": None if v.heard is None else now - v.heard,
             "received": v.counters.received, "dropped": dict(v.counters.dropped),
             "agent_dropped": agent_dropped if isinstance(agent_dropped, dict) else {},

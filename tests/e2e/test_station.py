@@ -94,9 +94,10 @@ def test_the_page_follows_a_live_swarm_and_shows_a_killed_agent_lost(tmp_path):
             assert sorted(b.evaluate("window.station.last.targets")) == sorted(truth)
             shown = b.evaluate("window.station.last.progress")
             assert shown["step"] == result["steps"] and shown["outcome"]["found"] == result["found"]
-            assert (
-                "FOUND" in b.evaluate("document.getElementById('outcome').textContent") or not result["found"]
-            )
+            said = b.evaluate("document.getElementById('outcome').textContent")  # the field's words
+            assert said.startswith(f"done at step {result['field_time']}") or not result["complete"], said
+            assert said.endswith(": success" if result["field_success"] else ": failure"), said
+            assert b.evaluate("document.getElementById('world').textContent") == "mission complete"
 
 
 def test_the_state_endpoint_and_the_page_work_with_no_outside_resources(tmp_path):

@@ -136,6 +136,9 @@ def test_poses_tracks_links_declared_cells_and_the_end():
     s.handle(keys.world_status(M), codec.encode_status(MID, 0, 9, 4, done))
     snap = s.snapshot()
     assert snap["targets"] == [[3, 4], [20, 7]] and snap["world"]["state"] == "done"
+    for v in range(2):  # after the end the agents exit: their boats are finished, not lost
+        s.liveliness(keys.alive(M, v), False)
+    assert [v["link"] for v in s.snapshot()["vehicles"]] == ["finished", "finished", "lost"]
     assert snap["progress"]["outcome"] == {"steps": 4, "found": True, "success": True}
     assert snap["progress"]["elapsed"] == s.snapshot()["progress"]["elapsed"]  # frozen at the end
 

@@ -118,14 +118,14 @@ def test_export_parity_metadata_and_contract(trained, tmp_path):
     path = tmp_path / "m.onnx"
     meta = export(final, path)
     assert float(meta["parity_max_abs_dq"]) <= float(meta["parity_tolerance"])
-    pol = OnnxPolicy(path, spec=ObsSpec(), fusion="consensus")
+    pol = OnnxPolicy(path, spec=ObsSpec(), fusion=tc.fusion)
     assert pol.meta["heading_order"] == "E,NE,N,NW,W,SW,S,SE"
     with pytest.raises(ValueError, match="r_s"):
         OnnxPolicy(path, spec=ObsSpec(r_s=6))
     with pytest.raises(ValueError, match="global_summary"):
         OnnxPolicy(path, spec=ObsSpec(global_summary=True))
     with pytest.raises(ValueError, match="fusion"):
-        OnnxPolicy(path, fusion="evidence")
+        OnnxPolicy(path, fusion="consensus" if tc.fusion == "evidence" else "evidence")
     with pytest.raises(ValueError, match="version"):
         check_contract({**pol.meta, "usv_swarm_obs_spec_version": "99"}, ObsSpec(), None, None)
     # the ONNX policy plays the same moves as the torch network it came from

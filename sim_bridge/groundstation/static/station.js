@@ -81,13 +81,13 @@ const fmt = {
   drops: (d) => { const n = Object.values(d).reduce((a, b) => a + b, 0); return n ? n + " (" + Object.entries(d).map(([k, c]) => k + " " + c).join(", ") + ")" : "0"; },
 };
 
-function outcome(o) {
+function outcome(o) {  // in the words of the mission's protocol, as the command line says it
   if (!o) return "running";
-  const parts = [o.found ? "FOUND in " + o.search_time + " steps" : "not found"];
-  if (o.protocol === "field") parts.push(o.complete ? "field complete at " + o.field_time : "field incomplete");
-  if (o.collided) parts.push("collision");
-  parts.push((o.success || o.field_success) ? "success" : "no success");
-  return parts.join(", ");
+  const ok = (o.protocol === "field" ? o.field_success : o.success) ? "success" : "failure";
+  const crash = o.collided ? ", a collision" : "";
+  if (o.protocol !== "field") return (o.found ? "targets found in " + o.search_time + " steps" : "not found") + crash + ": " + ok;
+  if (!o.complete) return "not done by step " + o.steps + crash + ": " + ok;
+  return "done at step " + o.field_time + crash + (o.collided ? "" : o.field_success ? ", exactly the targets declared" : ", not exactly the targets declared") + ": " + ok;
 }
 
 function drawRisk(c) {  // the two probabilities over the mission, log scale 1e-6..1, budgets dotted
@@ -112,8 +112,9 @@ function drawRisk(c) {  // the two probabilities over the mission, log scale 1e-
 function drawTables(v) {
   const p = v.progress;
   $("mission").textContent = `mission ${v.mission} · ${v.scenario} · ${v.n} vehicles · ${v.fusion} fusion · ${v.protocol} protocol`;
-  $("world").textContent = "world " + (v.world.alive === null ? "?" : v.world.alive ? v.world.state : "gone");
-  $("world").className = "badge " + (v.world.alive ? "ok" : v.world.alive === false ? "bad" : "");
+  const done = v.world.state === "done";  // the world (or a bridge) ended it: gone is expected
+  $("world").textContent = done ? "mission complete" : "world " + (v.world.alive === null ? "?" : v.world.alive ? v.world.state : "gone");
+  $("world").className = "badge " + (done || v.world.alive ? "ok" : v.world.alive === false ? "bad" : "");
   $("step").textContent = p.step < 0 ? "–" : `${p.step} / ${p.k_max}`;
   $("step").dataset.step = p.step;
   $("searched").textContent = fmt.pct(p.searched);
