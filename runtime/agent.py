@@ -37,6 +37,10 @@ from runtime.policies import Situation, make_policy
 from runtime.policies.onnx import model_layout
 from runtime.swarm_config import SwarmConfig
 
+RESEND_CMD_S = 1.0
+"""Seconds without a new step after which the latest command goes out again: a restarted bridge
+(or world) resumes the mission from it."""
+
 
 class Agent(MapExchange):
     """The vehicle's state machine; ``run`` drives it from Zenoh messages."""
@@ -78,9 +82,8 @@ class Agent(MapExchange):
         self.pending: tuple[int, float] | None = None  # (step, deadline) between sensing and deciding
         self.done = False
         self.world_heard = time.monotonic()
-        # the world's liveliness token: before the mission starts the world says nothing while it
-        # waits (up to start_timeout) for the whole swarm, and an agent that took that silence for
-        # a lost world left, so one late agent stopped every other
+        # the world's liveliness token: before the mission the world waits (up to start_timeout)
+        # for the whole swarm in silence, which is not a lost world
         self.world_alive = False
         self.rng = np.random.default_rng([cfg.episode, vehicle])
         self.fused_step = np.full(self.mc.n_vehicles, -1, dtype=np.int64)
@@ -91,6 +94,8 @@ class Agent(MapExchange):
         self.served = Served()
         self.clock = StepClock(self.mc.k_max)
         self.missed_scans = 0  # scans of steps this agent never received (stopped, cut off)
+        self.boat_left = False  # its bridge said its boat has left the mission (stopped)
+        self.last_cmd, self.cmd_at = b"", 0.0  # its latest command, sent again while no step comes
 
     # ------------------------------------------------------------ messages
     def on_sample(self, sample: zenoh.Sample) -> None:
@@ -119,6 +124,8 @@ class Agent(MapExchange):
         if msg.type == MsgType.STATUS:
             if key.endswith("world/status"):
                 self.world_heard = time.monotonic()
+            elif key == keys.vehicle_key(self.cfg.mission, self.me, "bridge"):
+                self.boat_left = msg.body.get("state") == "left"  # its bridge stopped, or is back
             self.done = self.done or codec.mission_end(key, msg) is not None
             return
         if src is None or src != msg.vehicle:  # a put on a copy/<u> key is about u, not from it
@@ -299,6 +306,9 @@ class Agent(MapExchange):
         if self.pending is None:
             k = own.pose_step
             if own.pose is None or k <= self.step:
+                if self.last_cmd and now - self.cmd_at > RESEND_CMD_S:  # a restarted bridge starts from it
+                    pubs["cmd"].put(self.last_cmd)
+                    self.cmd_at = now
                 return
             # a (re)started agent begins at the current step; a running one applies every scan it
             # holds since its last step. The world sends a step's scan after its pose, on one
@@ -351,8 +361,10 @@ class Agent(MapExchange):
                 self.peers[j].fused_map = self.peers[j].map_step
             self.map.fuse_consensus({j: self.peers[j].t for j in new})
         heading = self.decide(k, now)
-        pubs["cmd"].put(codec.encode_cmd(self.mid, self.me, self._seq(), k + 1, heading, self.map.complete(int(self.mc.field_tolerance * self.mc.cells)),
-                                         self.map.declared_cells()))  # fmt: skip
+        self.last_cmd = codec.encode_cmd(self.mid, self.me, self._seq(), k + 1, heading, self.map.complete(int(self.mc.field_tolerance * self.mc.cells)),
+                                         self.map.declared_cells())  # fmt: skip
+        pubs["cmd"].put(self.last_cmd)
+        self.cmd_at = now
         self.step, self.pending = k, None
         self.serve()
         if k % 10 == 0:
@@ -399,6 +411,12 @@ class Agent(MapExchange):
                     pass
                 now = time.monotonic()
                 self.try_step(pubs, now)
+                if self.boat_left == (token is not None):  # away, the others take its strip over
+                    token = token.undeclare() if token is not None else s.liveliness().declare_token(keys.alive(m, me))  # fmt: skip
+                    print(
+                        f"agent {me}: its boat {'is back' if token else 'left (its bridge stopped)'}",
+                        flush=True,
+                    )
                 if self.world_alive and self.step < 0:
                     self.world_heard = now
                 silent = now - self.world_heard

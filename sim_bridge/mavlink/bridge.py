@@ -86,6 +86,7 @@ class Bridge:
         self.link_state = "starting"
         self.done = False
         self.end_reason = ""
+        self.state = "running"  # in its status: running, done, or left (stopped before the end)
         self.starts: dict[int, int] = {}  # vehicle -> start x, for mission mode's strip ranks
         self.positions_seen = 0
         self.waypoints = 0  # mission mode: waypoints uploaded (1..N)
@@ -158,11 +159,27 @@ class Bridge:
                 if isinstance(cell, list) and len(cell) == 2 and src is not None:
                     self.starts.setdefault(src, cell)
             elif (
+                msg.type == MsgType.CMD
+                and msg.vehicle == self.me
+                and self.cell
+                and self.step == 0
+                and msg.step > 1
+            ):
+                # a restarted bridge: its agent is at step msg.step - 1 (it sends its latest
+                # command again while no step comes), and the mission goes on from there
+                self.log(f"resuming the mission at step {msg.step - 1}, its agent's, from cell {self.cell}")
+                self.step = msg.step - 1
+                self.on_cmd(msg, now)
+            elif (
                 msg.type == MsgType.CMD and msg.vehicle == self.me and msg.step == self.step + 1 and self.cell
             ):
-                nxt = move(np.array(self.cell), np.array(msg.body["heading"]))
-                self.target, self.heading = (int(nxt[0]), int(nxt[1])), msg.body["heading"]
-                self.sent_at, self.cmd_at = 0.0, now
+                self.on_cmd(msg, now)
+
+    def on_cmd(self, msg: codec.Message, now: float) -> None:
+        """The agent's command for the next step: the cell beyond the boat's along its heading."""
+        nxt = move(np.array(self.cell), np.array(msg.body["heading"]))
+        self.target, self.heading = (int(nxt[0]), int(nxt[1])), msg.body["heading"]
+        self.sent_at, self.cmd_at = 0.0, now
 
     def pose(self, pubs: dict) -> None:
         """The boat's pose now: the step's cell, or while holding the cell it has drifted into."""
@@ -201,7 +218,7 @@ class Bridge:
             "link": self.link_state, "step": self.step, "holding": self.holding,
             "mode": mode_name(link.custom_mode), "armed": link.armed, "fix": link.fix,
             "last_error": link.last_error, "lat": pos.get("lat"), "lon": pos.get("lon"), "malformed": link.malformed, "console_bytes": link.console_bytes, "completion": self.ending.completion(),
-            "ended": self.end_reason, "cell": list(self.cell) if self.cell else None, **self.timing, **self.stats,
+            "ended": self.end_reason, "state": self.state, "cell": list(self.cell) if self.cell else None, **self.timing, **self.stats,
         }  # fmt: skip
         pubs["status"].put(codec.encode_status(self.mid, self.me, self.seq, self.step, body))
 
@@ -321,7 +338,12 @@ class Bridge:
             self._leave(self.b.end_mode)
             if self.b.fence:
                 stand_down(self.link, self.log)
-            self.status(pubs)
+            # stopped before the end: the boat has left the mission, and its agent leaves the
+            # swarm (its token goes, the others take its strip) until a bridge flies it again
+            self.state = "done" if self.done else "left"
+            for _ in range(3):
+                self.status(pubs)
+                time.sleep(0.05)
             del subs
         print(f"bridge {me}: done at step {self.step}; {self.stats}, malformed MAVLink {self.link.malformed} "
               f"(console text {self.link.console_bytes} bytes); "

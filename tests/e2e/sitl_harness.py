@@ -305,14 +305,17 @@ def set_sim_params(url: str, sysid: int, params: dict[str, float], timeout: floa
 
 def run_mission(folder: Path, n: int, tmp: Path, speedup: int = 10, episode: int = 0, kill_at: int = 0,
                 timeout: float = 240.0, overrides: dict | None = None, kill_bridge_at: int = 0,
-                sim_params: dict | None = None, watch_after_s: float = 0.0, **bridge) -> Run:  # fmt: skip
+                sim_params: dict | None = None, watch_after_s: float = 0.0, stop_bridge_at: int = 0,
+                **bridge) -> Run:  # fmt: skip
     """One mission on ``n`` cold SITL boats, to its end; with ``kill_at`` > 0 vehicle 1's agent is
     killed (SIGKILL) at that step, restarted once its boat holds, and the times recorded. With
     ``kill_bridge_at`` > 0 vehicle 1's bridge is killed at that step instead; once its boat
     holds, a target 300 m beyond the area's north edge goes to its autopilot behind the
     bridge's back (``rogue_target``, on SERIAL2) for 15 s, and the run stops there. ``sim_params``
     go to every SITL once its bridge is up (``set_sim_params``: wind, current); the watchers go
-    on ``watch_after_s`` seconds after the last process exits (an RTL end on its way home)."""
+    on ``watch_after_s`` seconds after the last process exits (an RTL end on its way home).
+    With ``stop_bridge_at`` > 0 vehicle 1's bridge is stopped (SIGTERM) at that step and, 2 s
+    after it exits, started again."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = subprocess.Popen([*CMD, "router", "--listen", endpoint], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)  # fmt: skip
@@ -349,6 +352,9 @@ def run_mission(folder: Path, n: int, tmp: Path, speedup: int = 10, episode: int
             run.kill.update(at=time.monotonic(), step=msg.step)
         if kill_bridge_at and msg.vehicle == 1 and msg.step >= kill_bridge_at and "at" not in run.kill:
             procs["bridge1"].send_signal(signal.SIGKILL)
+            run.kill.update(at=time.monotonic(), step=msg.step)
+        if stop_bridge_at and msg.vehicle == 1 and msg.step >= stop_bridge_at and "at" not in run.kill:
+            procs["bridge1"].send_signal(signal.SIGTERM)
             run.kill.update(at=time.monotonic(), step=msg.step)
 
     def on_status(sample) -> None:
@@ -389,6 +395,12 @@ def run_mission(folder: Path, n: int, tmp: Path, speedup: int = 10, episode: int
                             guided=rogue_target(port, 2, lat, lon, 15.0), rogue_end=time.monotonic()
                         )
                         break
+                elif stop_bridge_at and "at" in run.kill and "restart" not in run.kill:
+                    if procs["bridge1"].poll() is not None:
+                        run.kill["stopped_code"] = procs["bridge1"].returncode
+                        time.sleep(2.0)
+                        spawn("bridge1", ["bridge", "--vehicle", "1", "--mavlink", run.sitls[1].serial0])
+                        run.kill.update(restart=time.monotonic())
                 elif "at" in run.kill and "restart" not in run.kill:
                     held = run.watchers[1].first(run.kill["at"], MODES["HOLD"])
                     if held is not None:

@@ -18,7 +18,9 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-def check_common(run) -> None:
+def check_common(run, skip: dict[int, tuple[float, float]] | None = None) -> None:
+    """``skip``: per vehicle, a time window whose GUIDED targets are the autopilot's own (a
+    restarted bridge arms in GUIDED, and the autopilot then holds where it is)."""
     n = run.cfg.mission_config().n_vehicles
     w, h = run.cfg.mission_config().width, run.cfg.mission_config().height
     logs = "\n".join(f"--- {k}\n{v[-1500:]}" for k, v in sorted(run.logs.items()))
@@ -35,7 +37,9 @@ def check_common(run) -> None:
         # the targets the autopilot itself held in GUIDED once the search began: cell centres
         # of the area, never a point outside (before the first, it holds where it was armed)
         first = run.steps[i][0][0] + 0.5
-        guided = [(lat, lon) for t, lat, lon in ws.targets if t > first and ws.mode_at(t) == MODES["GUIDED"]]
+        t0, t1 = (skip or {}).get(i, (0.0, 0.0))
+        guided = [(lat, lon) for t, lat, lon in ws.targets
+                  if t > first and ws.mode_at(t) == MODES["GUIDED"] and not t0 <= t <= t1]  # fmt: skip
         assert len(guided) > 10
         for lat, lon in guided:
             x, y = run.geo.to_grid(lat, lon)
@@ -120,3 +124,26 @@ def test_the_autopilot_keeps_its_fence_and_holds_when_the_bridge_dies(tmp_path):
     assert out_m * geo.cell_m <= buffer_m + 3.0, out_m
     # and it stopped there: the last two seconds at a standstill
     assert all(v < 0.5 for t, *_, v in after if t > k["rogue_end"] - 2.0), after[-10:]
+
+
+def test_a_stopped_bridge_says_its_boat_left_and_a_restarted_one_resumes_where_it_is(tmp_path):
+    """SIGTERM to vehicle 1's bridge at step 10: it leaves its boat holding, says on the wire
+    that the boat has left (its agent leaves the swarm, so the others take its strip over) and
+    exits 0; started again, the bridge takes the mission up at its agent's step, not at step 1,
+    the agent rejoins, and the mission ends by the field rule."""
+    run = run_mission(FOLDER, 3, tmp_path, stop_bridge_at=10, overrides={"obs": {"r_c": 12}})
+    k, logs = run.kill, run.logs
+    # from the stop to the restarted bridge's first step of its own, the autopilot's own targets
+    flown = [t for t, step in run.steps[1] if t > k.get("restart", 0.0) and step > k.get("step", 0) + 1]
+    check_common(run, skip={1: (k.get("at", 0.0), (flown[0] if flown else run.ended) + 0.5)})
+    assert k.get("stopped_code") == 0 and "restart" in k, k
+    assert (
+        "mission over (stopped)" in logs["bridge1"] and "its boat left (its bridge stopped)" in logs["agent1"]
+    )
+    assert "its boat is back" in logs["agent1"].split("its boat left (its bridge stopped)", 1)[1]
+    resumed = [line for line in logs["bridge1"].splitlines() if "resuming the mission at step" in line]
+    assert resumed and int(resumed[0].split("at step ")[1].split(",")[0]) >= k["step"] - 1, resumed
+    assert any(st.get("state") == "left" for st in run.status[1]), "its status never said the boat left"
+    # the restarted bridge flew on: its steps went on past the stop
+    after = [s for t, s in run.steps[1] if t > k["restart"]]
+    assert after and after[-1] > k["step"] + 5, (k, after[-5:])
