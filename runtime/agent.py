@@ -38,8 +38,7 @@ from runtime.policies.onnx import model_layout
 from runtime.swarm_config import SwarmConfig
 
 RESEND_CMD_S = 1.0
-"""Seconds without a new step after which the latest command goes out again: a restarted bridge
-(or world) resumes the mission from it."""
+"""Seconds without a new step after which the latest command goes out again (for a restarted bridge)."""
 
 
 class Agent(MapExchange):
@@ -251,9 +250,11 @@ class Agent(MapExchange):
                           for j in range(mc.n_vehicles)])  # fmt: skip
         swarm[self.me] = self.pos
         ages, max_age = self._pose_ages(step, now)
-        known = (ages <= max_age) | (np.arange(mc.n_vehicles) == self.me)
-        # a dead agent's vehicle is still known (the world holds it in place), but no longer alive
         alive = np.array([j == self.me or self.peers[j].alive for j in range(mc.n_vehicles)])
+        # a lost boat holds its cell (the world holds it; a stopped bridge leaves it holding): its
+        # last pose stays known however old (no step waits for it), and the rule keeps clear of it
+        lost = ~alive & (swarm[:, 0] > -(10**6))
+        known = (ages <= max_age) | (np.arange(mc.n_vehicles) == self.me) | lost
         pad = mc.obs.pad
         belief_p = pad_map(self.map.t[None], pad, 0.0)
         inside_p = self.inside_p

@@ -20,7 +20,8 @@ pytestmark = pytest.mark.skipif(
 
 def check_common(run, skip: dict[int, tuple[float, float]] | None = None) -> None:
     """``skip``: per vehicle, a time window whose GUIDED targets are the autopilot's own (a
-    restarted bridge arms in GUIDED, and the autopilot then holds where it is)."""
+    restarted bridge arms in GUIDED, and the autopilot then holds where it is); that bridge's
+    station map holds only the scans since it started, and is not held to the targets."""
     n = run.cfg.mission_config().n_vehicles
     w, h = run.cfg.mission_config().width, run.cfg.mission_config().height
     logs = "\n".join(f"--- {k}\n{v[-1500:]}" for k, v in sorted(run.logs.items()))
@@ -60,7 +61,8 @@ def check_common(run, skip: dict[int, tuple[float, float]] | None = None) -> Non
     assert any(
         e["complete"] and e["p_false"] <= mc.max_false and e["p_missed"] <= mc.max_missed for e in ends
     )
-    assert all(set(e["declared"]) == run.targets for e in ends), (ends, run.targets)
+    assert all(set(e["declared"]) == run.targets for i, e in enumerate(ends) if i not in (skip or {})), (
+        ends, run.targets)  # fmt: skip
 
 
 def test_three_cold_sitl_boats_search_to_the_end(tmp_path):

@@ -60,10 +60,10 @@ def test_the_pages_script_runs_a_search_on_sitl_boats_and_cleans_up(tmp_path):
     assert r.stdout.count("mission over (field rule)") == 3, r.stdout
     # what the page says to compare: the declared cells against homes.txt's targets
     targets = {int(c) for c in (run / "homes.txt").read_text().split("targets:")[1].split()}
-    for i in range(3):
-        last = (run / f"bridge{i}.log").read_text().strip().splitlines()[-1]
-        completion = json.loads(last.split("scans: ", 1)[1])
-        assert set(completion["declared"]) == targets and completion["complete"], last
+    ends = [json.loads((run / f"bridge{i}.log").read_text().strip().splitlines()[-1].split("scans: ", 1)[1])
+            for i in range(3)]  # fmt: skip
+    # the bridge that ended it holds the complete map; one that ended on its word may be a scan short
+    assert any(e["complete"] and set(e["declared"]) == targets for e in ends), (ends, targets)
     # a cooperative search: every agent fused another's map
     for i in range(3):
         status = json.loads((run / f"agent{i}.log").read_text().split(": status ", 1)[1].splitlines()[0])

@@ -114,3 +114,16 @@ def test_a_put_on_a_copy_key_is_from_nobody_it_names():
     a.handle(keys.vehicle_key(a.cfg.mission, 1, "copy/2"), blob)
     assert a.counters.snapshot() == {"vehicle": 1}
     assert a.peers[1].map_step == -1 and a.peers[2].map_step == -1
+
+
+def test_a_lost_boats_last_pose_keeps_the_rule_clear_of_it_however_old():
+    """In lock-step no step waits for a lost boat's pose, so the one held here may be a step
+    old: the boat still holds that cell, and a neighbour about to enter it turns away."""
+    a = Agent(SwarmConfig(mission="fresh", lockstep=True, policy="lawnmower", overrides=OVER), 1)
+    place(a, 0, (15, 15), step=8, heard=0.0)
+    place(a, 2, (10, 6), step=7, heard=0.0)  # lost, its last pose a step behind
+    a.peers[2].alive = False
+    a.pos, a.heading = (9, 5), 7  # heading south-east, into the lost boat's cell
+    a.policy.act = lambda s: np.array([7])  # the policy asks for exactly that move
+    h = a.decide(8, now=0.0)
+    assert (9 + int(DX[h]), 5 + int(DY[h])) != (10, 6), h

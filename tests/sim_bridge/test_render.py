@@ -32,4 +32,5 @@ def test_the_swarm_log_picture_shows_the_station_map():
     assert "declared" in _labels(fig) and "obstacle" not in _labels(fig)
     assert "ground station" in fig.axes[1].get_ylabel()
     image = fig.axes[0].get_images()[0].get_array()
-    assert image[2, 3] > 0.99 and abs(image[0, 0] - 0.5) < 1e-6
+    # a cell never looked at is masked (drawn grey), not a probability of 0.5
+    assert image[2, 3] > 0.99 and np.ma.is_masked(image[0, 0])
