@@ -102,15 +102,13 @@ def bench_tick(ticks: int) -> dict[str, list[float]]:
 def bench_signing(n: int = 2000) -> dict:
     """Median microseconds to sign and to check a paper-c2 keyframe and a one-scan delta."""
     from runtime import codec
-    from runtime.pki import make_keys
+    from runtime.pki import make_keys, tls_paths
     from runtime.signing import for_vehicle
 
     with tempfile.TemporaryDirectory() as tmp:
         k = Path(tmp)
         make_keys(k, 1)
-        net = NetConfig(
-            tls_ca=str(k / "ca.pem"), tls_cert=str(k / "{name}.pem"), tls_key=str(k / "{name}.key")
-        )
+        net = NetConfig(**tls_paths(k))
         signer, keyring = for_vehicle(net, 0, 1)
     counts = np.zeros((2, 100, 100), dtype=np.int64)
     counts[:, 40:60, 40:60] = 3

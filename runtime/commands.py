@@ -17,6 +17,7 @@ from runtime.commandline import (
     load_config,
     one_line,
 )
+from runtime.fusion import FUSION_MODES
 
 
 @click.command()
@@ -119,7 +120,7 @@ def keys(out: Path, vehicles: int, hosts: tuple[str, ...]) -> None:
     "--vehicles", default=None, type=click.IntRange(min=1), help="Swarm size (default: the scenario's)."
 )
 @click.option("--policy", type=POLICY, default="lawnmower", show_default=True, help="The vehicles' policy.")
-@click.option("--fusion", type=click.Choice(["evidence", "consensus"]), default="evidence", show_default=True,
+@click.option("--fusion", type=click.Choice(FUSION_MODES), default="evidence", show_default=True,
               help="Map fusion.")  # fmt: skip
 @click.option("--protocol", type=click.Choice(["paper", "field"]), default="field", show_default=True,
               help="Termination: the swarm's own completion test (field) or ground truth (paper).")  # fmt: skip
@@ -136,14 +137,14 @@ def config(scenario_name: str, vehicles: int | None, policy: str, fusion: str, p
            connect: str, keys_dir: Path | None, out: Path) -> None:  # fmt: skip
     """A swarm config for the per-process commands (router, world, agent, bridge, station), every
     process a client of one router; validated as they will load it."""
+    from runtime.pki import tls_paths
     from runtime.swarm_config import NetConfig, SwarmConfig
 
     net = NetConfig(mode="client", connect=[connect])
     if keys_dir is not None:
         if not (keys_dir / "ca.pem").is_file():
             raise ValueError(f"{keys_dir}: no ca.pem (make the keys with `usv-swarm keys --out {keys_dir}`)")
-        net = NetConfig(mode="client", connect=[connect.replace("tcp/", "tls/", 1)], tls_ca=str(keys_dir / "ca.pem"),
-                        tls_cert=str(keys_dir / "{name}.pem"), tls_key=str(keys_dir / "{name}.key"))  # fmt: skip
+        net = NetConfig(mode="client", connect=[connect.replace("tcp/", "tls/", 1)], **tls_paths(keys_dir))
     cfg = SwarmConfig(mission=mission, scenario=scenario_name, vehicles=vehicles, policy=policy, net=net,
                       overrides={"fusion": fusion, "protocol": protocol})  # fmt: skip
     cfg.mission_config()  # the scenario, the size and the overrides, checked now

@@ -21,6 +21,18 @@ import ipaddress
 from pathlib import Path
 
 
+def identities(vehicles: int) -> list[str]:
+    """Every identity ``make_keys`` issues a certificate to, the CA aside."""
+    return ["router", "world", "station", *(f"{r}-{i}" for r in ("usv", "bridge") for i in range(vehicles))]
+
+
+def tls_paths(folder: Path) -> dict[str, str]:
+    """``NetConfig``'s secure-mode paths for the keys ``make_keys`` wrote to ``folder``
+    (``{name}`` is each process's identity)."""
+    return {"tls_ca": str(folder / "ca.pem"), "tls_cert": str(folder / "{name}.pem"),
+            "tls_key": str(folder / "{name}.key")}  # fmt: skip
+
+
 def make_keys(
     out: Path, vehicles: int, hosts: tuple[str, ...] = ("localhost", "127.0.0.1"), days: int = 30
 ) -> list[str]:
@@ -55,7 +67,7 @@ def make_keys(
             sans.append(x509.IPAddress(ipaddress.ip_address(h)))
         except ValueError:
             sans.append(x509.DNSName(h))
-    names = ["router", "world", "station", *(f"{r}-{i}" for r in ("usv", "bridge") for i in range(vehicles))]
+    names = identities(vehicles)
     for name in names:
         key = ec.generate_private_key(ec.SECP256R1())
         server = name == "router"

@@ -131,7 +131,7 @@ class LocalSwarm:
         lease = cfg.net.lease_ms
         if secure:
             # mTLS everywhere, through a router that enforces the access rules (runtime/pki.py)
-            from runtime.pki import make_keys
+            from runtime.pki import make_keys, tls_paths
 
             if keys is None:
                 keys = out / "keys"
@@ -157,12 +157,7 @@ class LocalSwarm:
                     )
                 self.keys_note = f"the keys in {keys}"
             self.endpoint = f"tls/127.0.0.1:{free_port()}"
-            tls = {
-                "tls_ca": str(keys / "ca.pem"),
-                "tls_cert": str(keys / "{name}.pem"),
-                "tls_key": str(keys / "{name}.key"),
-            }
-            peer = NetConfig(mode="client", connect=[self.endpoint], lease_ms=lease, **tls)
+            peer = NetConfig(mode="client", connect=[self.endpoint], lease_ms=lease, **tls_paths(keys))
             world_net = peer
             router = True
         else:

@@ -158,28 +158,18 @@ class Bridge:
                 cell = msg.body.get("cell")
                 if isinstance(cell, list) and len(cell) == 2 and src is not None:
                     self.starts.setdefault(src, cell)
-            elif (
-                msg.type == MsgType.CMD
-                and msg.vehicle == self.me
-                and self.cell
-                and self.step == 0
-                and msg.step > 1
-            ):
-                # a restarted bridge: its agent is at step msg.step - 1 (it sends its latest
-                # command again while no step comes), and the mission goes on from there
-                self.log(f"resuming the mission at step {msg.step - 1}, its agent's, from cell {self.cell}")
-                self.step = msg.step - 1
-                self.on_cmd(msg, now)
-            elif (
-                msg.type == MsgType.CMD and msg.vehicle == self.me and msg.step == self.step + 1 and self.cell
-            ):
-                self.on_cmd(msg, now)
-
-    def on_cmd(self, msg: codec.Message, now: float) -> None:
-        """The agent's command for the next step: the cell beyond the boat's along its heading."""
-        nxt = move(np.array(self.cell), np.array(msg.body["heading"]))
-        self.target, self.heading = (int(nxt[0]), int(nxt[1])), msg.body["heading"]
-        self.sent_at, self.cmd_at = 0.0, now
+            elif msg.type == MsgType.CMD and msg.vehicle == self.me and self.cell:
+                if self.step == 0 and msg.step > 1:
+                    # a restarted bridge: its agent is at step msg.step - 1 (it sends its latest
+                    # command again while no step comes), and the mission goes on from there
+                    self.log(
+                        f"resuming the mission at step {msg.step - 1}, its agent's, from cell {self.cell}"
+                    )
+                    self.step = msg.step - 1
+                if msg.step == self.step + 1:  # the next cell: the boat's, one move along the heading
+                    nxt = move(np.array(self.cell), np.array(msg.body["heading"]))
+                    self.target, self.heading = (int(nxt[0]), int(nxt[1])), msg.body["heading"]
+                    self.sent_at, self.cmd_at = 0.0, now
 
     def pose(self, pubs: dict) -> None:
         """The boat's pose now: the step's cell, or while holding the cell it has drifted into."""

@@ -26,13 +26,11 @@ import numpy as np
 from pymavlink import mavutil
 
 from runtime import codec, keys
-from runtime.mission import episode_seed
 from runtime.net import session
 from runtime.swarm_config import BridgeConfig, NetConfig, SwarmConfig
 from sim_bridge.mavlink.geo import Geo
-from sim_bridge.mavlink.homes import home_loc, homes
+from sim_bridge.mavlink.homes import episode_truth, home_loc, homes
 from sim_bridge.swarm import free_port, stop, wait_listening
-from sim_bridge.world_model import sample_world
 
 ROOT = Path(__file__).resolve().parents[2]
 CMD = [sys.executable, "-m", "usv_swarm"]
@@ -321,7 +319,7 @@ def run_mission(folder: Path, n: int, tmp: Path, speedup: int = 10, episode: int
                               stderr=subprocess.DEVNULL)  # fmt: skip
     cfg = sitl_config(n, endpoint, episode, overrides, **bridge)
     mc = cfg.mission_config()
-    truth = sample_world(mc, np.random.default_rng(episode_seed(mc.name, cfg.episode).spawn(2)[0]))
+    truth = episode_truth(cfg)
     geo = Geo(cfg.bridge.origin_lat, cfg.bridge.origin_lon, cfg.bridge.cell_m, cfg.bridge.bearing_deg)
     run = Run(cfg, truth, geo)
     path = tmp / "swarm.json"

@@ -8,17 +8,15 @@ import sys
 import threading
 import time
 
-import numpy as np
 import pytest
 
 from runtime import codec, keys
-from runtime.mission import episode_seed
 from runtime.net import session
-from runtime.pki import make_keys
+from runtime.pki import make_keys, tls_paths
 from runtime.swarm_config import BridgeConfig, NetConfig, SwarmConfig
 from sim_bridge.mavlink.geo import Geo
+from sim_bridge.mavlink.homes import episode_truth
 from sim_bridge.swarm import free_port, stop, wait_listening
-from sim_bridge.world_model import sample_world
 from tests.e2e.sitl_harness import agent_status
 from tests.sim_bridge.autopilot_double import MODES, AutopilotDouble
 from tests.sim_bridge.test_mavlink import LAT, LON, free_udp_port
@@ -28,8 +26,7 @@ CMD = [sys.executable, "-m", "usv_swarm"]
 
 def start(cfg: SwarmConfig, tmp, n):
     """Router, doubles at the episode's start cells, bridges and (optionally) agents."""
-    mc = cfg.mission_config()
-    truth = sample_world(mc, np.random.default_rng(episode_seed(mc.name, cfg.episode).spawn(2)[0]))
+    truth = episode_truth(cfg)
     geo = Geo(cfg.bridge.origin_lat, cfg.bridge.origin_lon, cfg.bridge.cell_m)
     doubles, ports = [], []
     for i in range(n):
@@ -67,8 +64,7 @@ def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, secure):
     if secure:
         make_keys(tmp_path / "keys", n)
         k = tmp_path / "keys"
-        net = NetConfig(mode="client", lease_ms=1000, tls_ca=str(k / "ca.pem"), tls_cert=str(k / "{name}.pem"),
-                        tls_key=str(k / "{name}.key"))  # fmt: skip
+        net = NetConfig(mode="client", lease_ms=1000, **tls_paths(k))
     router = f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
     net = dataclasses.replace(net, connect=[router])
     cfg = SwarmConfig(

@@ -9,7 +9,7 @@ import pytest
 from runtime import codec, keys
 from runtime.agent import Agent
 from runtime.mapstate import apply_map
-from runtime.pki import make_keys
+from runtime.pki import make_keys, tls_paths
 from runtime.swarm_config import NetConfig, SwarmConfig
 
 OVER = {"width": 20, "height": 20, "n_vehicles": 3, "n_targets": 1, "n_obstacles": 0}
@@ -174,9 +174,7 @@ def test_recovery_takes_no_reply_whose_header_is_not_about_the_vehicle_its_key_n
 def _secure(tmp_path, n: int) -> SwarmConfig:
     make_keys(tmp_path / "keys", n)
     k = tmp_path / "keys"
-    net = NetConfig(
-        mode="client", tls_ca=str(k / "ca.pem"), tls_cert=str(k / "{name}.pem"), tls_key=str(k / "{name}.key")
-    )
+    net = NetConfig(mode="client", **tls_paths(k))
     return SwarmConfig(mission="signed", lockstep=True, net=net,
                        overrides={**OVER, "n_vehicles": n, "fusion": "evidence"})  # fmt: skip
 
