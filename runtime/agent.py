@@ -13,7 +13,6 @@ token, and drops (and counts) every message it cannot trust.
 
 from __future__ import annotations
 
-import itertools
 import json
 import queue
 import sys
@@ -25,11 +24,11 @@ import zenoh
 from runtime import codec, keys, signing
 from runtime.avoid import collision_rule, rule_applies
 from runtime.clock import StepClock
-from runtime.codec import DecodeError, MapKind, MsgType
+from runtime.codec import DecodeError, MsgType
 from runtime.fusion import fusable, pose_ages
 from runtime.grid import M, allowed_mask, nearest_allowed
-from runtime.mapexchange import MapExchange, Served
-from runtime.mapstate import VehicleMap, take_map
+from runtime.mapexchange import MapExchange
+from runtime.mapstate import VehicleMap
 from runtime.net import Counters, session
 from runtime.observe import block_uncertainty, observe, pad_map
 from runtime.peer import Peer
@@ -41,8 +40,9 @@ RESEND_CMD_S = 1.0
 """Seconds without a new step after which the latest command goes out again (for a restarted bridge)."""
 
 
-class Agent(MapExchange):
-    """The vehicle's state machine; ``run`` drives it from Zenoh messages."""
+class Agent:
+    """The vehicle's state machine; ``run`` drives it from Zenoh messages. Its map travels
+    through the map exchange it holds (``self.maps``, :mod:`runtime.mapexchange`)."""
 
     def __init__(self, cfg: SwarmConfig, vehicle: int) -> None:
         self.cfg, self.me = cfg, vehicle
@@ -64,20 +64,13 @@ class Agent(MapExchange):
         else:
             self.policy = make_policy(cfg.policy)
         self.peers = [Peer() for _ in range(self.mc.n_vehicles)]
-        self.signer, self.keyring = signing.for_vehicle(cfg.net, vehicle, self.mc.n_vehicles)
         self.counters = Counters()
+        signer, keyring = signing.for_vehicle(cfg.net, vehicle, self.mc.n_vehicles)
+        self.maps = MapExchange(cfg, self.map, self.peers, self.counters, self._plausible, signer, keyring)
         self.inbox: queue.Queue = queue.Queue()
         self.scans: dict[int, dict] = {}
         self.step, self.heading = -1, 0
-        self._seqs = itertools.count(1)  # next() is atomic: the query threads number replies too
-        # a restarted process is a new epoch of its vehicle's map stream: its start time (after
-        # recovery, later than any epoch of it the swarm holds)
-        self.epoch = codec.new_epoch(time.time_ns())
         self.pos: tuple[int, int] | None = None
-        self.published_own = np.zeros_like(self.map.own)
-        self.published_t = np.zeros(self.shape, dtype=np.float32)
-        self.last_key = -1
-        self.published_step = -1
         self.pending: tuple[int, float] | None = None  # (step, deadline) between sensing and deciding
         self.done = False
         self.world_heard = time.monotonic()
@@ -90,7 +83,6 @@ class Agent(MapExchange):
         # out of lock-step each boat counts its own steps: each peer's are checked against a
         # clock of that peer's own stream (runtime.clock), not against this vehicle's
         self.peer_clocks = [StepClock(self.mc.k_max) for _ in range(self.mc.n_vehicles)]
-        self.served = Served()
         self.clock = StepClock(self.mc.k_max)
         self.missed_scans = 0  # scans of steps this agent never received (stopped, cut off)
         self.boat_left = False  # its bridge said its boat has left the mission (stopped)
@@ -148,7 +140,7 @@ class Agent(MapExchange):
             if self._plausible(msg.step) and msg.step > self.step:
                 self.scans[msg.step] = msg.body
         elif msg.type in (MsgType.MAP_KEY, MsgType.MAP_DELTA) and src != self.me:
-            self._absorb_map(peer, msg, data)
+            self.maps.absorb(peer, msg, data)
 
     def _plausible(self, step: int, src: int | None = None) -> bool:
         """A step not far ahead of the world's as heard here (runtime.clock); else dropped.
@@ -193,32 +185,6 @@ class Agent(MapExchange):
             if self.step >= now:
                 self.step, self.pending = -1, None  # begin again at the world's step
         return True
-
-    def _counts_plausible(self, counts: np.ndarray, step: int) -> bool:
-        """A vehicle adds one scan a step: no cell of its own counts exceeds the step."""
-        if counts.sum(0).max(initial=0) <= step:
-            return True
-        self.counters.drop("counts")
-        return False
-
-    def _absorb_map(self, peer: Peer, msg: codec.Message, data: bytes) -> None:
-        if not self._plausible(msg.step, msg.vehicle):
-            return
-        evidence = self.mc.fusion == "evidence"
-        # checked before apply_map, which changes the held map in place for a delta
-        if (
-            evidence
-            and msg.body["kind"] == MapKind.COUNTS
-            and not self._counts_plausible(msg.body["values"], msg.step)
-        ):
-            return
-        try:
-            take_map(peer, msg, self.mc.width, evidence)
-        except DecodeError as exc:
-            self.counters.drop(exc.reason)
-            return
-        if evidence:
-            peer.keep(msg, data)
 
     # ------------------------------------------------------------- a step
     def _pose_ages(self, step: int, now: float) -> tuple[np.ndarray, float]:
@@ -327,7 +293,7 @@ class Agent(MapExchange):
             self.missed_scans += max(0, k - max(first, 1) + 1 - applied)
             self.pos, self.heading = own.pose[:2], own.pose[2]
             if k >= 1:
-                self.publish_map(pubs["map"], pubs["delta"], k)
+                self.maps.publish(pubs["map"], pubs["delta"], k)
             self.pending = (k, now + self.cfg.map_wait)
         k, deadline = self.pending
         if self.step < 0 and now < deadline and any(p.alive and p.pose is None for p in self.peers):
@@ -362,14 +328,14 @@ class Agent(MapExchange):
                 self.peers[j].fused_map = self.peers[j].map_step
             self.map.fuse_consensus({j: self.peers[j].t for j in new})
         heading = self.decide(k, now)
-        self.last_cmd = codec.encode_cmd(self.mid, self.me, self._seq(), k + 1, heading, self.map.complete(int(self.mc.field_tolerance * self.mc.cells)),
+        self.last_cmd = codec.encode_cmd(self.mid, self.me, self.maps.seq(), k + 1, heading, self.map.complete(int(self.mc.field_tolerance * self.mc.cells)),
                                          self.map.declared_cells())  # fmt: skip
         pubs["cmd"].put(self.last_cmd)
         self.cmd_at = now
         self.step, self.pending = k, None
-        self.serve()
+        self.maps.serve()
         if k % 10 == 0:
-            pubs["status"].put(codec.encode_status(self.mid, self.me, self._seq(), k, self.status()))
+            pubs["status"].put(codec.encode_status(self.mid, self.me, self.maps.seq(), k, self.status()))
 
     def run(self) -> int:
         cfg, m, me = self.cfg, self.cfg.mission, self.me
@@ -384,7 +350,7 @@ class Agent(MapExchange):
                      s.declare_subscriber(keys.world_status(m), self.on_sample)]  # fmt: skip
             live = s.liveliness().declare_subscriber(keys.alive(m), history=True, handler=self.on_alive)
             qs = [
-                s.declare_queryable(keys.vehicle_key(m, me, t), self.on_query)
+                s.declare_queryable(keys.vehicle_key(m, me, t), self.maps.on_query)
                 for t in ("map/latest", "copy/*")
             ]
             pubs = {
@@ -394,7 +360,7 @@ class Agent(MapExchange):
                 "status": s.declare_publisher(keys.vehicle_key(m, me, "status")),
             }
             print(f"agent {me}: session open; asking the swarm for maps", flush=True)
-            used = self.recover(s)
+            used = self.maps.recover(s)
             token = s.liveliness().declare_token(keys.alive(m, me))
             seen = int((self.map.own.sum(0) > 0).sum())
             print(f"agent {me}: up ({cfg.policy}, {self.mc.fusion}); recovered {used} map(s) from the swarm, "
@@ -436,7 +402,7 @@ class Agent(MapExchange):
                     code = 3
                     break
             pubs["status"].put(
-                codec.encode_status(self.mid, me, self._seq(), max(self.step, 0), self.status())
+                codec.encode_status(self.mid, me, self.maps.seq(), max(self.step, 0), self.status())
             )
             print(f"agent {me}: status {json.dumps(self.status())}", flush=True)
             print(f"agent {me}: {'mission over' if self.done else 'stopped'} at step {self.step}; "

@@ -1,8 +1,9 @@
 """How one vehicle's map travels: its keyframes and deltas out, the queryables that answer a
-late joiner (its own map, and the others' evidence as they sent it), and the recovery a
-(re)started agent makes from those answers. A mixin of :class:`runtime.agent.Agent`, kept
-apart so the vehicle's step loop reads on its own; it uses the agent's map, peers, counters and
-mission.
+late joiner (its own map, and the others' evidence as they sent it), the intake of the others' maps, and
+the recovery a (re)started agent makes from those answers. A component the agent
+(:class:`runtime.agent.Agent`) holds: it owns the publishing state (what went out, the epoch,
+the message numbers) and works on the vehicle map and the peers it is given; the one thing it
+asks of the agent is its step clock's check of a sender's step (``plausible``).
 
 Zenoh runs query handlers on its own threads: they answer from :class:`Served`, copies made on
 the main loop once per step that nothing mutates, never from the live map.
@@ -18,25 +19,20 @@ not forge it.
 from __future__ import annotations
 
 import itertools
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 import zenoh
 
 from runtime import codec, keys
 from runtime.codec import DecodeError, MapKind, MapRole, MsgType
-from runtime.mapstate import HeldMap, take_map
-from runtime.net import query
-
-if TYPE_CHECKING:
-    from runtime.mapstate import VehicleMap
-    from runtime.mission import MissionConfig
-    from runtime.net import Counters
-    from runtime.peer import Peer
-    from runtime.signing import Keyring, Signer
-    from runtime.swarm_config import SwarmConfig
+from runtime.mapstate import HeldMap, VehicleMap, take_map
+from runtime.net import Counters, query
+from runtime.peer import Peer
+from runtime.signing import Keyring, Signer
+from runtime.swarm_config import SwarmConfig
 
 
 @dataclass(frozen=True)
@@ -53,28 +49,34 @@ class Served:
 
 
 class MapExchange:
-    """Publishing, serving and recovering this vehicle's map (mixed into the agent)."""
+    """Publishing, serving, taking in and recovering maps, for vehicle ``cfg``'s ``vmap``."""
 
-    cfg: SwarmConfig
-    mc: MissionConfig
-    me: int
-    mid: int
-    shape: tuple[int, int]
-    map: VehicleMap
-    peers: list[Peer]
-    counters: Counters
-    step: int
-    served: Served
-    published_own: np.ndarray
-    published_t: np.ndarray
-    published_step: int
-    last_key: int
-    epoch: int
-    signer: Signer | None  # secure mode: signs this vehicle's map messages
-    keyring: Keyring | None  # secure mode: checks relayed evidence against its maker's certificate
-    _seqs: itertools.count
-    _absorb_map: Callable[[Peer, codec.Message, bytes], None]  # the agent's intake of another's map
-    _counts_plausible: Callable[[np.ndarray, int], bool]
+    def __init__(
+        self,
+        cfg: SwarmConfig,
+        vmap: VehicleMap,
+        peers: list[Peer],
+        counters: Counters,
+        plausible: Callable[[int, int], bool],
+        signer: Signer | None = None,
+        keyring: Keyring | None = None,
+    ) -> None:
+        self.cfg, self.map, self.peers, self.counters = cfg, vmap, peers, counters
+        self.mc = cfg.mission_config()
+        self.me, self.mid = vmap.me, codec.mission_id(cfg.mission)
+        self.shape = (self.mc.height, self.mc.width)
+        self.plausible = plausible  # the agent's step clock: (step, sender) -> accept
+        self.signer = signer  # secure mode: signs this vehicle's map messages
+        self.keyring = keyring  # secure mode: checks relayed evidence against its maker's certificate
+        self.served = Served()
+        self.published_own = np.zeros_like(vmap.own)
+        self.published_t = np.zeros(self.shape, dtype=np.float32)
+        self.published_step = -1
+        self.last_key = -1
+        self._seqs = itertools.count(1)  # next() is atomic: the query threads number replies too
+        # a restarted process is a new epoch of its vehicle's map stream: its start time (after
+        # recovery, later than any epoch of it the swarm holds)
+        self.epoch = codec.new_epoch(time.time_ns())
 
     def _map_kind(self) -> MapKind:
         return MapKind.COUNTS if self.mc.fusion == "evidence" else MapKind.LOGODDS_F32
@@ -87,7 +89,7 @@ class MapExchange:
         (consensus)."""
         values = self.map.stream() if self.mc.fusion == "evidence" else self.map.t
         return self._signed(
-            codec.encode_map(self.mid, self.me, self._seq(), step, self._map_kind(), values, self.epoch)
+            codec.encode_map(self.mid, self.me, self.seq(), step, self._map_kind(), values, self.epoch)
         )
 
     def _latest(self) -> tuple[int, np.ndarray]:
@@ -96,7 +98,7 @@ class MapExchange:
         evidence = self.mc.fusion == "evidence"
         if self.published_step >= 0:
             return self.published_step, self.published_own if evidence else self.published_t
-        return max(self.step, 0), self.map.stream() if evidence else self.map.t.copy()
+        return 0, self.map.stream() if evidence else self.map.t.copy()
 
     def serve(self) -> None:
         """Refresh what the queryables answer (main loop only)."""
@@ -106,7 +108,34 @@ class MapExchange:
             earlier = self.map.earlier.copy() if self.map.earlier.any() else None
         self.served = Served(*self._latest(), copies, earlier)
 
-    def publish_map(self, pub_key: zenoh.Publisher, pub_delta: zenoh.Publisher, step: int) -> None:
+    def counts_plausible(self, counts: np.ndarray, step: int) -> bool:
+        """A vehicle adds one scan a step: no cell of its own counts exceeds the step."""
+        if counts.sum(0).max(initial=0) <= step:
+            return True
+        self.counters.drop("counts")
+        return False
+
+    def absorb(self, peer: Peer, msg: codec.Message, data: bytes) -> None:
+        """Take another vehicle's map message into what this vehicle holds of it (``peer``)."""
+        if not self.plausible(msg.step, msg.vehicle):
+            return
+        evidence = self.mc.fusion == "evidence"
+        # checked before take_map, which changes the held map in place for a delta
+        if (
+            evidence
+            and msg.body["kind"] == MapKind.COUNTS
+            and not self.counts_plausible(msg.body["values"], msg.step)
+        ):
+            return
+        try:
+            take_map(peer, msg, self.mc.width, evidence)
+        except DecodeError as exc:
+            self.counters.drop(exc.reason)
+            return
+        if evidence:
+            peer.keep(msg, data)
+
+    def publish(self, pub_key: zenoh.Publisher, pub_delta: zenoh.Publisher, step: int) -> None:
         evidence = self.mc.fusion == "evidence"
         kind = self._map_kind()
         if self.last_key < 0 or step - self.last_key >= self.cfg.keyframe_every:
@@ -120,7 +149,7 @@ class MapExchange:
             else:
                 changed = np.flatnonzero(self.map.t != self.published_t)
                 vals = self.map.t.ravel()[changed]
-            pub_delta.put(self._signed(codec.encode_delta(self.mid, self.me, self._seq(), step, kind, self.shape,
+            pub_delta.put(self._signed(codec.encode_delta(self.mid, self.me, self.seq(), step, kind, self.shape,
                                                           self.published_step, changed, vals, self.epoch)))  # fmt: skip
         self.published_own = self.map.stream()
         self.published_t = self.map.t.copy()
@@ -130,7 +159,8 @@ class MapExchange:
         # step later, and a reply of the step before would leave the asker with a gap again
         self.served = Served(*self._latest(), self.served.copies, self.served.earlier)
 
-    def _seq(self) -> int:
+    def seq(self) -> int:
+        """The next message number of this vehicle (its commands and status share them)."""
         return next(self._seqs)
 
     def on_query(self, query: zenoh.Query) -> None:
@@ -142,11 +172,11 @@ class MapExchange:
             if key.endswith("/map/latest"):
                 reply_key = keys.vehicle_key(self.cfg.mission, self.me, "map/latest")
                 blob = codec.encode_map(
-                    self.mid, self.me, self._seq(), served.step, self._map_kind(), served.values, self.epoch
+                    self.mid, self.me, self.seq(), served.step, self._map_kind(), served.values, self.epoch
                 )
                 query.reply(reply_key, self._signed(blob))
                 if served.earlier is not None:  # a joiner adds the stream on top of these
-                    blob = codec.encode_map(self.mid, self.me, self._seq(), served.step, MapKind.COUNTS,
+                    blob = codec.encode_map(self.mid, self.me, self.seq(), served.step, MapKind.COUNTS,
                                             served.earlier, self.epoch, MapRole.EARLIER)  # fmt: skip
                     query.reply(reply_key, self._signed(blob))
             elif "/copy/" in key and self.mc.fusion == "evidence":
@@ -201,10 +231,10 @@ class MapExchange:
                 latest[key] = max(latest.get(key, 0), msg.step)
                 used += 1
             elif not copy and msg.vehicle != self.me and msg.type == MsgType.MAP_KEY:
-                self._absorb_map(self.peers[msg.vehicle], msg, blob)
+                self.absorb(self.peers[msg.vehicle], msg, blob)
                 used += 1
         mine = [(h, e) for k, h in rebuilt.items()
-                if (e := h.evidence()) is not None and self._counts_plausible(e, latest[k])]  # fmt: skip
+                if (e := h.evidence()) is not None and self.counts_plausible(e, latest[k])]  # fmt: skip
         for h, _ in mine:
             if h.epoch is not None and not codec.epoch_after(self.epoch, h.epoch):
                 self.epoch = codec.next_epoch(h.epoch)  # later than any the others hold

@@ -38,7 +38,7 @@ class Query:
 
 def ask(a: Agent) -> codec.Message:
     q = Query(keys.vehicle_key(a.cfg.mission, a.me, "map/latest"))
-    a.on_query(q)
+    a.maps.on_query(q)
     assert len(q.replies) == 1
     return codec.decode(q.replies[0], a.mid, a.shape, a.mc.n_vehicles)
 
@@ -65,18 +65,18 @@ def test_a_reply_from_any_point_of_a_step_is_the_map_the_next_delta_applies_to(f
     a = Agent(SwarmConfig(mission="latest", lockstep=True, overrides={**OVER, "fusion": fusion}), 0)
     evidence, rng = fusion == "evidence", np.random.default_rng(3)
     a.peers[1].alive = a.peers[2].alive = True  # in lock-step the step waits for their poses
-    a.serve()  # what the agent's start-up (recover) leaves
+    a.maps.serve()  # what the agent's start-up (recover) leaves
     pubs = {t: Publisher() for t in ("map", "delta", "cmd", "status")}
     replies = [ask(a)]
     for k in range(1, 30):
         put(a, 0, k, (2 + k % 6, 2), rng)  # R_c = 9 cells from both others: no fusion waits
         a.try_step(pubs, now=0.0)
-        assert a.pending is not None and a.published_step == k  # its map is out, the step goes on
+        assert a.pending is not None and a.maps.published_step == k  # its map is out, the step goes on
         (msg,) = [m for m in (decode(a, pubs["map"]), decode(a, pubs["delta"])) if m and m.step == k]
         for old in replies:  # a joiner that asked during the step before follows on from it
             held = apply_map(None, -1, old, a.shape[1], evidence)
             held = apply_map(held, old.step, msg, a.shape[1], evidence)
-            np.testing.assert_array_equal(held, a.published_own if evidence else a.published_t)
+            np.testing.assert_array_equal(held, a.maps.published_own if evidence else a.maps.published_t)
         replies = [ask(a)]  # between its map and its command: lock-step holds most of a step here
         put(a, 1, k, (18, 18), rng)
         put(a, 2, k, (2, 18), rng)
@@ -96,7 +96,7 @@ def _sense(a: Agent, steps: range, rng: np.random.Generator) -> None:
 
 def _replies(a: Agent, key: str) -> list[tuple[str, bytes]]:
     q = Query(keys.vehicle_key(a.cfg.mission, a.me, key))
-    a.on_query(q)
+    a.maps.on_query(q)
     return q.keyed
 
 
@@ -109,27 +109,27 @@ def test_a_restarted_vehicle_is_a_new_epoch_that_adds_to_its_earlier_counts_once
     rng = np.random.default_rng(5)
     a, old = Agent(cfg, 0), Agent(cfg, 1)
     _sense(old, range(1, 6), rng)
-    a.handle(keys.vehicle_key(cfg.mission, 1, "map"), old.keyframe(5))
+    a.handle(keys.vehicle_key(cfg.mission, 1, "map"), old.maps.keyframe(5))
     np.testing.assert_array_equal(a.peers[1].evidence(), old.map.own)
     late_old = codec.encode_delta(a.mid, 1, 99, 6, codec.MapKind.COUNTS, a.shape, 5, np.array([0]),
-                                  np.full((2, 1), 1), epoch=old.epoch)  # fmt: skip
+                                  np.full((2, 1), 1), epoch=old.maps.epoch)  # fmt: skip
 
     new = Agent(cfg, 1)
-    new.epoch = old.epoch  # restarted within the same millisecond: recovery must still move it on
+    new.maps.epoch = old.maps.epoch  # restarted within the same millisecond: recovery must still move it on
     a.step = 5
-    a.serve()
+    a.maps.serve()
     copies = [(k, b, True) for k, b in _replies(a, "copy/1")] if recovered else []
-    new.recover_from(copies + [(k, b, False) for k, b in _replies(a, "map/latest")])
-    assert codec.epoch_after(new.epoch, old.epoch) or not recovered
+    new.maps.recover_from(copies + [(k, b, False) for k, b in _replies(a, "map/latest")])
+    assert codec.epoch_after(new.maps.epoch, old.maps.epoch) or not recovered
     if not recovered:
-        new.epoch = codec.next_epoch(old.epoch)  # its own clock, a millisecond on
+        new.maps.epoch = codec.next_epoch(old.maps.epoch)  # its own clock, a millisecond on
     np.testing.assert_array_equal(new.map.own, old.map.own if recovered else 0)
     _sense(new, range(7, 10), rng)
     pubs = {t: Publisher() for t in ("map", "delta")}
     for k in (9, 10):  # a keyframe, then a delta on it
         if k == 10:
             _sense(new, range(10, 11), rng)
-        new.publish_map(pubs["map"], pubs["delta"], k)
+        new.maps.publish(pubs["map"], pubs["delta"], k)
     a.handle(keys.vehicle_key(cfg.mission, 1, "map"), pubs["map"].sent[-1])
     a.handle(keys.vehicle_key(cfg.mission, 1, "map/delta"), pubs["delta"].sent[-1])
     assert a.counters.snapshot() == {}, "nothing of the new stream is dropped"
@@ -141,8 +141,8 @@ def test_a_restarted_vehicle_is_a_new_epoch_that_adds_to_its_earlier_counts_once
     np.testing.assert_array_equal(a.peers[1].evidence(), everything)
 
     joiner = Agent(cfg, 2)
-    new.serve()
-    joiner.recover_from([(k, b, False) for k, b in _replies(new, "map/latest")])
+    new.maps.serve()
+    joiner.maps.recover_from([(k, b, False) for k, b in _replies(new, "map/latest")])
     np.testing.assert_array_equal(joiner.peers[1].evidence(), new.map.own)
 
 
@@ -159,7 +159,7 @@ def test_recovery_takes_no_reply_whose_header_is_not_about_the_vehicle_its_key_n
     counts[0] = 1
     fake_map = codec.encode_map(a.mid, 1, 1, 201, codec.MapKind.COUNTS, counts, 7)
     fake_own = codec.encode_map(a.mid, 0, 2, 201, codec.MapKind.COUNTS, counts, 7)
-    used = a.recover_from([
+    used = a.maps.recover_from([
         (keys.vehicle_key(cfg.mission, 3, "map/latest"), fake_map, False),
         (keys.vehicle_key(cfg.mission, 3, "copy/2"), fake_own, True),  # about 0, keyed as a copy of 2
     ])  # fmt: skip
@@ -167,7 +167,7 @@ def test_recovery_takes_no_reply_whose_header_is_not_about_the_vehicle_its_key_n
     assert a.peers[1].map_step == -1 and a.peers[1].evidence() is None and not a.map.own.any()
     # keyed as a copy of vehicle 0 by its holder it is taken: nothing but a signature (secure
     # mode, below) tells the asker's own messages from a replier's forgery
-    assert a.recover_from([(keys.vehicle_key(cfg.mission, 3, "copy/0"), fake_own, True)]) == 1
+    assert a.maps.recover_from([(keys.vehicle_key(cfg.mission, 3, "copy/0"), fake_own, True)]) == 1
     assert (a.map.own == counts).all()
 
 
@@ -189,35 +189,35 @@ def test_a_relayed_copy_is_the_vehicles_own_signed_word_and_nothing_else(tmp_pat
     pubs = {t: Publisher() for t in ("map", "delta")}
     for k in range(1, 8):  # a keyframe at 1, deltas after it
         _sense(old, range(k, k + 1), rng)
-        old.publish_map(pubs["map"], pubs["delta"], k)
+        old.maps.publish(pubs["map"], pubs["delta"], k)
     for blob in pubs["map"].sent[:1] + pubs["delta"].sent:
-        assert codec.signature_of(blob) is not None and holder.keyring.verify(0, blob)
-        assert not holder.keyring.verify(1, blob)
+        assert codec.signature_of(blob) is not None and holder.maps.keyring.verify(0, blob)
+        assert not holder.maps.keyring.verify(1, blob)
         holder.handle(
             keys.vehicle_key(cfg.mission, 0, "map/delta" if blob in pubs["delta"].sent else "map"), blob
         )
     assert holder.counters.snapshot() == {}
-    holder.serve()
+    holder.maps.serve()
     relayed = _replies(holder, "copy/0")
     assert len(relayed) == 7 and all(k.endswith("/2/copy/0") for k, _ in relayed)
 
     counts = np.zeros((2, 20, 20), dtype=np.int64)
     counts[0] = 3
-    forged = codec.encode_map(thief.mid, 0, 1, 7, codec.MapKind.COUNTS, counts, old.epoch)
+    forged = codec.encode_map(thief.mid, 0, 1, 7, codec.MapKind.COUNTS, counts, old.maps.epoch)
     tampered = bytearray(relayed[-1][1])
     tampered[20] ^= 1  # the header's step: still a well-formed message
-    lies = [forged, thief.signer(forged), bytes(tampered)]
+    lies = [forged, thief.maps.signer(forged), bytes(tampered)]
     new = Agent(cfg, 0)
-    used = new.recover_from([(keys.vehicle_key(cfg.mission, 1, "copy/0"), b, True) for b in lies])
+    used = new.maps.recover_from([(keys.vehicle_key(cfg.mission, 1, "copy/0"), b, True) for b in lies])
     assert used == 0 and new.counters.snapshot() == {"signature": 3} and not new.map.own.any()
     new = Agent(cfg, 0)
     replies = [(k, b, True) for k, b in relayed] + [
         (keys.vehicle_key(cfg.mission, 1, "copy/0"), b, True) for b in lies
     ]
-    assert new.recover_from(replies) == 7
+    assert new.maps.recover_from(replies) == 7
     np.testing.assert_array_equal(new.map.own, old.map.own)
     np.testing.assert_array_equal(new.map.earlier, old.map.own)
-    assert codec.epoch_after(new.epoch, old.epoch) or new.epoch != old.epoch
+    assert codec.epoch_after(new.maps.epoch, old.maps.epoch) or new.maps.epoch != old.maps.epoch
 
 
 def test_secure_mode_refuses_a_certificate_the_swarms_ca_did_not_issue(tmp_path):
