@@ -1,11 +1,15 @@
 # A simulated swarm: the world, three agents, a router and the ground station (the live view at
 # http://127.0.0.1:8080/, USV_STATION_HTTP to move it), one container each, on the host's
-# network (Zenoh over loopback). `docker compose -f docker/compose.yaml up --exit-code-from world`
+# network (Zenoh over loopback). The router, the agents and the bridges run the boat's image
+# (USV_IMAGE, `docker build --target boat`); the world, the station and the simulated sonars
+# the shore's (USV_SHORE_IMAGE, `--target shore`). `docker compose -f docker/compose.yaml up --exit-code-from world`
 # ends with the world's exit code (0 = mission succeeded) and its result in ./results/.
 # Profile "autopilot": bridges to ArduPilot autopilots (SITL or real) instead of the world, as
 # docs/sitl.md runs them: name the services so the world stays out,
-#   docker compose --profile autopilot up router agent0 agent1 agent2 bridge0 bridge1 bridge2
-# with a swarm.json that has "lockstep": false (and "bridge": {"sitl_targets": true} on SITL);
+#   docker compose --profile autopilot up router agent0 agent1 agent2 bridge0 bridge1 bridge2 \
+#     sonar0 sonar1 sonar2
+# with a swarm.json that has "lockstep": false (the sonars simulate the boats' sensors on SITL;
+# a real boat's sensor process takes their place);
 # USV_MAVLINK<i> defaults to SITL instance i's SERIAL0 (tcp 5760 + 10 i). The bridges end the
 # mission by themselves (field rule, k_max, bridge.time_limit_s) and exit 0, so on-failure
 # restarts only a bridge whose autopilot did not come up (exit 1).
@@ -20,6 +24,10 @@ x-usv: &usv
     timeout: 3s
     retries: 3
 
+x-shore: &shore
+  <<: *usv
+  image: ${USV_SHORE_IMAGE:-usv-swarm-shore:latest}
+
 x-agent: &agent
   <<: *usv
   restart: on-failure:3
@@ -33,7 +41,7 @@ services:
     command: ["router", "--listen", "tcp/127.0.0.1:7447"]
     restart: unless-stopped
   world:
-    <<: *usv
+    <<: *shore
     command: ["world", "--config", "/config/swarm.json"]
     restart: "no"
     volumes:
@@ -52,7 +60,7 @@ services:
     <<: *agent
     command: ["agent", "--vehicle", "${USV_VEHICLE2:-2}", "--config", "/config/swarm.json"]
   station:
-    <<: *usv
+    <<: *shore
     command: ["station", "--config", "/config/swarm.json", "--http", "${USV_STATION_HTTP:-127.0.0.1:8080}"]
     restart: on-failure:3
     depends_on:
@@ -70,3 +78,18 @@ services:
     <<: *agent
     profiles: ["autopilot"]
     command: ["bridge", "--vehicle", "2", "--mavlink", "${USV_MAVLINK2:-tcp:127.0.0.1:5780}", "--config", "/config/swarm.json"]
+  sonar0:
+    <<: *shore
+    profiles: ["autopilot"]
+    restart: on-failure:3
+    command: ["sonar", "--vehicle", "0", "--config", "/config/swarm.json"]
+  sonar1:
+    <<: *shore
+    profiles: ["autopilot"]
+    restart: on-failure:3
+    command: ["sonar", "--vehicle", "1", "--config", "/config/swarm.json"]
+  sonar2:
+    <<: *shore
+    profiles: ["autopilot"]
+    restart: on-failure:3
+    command: ["sonar", "--vehicle", "2", "--config", "/config/swarm.json"]

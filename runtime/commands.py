@@ -101,7 +101,7 @@ def router(listen: str, config: Path | None) -> None:
               help="Names and addresses the certificates are valid for.")  # fmt: skip
 @clean_errors
 def keys(out: Path, vehicles: int, hosts: tuple[str, ...]) -> None:
-    """A test CA and certificates for router, world, station, usv-0..N-1 and bridge-0..N-1 (never
+    """A test CA and certificates for router, world, station, usv-0..N-1, bridge-0..N-1 and sonar-0..N-1 (never
     commit them)."""
     from runtime.pki import make_keys
 

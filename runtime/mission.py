@@ -93,7 +93,7 @@ class MissionConfig:
     field_rule: str = "station"
     """Field completion: 'station' = the completion test (runtime/completion.py: both error
     probabilities within max_false / max_missed) on the ground station's map, all the vehicles'
-    own observations summed (sim_bridge/station.py); 'resolved' = every cell but
+    own observations summed (runtime/stationmap.py); 'resolved' = every cell but
     field_tolerance resolved at p_bar in one vehicle's map; 'count' = that, with exactly
     n_targets cells declared."""
     field_tolerance: float = 0.005
@@ -217,3 +217,30 @@ def scenario(name: str, **overrides: object) -> MissionConfig:
 def episode_seed(name: str, episode: int) -> np.random.SeedSequence:
     """The seed of episode ``episode`` of scenario ``name``: stable across runs and machines."""
     return np.random.SeedSequence([zlib.crc32(name.encode()), int(episode)])
+
+
+def episode_generator(name: str, episode: int) -> np.random.Generator:
+    """The generator an episode's world is drawn from (the first of ``episode_seed``'s two
+    children; the second drives the policies)."""
+    return np.random.default_rng(episode_seed(name, episode).spawn(2)[0])
+
+
+def draw_obstacles(cfg: MissionConfig, rng: np.random.Generator) -> np.ndarray:
+    """(H, W) bool: the episode's obstacles, axis-aligned rectangles of sides
+    ``obstacle_min..obstacle_max`` fully inside the area (overlaps allowed). They are the first
+    draws of the episode's generator, so the chart of an episode is known without its targets."""
+    w, h = cfg.width, cfg.height
+    obstacles = np.zeros((h, w), dtype=bool)
+    for _ in range(cfg.n_obstacles):
+        sx, sy = rng.integers(cfg.obstacle_min, cfg.obstacle_max + 1, size=2)
+        sx, sy = min(sx, w), min(sy, h)
+        x0 = rng.integers(0, w - sx + 1)
+        y0 = rng.integers(0, h - sy + 1)
+        obstacles[y0 : y0 + sy, x0 : x0 + sx] = True
+    return obstacles
+
+
+def charted_obstacles(cfg: MissionConfig, episode: int) -> np.ndarray:
+    """The obstacles on the chart of ``cfg``'s episode ``episode``: what a bridge fences off
+    and what the simulator's world holds, from the boat's side (no ground truth of targets)."""
+    return draw_obstacles(cfg, episode_generator(cfg.name, episode))

@@ -1,8 +1,9 @@
 """Test PKI and the secure swarm's Zenoh settings: TLS with client certificates (mTLS) and
 access-control rules with one role per identity. Vehicle ``i``'s agent (``usv-<i>``) writes its
 commands, maps, query replies, status and liveliness token; its MAVLink bridge (``bridge-<i>``)
-writes boat ``i``'s pose, scan and bridge status (which may end the mission,
-``runtime.codec.mission_end``); the world writes every pose and scan (simulation) and the
+writes boat ``i``'s pose and bridge status (which may end the mission,
+``runtime.codec.mission_end``); its sensor source (``sonar-<i>``: a real sonar's process or the
+simulated one) writes boat ``i``'s scans; the world writes every pose and scan (simulation) and the
 mission status; the ground station only reads. Nobody writes under another vehicle's keys.
 
 ``make_keys`` writes a CA and one certificate per identity (``router``, ``world``, ``station``,
@@ -20,10 +21,14 @@ import datetime
 import ipaddress
 from pathlib import Path
 
+ROLES = ("usv", "bridge", "sonar")
+"""The identities of each boat ``i``: ``usv-<i>`` (its agent), ``bridge-<i>`` (its autopilot's
+bridge), ``sonar-<i>`` (its sensor source)."""
+
 
 def identities(vehicles: int) -> list[str]:
     """Every identity ``make_keys`` issues a certificate to, the CA aside."""
-    return ["router", "world", "station", *(f"{r}-{i}" for r in ("usv", "bridge") for i in range(vehicles))]
+    return ["router", "world", "station", *(f"{r}-{i}" for r in ROLES for i in range(vehicles))]
 
 
 def tls_paths(folder: Path) -> dict[str, str]:
@@ -37,7 +42,7 @@ def make_keys(
     out: Path, vehicles: int, hosts: tuple[str, ...] = ("localhost", "127.0.0.1"), days: int = 30
 ) -> list[str]:
     """Write ca.pem/ca.key and <name>.pem/<name>.key for router, world, station, usv-0..N-1 and
-    bridge-0..N-1."""
+    bridge-0..N-1 and sonar-0..N-1."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
@@ -85,11 +90,12 @@ def make_keys(
 
 def access_control(mission: str, vehicles: int, revoked: tuple[str, ...] | list[str] = ()) -> dict:
     """The router's ACL (Zenoh 1.x format): deny by default; everyone may read the mission;
-    agent ``i`` may write only its commands, maps, query replies, status and liveliness token
-    under ``usv/<m>/<i>/``, bridge ``i`` only boat ``i``'s pose, scan and bridge status; the world
-    writes poses, scans and the mission status; the ground station (``station``) may subscribe
-    and query and do nothing else. A ``revoked`` identity has no policy: under the
-    default deny it may neither write nor read (revocation of a captured boat's certificate)."""
+        agent ``i`` may write only its commands, maps, query replies, status and liveliness token
+        under ``usv/<m>/<i>/``, bridge ``i`` only boat ``i``'s pose and bridge status, sonar ``i`` only
+    boat ``i``'s scans; the world
+        writes poses, scans and the mission status; the ground station (``station``) may subscribe
+        and query and do nothing else. A ``revoked`` identity has no policy: under the
+        default deny it may neither write nor read (revocation of a captured boat's certificate)."""
     m = f"usv/{mission}"
     read = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
     # what the router passes on to a member: data, replies, and the declarations that let a
@@ -131,10 +137,17 @@ def access_control(mission: str, vehicles: int, revoked: tuple[str, ...] | list[
                 "messages": ["put", "delete"],
                 "flows": ["ingress"],
                 "permission": "allow",
-                "key_exprs": [f"{v}/pose", f"{v}/scan", f"{v}/bridge"],
+                "key_exprs": [f"{v}/pose", f"{v}/bridge"],
+            },
+            {
+                "id": f"sonar-{i}-writes",
+                "messages": ["put"],
+                "flows": ["ingress"],
+                "permission": "allow",
+                "key_exprs": [f"{v}/scan"],
             },
         ]
-        for role in ("usv", "bridge"):
+        for role in ROLES:
             subjects.append({"id": f"{role}-{i}", "cert_common_names": [f"{role}-{i}"]})
             policies.append({"rules": ["read", "receive", f"{role}-{i}-writes"], "subjects": [f"{role}-{i}"]})
     policies = [p for p in policies if not set(p["subjects"]) & set(revoked)]

@@ -95,8 +95,6 @@ class BridgeConfig:
     """Our component id (MAV_COMP_ID_ONBOARD_COMPUTER)."""
     target_system: int = 0
     """The autopilot's system id (SYSID_THISMAV); 0 = vehicle index + 1."""
-    sitl_targets: bool = False
-    """Simulate the sonar from the scenario's targets and the boat's real position."""
     lead_cells: int = 1
     """Steer for this many cells beyond the target cell along the heading (while they are in the
     area), so the boat passes through its cell at speed; 0 = steer for the cell itself."""

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# `make compose-test`: build the runtime image and run the compose swarm to mission completion,
+# `make compose-test`: build the boat's and the shore's images, run the compose swarm to mission completion,
 # on a machine with no image registry: installs Docker and Compose from the package registries,
 # starts dockerd inside a network namespace of its own, builds a minimal Debian base with
-# debootstrap + docker import, builds the runtime image from a wheelhouse, runs `docker compose
+# debootstrap + docker import, builds both images from a wheelhouse, checks what the boat's holds, runs `docker compose
 # up`, checks the world's exit code and result file, and tears everything down even on failure.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -53,18 +53,35 @@ if ! docker image inspect usv-base:bookworm >/dev/null 2>&1; then
   docker import "$WORK/base.tar" usv-base:bookworm >/dev/null
 fi
 
-# the wheelhouse: our wheel and the runtime's dependencies, fetched on the host
+# the wheelhouse: every dependency of both images, and setuptools to build our package from its
+# sources inside the build (offline), fetched on the host
 rm -f docker/wheelhouse/*.whl
-"$PY" -m pip wheel -q --no-deps -w docker/wheelhouse .
 "$PY" -m pip download -q -d docker/wheelhouse --only-binary=:all: --python-version 3.11 \
-  numpy eclipse-zenoh onnxruntime pymavlink click zstandard pymap3d pyserial pydantic aiohttp
-docker build -q -f docker/Dockerfile --build-arg BASE=usv-base:bookworm -t usv-swarm:latest . >/dev/null
+  numpy eclipse-zenoh onnxruntime pymavlink click zstandard pymap3d pyserial pydantic aiohttp 'setuptools>=77'
+docker build -q -f docker/Dockerfile --build-arg BASE=usv-base:bookworm --target boat -t usv-swarm:latest . >/dev/null
+docker build -q -f docker/Dockerfile --build-arg BASE=usv-base:bookworm --target shore -t usv-swarm-shore:latest . >/dev/null
 # the image each earlier run built is left untagged; with the vfs driver every layer is a full
 # copy, and the runs of one week had filled 60 GB of $WORK
 docker image prune -f >/dev/null
 docker builder prune -f >/dev/null 2>&1 || true
-echo "compose-test: image usv-swarm:latest $(docker image inspect usv-swarm:latest --format '{{.Size}}' | awk '{printf "%.0f MB", $1/1e6}')"
-
+for image in usv-swarm usv-swarm-shore; do
+  echo "compose-test: image $image:latest $(docker image inspect $image:latest --format '{{.Size}}' | awk '{printf "%.0f MB", $1/1e6}')"
+done
+# the boat's image holds the boat's part only: its packages, and no library of the station,
+# the simulator or the trainer
+docker run --rm -i --entrypoint /opt/usv/bin/python usv-swarm:latest - <<'BOATCHECK'
+import importlib.metadata as md, importlib.util as u, subprocess
+dists = sorted(d.metadata["Name"].lower() for d in md.distributions())
+ours = [m for m in ("runtime", "sim_bridge", "sim_bridge.mavlink", "sim_bridge.world", "sim_bridge.groundstation", "trainer")
+        if u.find_spec(m) is not None]
+print("compose-test: boat image distributions:", " ".join(dists))
+print("compose-test: boat image packages:", " ".join(ours))
+banned = {"torch", "numba", "aiohttp", "matplotlib", "pettingzoo", "gymnasium", "tqdm"} & set(dists)
+assert not banned and ours == ["runtime", "sim_bridge", "sim_bridge.mavlink"], (banned, ours)
+listed = subprocess.run(["/opt/usv/bin/usv-swarm", "--help"], capture_output=True, text=True, check=True).stdout
+assert all(c in listed for c in ("agent", "router", "bridge")) and "world" not in listed, listed
+BOATCHECK
+export USV_SHORE_IMAGE=usv-swarm-shore:latest
 docker compose -f docker/compose.yaml config -q
 RESULTS=$WORK/results
 rm -rf "$RESULTS" && mkdir -p "$RESULTS" && chmod 777 "$RESULTS"

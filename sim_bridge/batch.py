@@ -39,10 +39,10 @@ from runtime.grid import mask_from_patterns, move, move_patterns, nearest_allowe
 from runtime.mission import MissionConfig
 from runtime.observe import block_index, centre_index, disc_offsets, observe, pad_map, window_offsets
 from runtime.policies.base import Situation
+from runtime.stationmap import Station
 from sim_bridge.beliefs import BeliefBook
 from sim_bridge.compiled import CompiledCore, multiscale_rows, supports
 from sim_bridge.rewards import guide_reward, obstacle_reward, target_reward, terminal_reward
-from sim_bridge.station import Station
 from sim_bridge.world_model import collisions, sample_world, sense
 
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from runtime.belief import from_counts
 from runtime.fusion import consensus_fuse, consensus_weights, neighbours
-from sim_bridge.station import PACKED_INC
+from runtime.stationmap import PACKED_INC
 
 
 class VehicleRows(NamedTuple):

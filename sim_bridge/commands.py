@@ -1,9 +1,8 @@
-"""The simulator's and the outside world's subcommands: ``scenarios``, ``world``, ``swarm`` (the
-local launcher) and ``bridge`` (MAVLink). Heavy modules are imported inside each command."""
+"""The simulator's and the operator's subcommands: ``scenarios``, ``world``, ``sonar`` (the
+simulated sensor beside an autopilot), ``swarm`` (the local launcher), ``station`` and ``homes``. Heavy modules are imported inside each command."""
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -53,27 +52,15 @@ def world(config: Path) -> None:
 @click.command()
 @click.option("--vehicle", required=True, type=click.IntRange(min=0), help="This vehicle's index.")
 @click.option(
-    "--mavlink",
-    "url",
-    required=True,
-    help="pymavlink connection string: udp:, udpin:, udpout:, tcp:, or a serial device.",
-)
-@click.option(
     "--config", "config", required=True, type=click.Path(dir_okay=False, path_type=Path), help=CONFIG_HELP
 )
-@click.option("--sitl-targets", is_flag=True, help="Simulate the sonar from the scenario's targets.")
 @clean_errors
-def bridge(vehicle: int, url: str, config: Path, sitl_targets: bool) -> None:
-    """MAVLink bridge between this vehicle's agent and an ArduPilot Rover (boat) autopilot."""
-    from sim_bridge.mavlink.bridge import Bridge
+def sonar(vehicle: int, config: Path) -> None:
+    """The simulated sonar of one boat beside a real or SITL autopilot: its scans, answering the
+    poses its bridge publishes, from the scenario episode's targets (docs/protocol.md, "Sensors")."""
+    from sim_bridge.sonar import Sonar
 
-    cfg = load_config(config)
-    if sitl_targets:
-        cfg.bridge = dataclasses.replace(cfg.bridge, sitl_targets=True)
-    try:
-        sys.exit(Bridge(cfg, vehicle, url).run())
-    except RuntimeError as exc:
-        raise click.ClickException(str(exc)) from None
+    sys.exit(Sonar(load_config(config), vehicle).run())
 
 
 @click.command()
@@ -187,16 +174,16 @@ def station(config: Path, http: str, rate: float) -> None:
     "--config", "config", required=True, type=click.Path(dir_okay=False, path_type=Path), help=CONFIG_HELP
 )
 @click.option(
-    "--targets", is_flag=True, help="Also the cells of the simulated sonar's targets (sitl_targets)."
+    "--targets", is_flag=True, help="Also the cells of the simulated sonar's targets (usv-swarm sonar)."
 )
 @clean_errors
 def homes(config: Path, targets: bool) -> None:
     """Each SITL boat's home: the episode's start cell of every vehicle as ``HOME_LOC`` (for
     ``start.sh``; ``sim_vehicle.py -l``), so that every boat starts in its own cell; with
-    ``--targets``, the flat cells (y * W + x) the bridges' simulated sonar holds targets in, to
+    ``--targets``, the flat cells (y * W + x) the simulated sonar holds targets in, to
     set beside the cells the swarm declares."""
-    from sim_bridge.mavlink.homes import home_loc, sonar_targets
-    from sim_bridge.mavlink.homes import homes as start_homes
+    from sim_bridge.homes import home_loc, sonar_targets
+    from sim_bridge.homes import homes as start_homes
 
     cfg = load_config(config)
     for v, h in enumerate(start_homes(cfg)):
@@ -205,4 +192,4 @@ def homes(config: Path, targets: bool) -> None:
         click.echo(f"targets: {' '.join(str(c) for c in sonar_targets(cfg))}")
 
 
-COMMANDS = [scenarios, world, bridge, swarm, station, homes]
+COMMANDS = [scenarios, world, sonar, swarm, station, homes]

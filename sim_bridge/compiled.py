@@ -17,13 +17,25 @@ from runtime.mission import MissionConfig
 from runtime.multiscale import PLANES, SIDES, WINDOW, multiscale
 from runtime.observe import _gauss_patches, _offsets
 from sim_bridge.kernel import ENABLED, LUT, _jit, advance, masks, step
+from sim_bridge.kernel_data import (
+    Beliefs,
+    Finish,
+    FinishGeometry,
+    Geometry,
+    Motion,
+    ObsGeometry,
+    Outputs,
+    RewardWeights,
+    Work,
+)
 
 
 @_jit
 def observe(idx, pos, head, T, inside_p, obst_p, thr, geo, eta_blocks, block_cells, out, clip):
     """``runtime.observe.observe`` for every vehicle of episodes ``idx``, rows ``k * N + i``;
     with ``clip``, the c-map's sums are clipped at 1 (the observation space's bound)."""
-    (pad, wp, w_off, o_off, r_c2, r_d2, half_c, half_d, gauss, blocks, width, height) = geo
+    pad, wp, w_off, o_off, gauss, blocks = geo.pad, geo.wp, geo.w_off, geo.o_off, geo.gauss, geo.blocks
+    r_c2, r_d2, half_c, half_d = geo.r_c2, geo.r_d2, geo.half_c, geo.half_d
     n = pos.shape[1]
     sw, sc, so, sd = w_off.size, (2 * half_c + 1) ** 2, o_off.size, (2 * half_d + 1) ** 2
     side_c, side_d = 2 * half_c + 1, 2 * half_d + 1
@@ -62,8 +74,8 @@ def observe(idx, pos, head, T, inside_p, obst_p, thr, geo, eta_blocks, block_cel
                 base += 8
                 for q in range(g2):
                     row[base + q] = np.float32(eta_blocks[b, i, q] / block_cells[q])
-                bx = pos[b, i, 0] * blocks // width
-                by = pos[b, i, 1] * blocks // height
+                bx = pos[b, i, 0] * blocks // geo.width
+                by = pos[b, i, 1] * blocks // geo.height
                 row[base + g2 + by * blocks + bx] = 1.0
 
 
@@ -79,49 +91,59 @@ class CompiledCore:
         pos, neg = np.meshgrid(np.arange(LUT), np.arange(LUT), indexing="ij")
         belief = from_counts(pos, neg, cfg.sensor)
         self.lut = np.stack([belief, np.exp(np.abs(belief) * core.neg_beta)], axis=-1)
-        flags = np.array(
-            [cfg.rewards.true_targets_only, core.count_unresolved, sp.global_summary], dtype=np.bool_
-        )
-        self.st = (core.cnt, core.tot, core.T, self.lut, core.decl_start, core.target_flat,
-                   core.crossed, core.n_declared, core.n_unresolved, core.eta_sum, core.eta_blocks,
-                   core.block_p, core.thr, flags, np.array([core.qh, core.qm, core.neg_beta]))  # fmt: skip
+        self.st = Beliefs(
+            cnt=core.cnt, tot=core.tot, logodds=core.T, lut=self.lut, decl_start=core.decl_start,
+            target_flat=core.target_flat, crossed=core.crossed, n_declared=core.n_declared,
+            n_unresolved=core.n_unresolved, eta_sum=core.eta_sum, eta_blocks=core.eta_blocks,
+            block_p=core.block_p, thr=core.thr, true_only=bool(cfg.rewards.true_targets_only),
+            count_unresolved=bool(core.count_unresolved), summary=bool(sp.global_summary),
+            q_hit=core.qh, q_miss=core.qm, neg_beta=core.neg_beta,
+        )  # fmt: skip
         r_b = max(sp.r_d, 2)  # the joint rule also looks at vehicles two cells apart
         rule = {"paper": 1, "joint": 2}[cfg.collision_rule] if cfg.avoidance else 0
-        self.geo = (core.pad, core.Wp, cfg.width, cfg.height, sp.r_d**2, sp.r_c**2, r_b, rule,
-                    core.disc, inside, np.float32(cfg.sensor.d), np.float32(cfg.sensor.f))  # fmt: skip
-        self.motion = (core.pos, core.head, core.mask, core.t, core.obst, core.contact_prev, CIRC,
-                       bearing_table(r_b), np.stack([DX, DY], axis=-1), core.free_pat, core.inside_pat,
-                       _BITS)  # fmt: skip
+        self.geo = Geometry(
+            pad=core.pad, wp=core.Wp, width=cfg.width, height=cfg.height, r_d2=float(sp.r_d**2),
+            r_c2=float(sp.r_c**2), r_b=r_b, rule=rule, disc=core.disc, inside_p=inside,
+            d32=np.float32(cfg.sensor.d), f32=np.float32(cfg.sensor.f),
+        )  # fmt: skip
+        self.motion = Motion(
+            pos=core.pos, head=core.head, mask=core.mask, steps=core.t, obst=core.obst,
+            contact_prev=core.contact_prev, circ=CIRC, bearing=bearing_table(r_b),
+            dxy=np.stack([DX, DY], axis=-1), free_pat=core.free_pat, inside_pat=core.inside_pat, bits=_BITS,
+        )  # fmt: skip
         self.hit = np.zeros((core.B, core.N), dtype=bool)
         self.draws = np.zeros((core.B, core.N * core.disc.size), dtype=np.float32)
         self.centre = np.zeros((core.B, core.N), dtype=np.int64)
         rw = cfg.rewards
-        rewards = (rw.beta_1, rw.beta_2, rw.beta_3, rw.beta_4, rw.beta_omega, rw.collision_penalty,
-                   rw.gamma_1, rw.gamma_2, rw.k_1, rw.k_2, rw.time_reward_on_failure, rw.guide_own)  # fmt: skip
+        rewards = RewardWeights(
+            beta_1=rw.beta_1, beta_2=rw.beta_2, beta_3=rw.beta_3, beta_4=rw.beta_4, beta_omega=rw.beta_omega,
+            penalty=rw.collision_penalty, gamma_1=rw.gamma_1, gamma_2=rw.gamma_2, k_1=rw.k_1, k_2=rw.k_2,
+            on_failure=rw.time_reward_on_failure, own=rw.guide_own,
+        )  # fmt: skip
+        rewards = rewards._make(float(x) for x in rewards)  # one float type for every weight
         self.mask_args = (core.free_pat, core.inside_pat, _mask_table(cfg.turn_limit), _BITS)
-        self.fin_geo = (core.o_off, core.o_dist, core.obst_only, sp.r_o, float(cfg.cells), cfg.k_max,
-                        tuple(float(x) for x in rewards), core.target_idx, inside,
-                        *self.mask_args)  # fmt: skip
-        blocks = sp.blocks if sp.global_summary else 0
-        self.obs_geo = (core.pad, core.Wp, _offsets(sp.r_s, core.Wp), _offsets(sp.r_o, core.Wp), sp.r_c**2,
-                        sp.r_d**2, sp.r_c - 1, sp.r_d - 1, _gauss_patches(sp.r_c, float(sp.sigma_c)), blocks,
-                        cfg.width, cfg.height)  # fmt: skip
+        self.fin_geo = FinishGeometry(
+            o_off=core.o_off, o_dist=core.o_dist, obst_only=core.obst_only, r_o=sp.r_o,
+            cells_n=float(cfg.cells), k_max=cfg.k_max, rewards=rewards, target_idx=core.target_idx,
+            inside_p=inside, free_pat=core.free_pat, inside_pat=core.inside_pat,
+            mask_table=self.mask_args[2], bits=_BITS,
+        )  # fmt: skip
+        self.obs_geo = ObsGeometry(
+            pad=core.pad, wp=core.Wp, w_off=_offsets(sp.r_s, core.Wp), o_off=_offsets(sp.r_o, core.Wp),
+            r_c2=float(sp.r_c**2), r_d2=float(sp.r_d**2), half_c=int(sp.r_c) - 1, half_d=int(sp.r_d) - 1,
+            gauss=_gauss_patches(sp.r_c, float(sp.sigma_c)), blocks=sp.blocks if sp.global_summary else 0,
+            width=cfg.width, height=cfg.height,
+        )  # fmt: skip
         self.obs_size = sp.size - sp.parts.get("multiscale", 0)
         n, s, p = core.N, core.disc.size, core.P
         i64 = np.int64
-        self.work = (np.empty(s, dtype=i64), np.empty((n, s), dtype=np.int32), np.empty((n, s), dtype=i64),
-                     np.empty(max(s, p)), np.empty(p, dtype=i64), np.empty(p, dtype=np.int32),
-                     np.empty(n * n * (s + p), dtype=i64), np.empty(n, dtype=i64), np.empty(n, dtype=i64),
-                     np.empty((n, n), dtype=np.bool_), np.empty(1, dtype=i64))  # fmt: skip
-        self.fin = (
-            core.eta_prev,
-            core.traj,
-            core.eta_hist,
-            core.found_step,
-            core.exact,
-            core.collided,
-            core.done,
-        )
+        self.work = Work(
+            cells=np.empty(s, dtype=i64), inc=np.empty((n, s), dtype=np.int32),
+            all_cells=np.empty((n, s), dtype=i64), deta=np.empty(max(s, p)), changed=np.empty(p, dtype=i64),
+            delta=np.empty(p, dtype=np.int32), touched=np.empty(n * n * (s + p), dtype=i64),
+            c_new=np.empty(n, dtype=i64), c_old=np.empty(n, dtype=i64), contact=np.empty((n, n), dtype=np.bool_),
+            sink=np.empty(1, dtype=i64),
+        )  # fmt: skip
 
     def step(self, e: np.ndarray, ix, actions: np.ndarray, out) -> None:
         core = self.core
@@ -134,9 +156,12 @@ class CompiledCore:
                 rngs[b].random(size, dtype=np.float32, out=u[k])
         acts = np.asarray(actions, dtype=np.int64).reshape(core.B, core.N)
         u = u.reshape(e.size, core.N, -1)
-        out_arrays = (out.taken, out.overridden, self.hit, self.centre, core.eta_sensed)
+        out_arrays = Outputs(taken=out.taken, overridden=out.overridden, hit=self.hit, centre=self.centre,
+                             eta_sensed=core.eta_sensed)  # fmt: skip
         if self.paper:
-            fin = (*self.fin, out.reward, out.ended)
+            fin = Finish(eta_prev=core.eta_prev, traj=core.traj, eta_hist=core.eta_hist, found_step=core.found_step,
+                         exact=core.exact, collided=core.collided, done=core.done, reward=out.reward,
+                         ended=out.ended)  # fmt: skip
             advance(e, acts, u, self.geo, self.st, self.motion, out_arrays, self.work, self.fin_geo, fin)
         else:
             step(e, acts, u, self.geo, self.st, self.motion, out_arrays, self.work)

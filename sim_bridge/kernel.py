@@ -122,14 +122,14 @@ an ulp of numpy's ``exp``. Belief and uncertainty of a pair lie side by side in 
 
 
 @_jit
-def _decode(packed, lut, qs):
+def _decode(packed, lut, st):
     """(belief, uncertainty) float32 of a packed count: ``runtime.belief.from_counts`` and
     ``exp(-beta |T|)`` as ``BeliefBook._apply`` computes them."""
     pos, neg = packed & 0xFFFF, packed >> 16
     if pos < lut.shape[0] and neg < lut.shape[1]:
         return lut[pos, neg, 0], lut[pos, neg, 1]
-    t = np.float32(pos) * qs[0] + np.float32(neg) * qs[1]
-    return t, np.exp(abs(t) * qs[2])
+    t = np.float32(pos) * st.q_hit + np.float32(neg) * st.q_miss
+    return t, np.exp(abs(t) * st.neg_beta)
 
 
 @_jit
@@ -137,9 +137,8 @@ def _absorb(b, i, j, cells, delta, n_cells, st, deta, touched, n_touched):
     """Holder i of episode b takes ``delta`` (packed counts) of source j at ``cells``; the
     beliefs and statistics follow (``BeliefBook._absorb`` and ``_apply``). Returns the new
     number of touched cells (``touched`` has room for every write of one episode's step)."""
-    (cnt, tot, T, lut, decl_start, target_flat, crossed, n_declared, n_unresolved,
-     eta_sum, eta_blocks, block_p, thr, flags, qs) = st  # fmt: skip
-    true_only, count_unresolved, summary = flags[0], flags[1], flags[2]
+    cnt, tot, T, lut, thr = st.cnt, st.tot, st.logodds, st.lut, st.thr
+    decl_start, target_flat, crossed, n_declared = st.decl_start, st.target_flat, st.crossed, st.n_declared
     for s in range(n_cells):
         c = cells[s]
         d = delta[s]
@@ -149,26 +148,26 @@ def _absorb(b, i, j, cells, delta, n_cells, st, deta, touched, n_touched):
         after = before + d
         tot[b, i, c] = after
         old = T[b, i, c]
-        new, eta_after = _decode(after, lut, qs)
+        new, eta_after = _decode(after, lut, st)
         T[b, i, c] = new
         od, nd = old <= -thr, new <= -thr
         if od != nd:
             sign = 1 if nd else -1
             fresh = not decl_start[b, i, c]
-            if true_only:
+            if st.true_only:
                 fresh = fresh and target_flat[b, c]
             if fresh:
                 crossed[b, i] += sign
             n_declared[b, i] += sign
             touched[n_touched] = (b * cnt.shape[1] + i) * T.shape[2] + c
             n_touched += 1
-        if count_unresolved:
-            n_unresolved[b, i] += np.int64(abs(new) < thr) - np.int64(abs(old) < thr)
-        deta[s] = np.float64(eta_after - _decode(before, lut, qs)[1])
-    eta_sum[b, i] += pairwise_sum(deta, 0, n_cells)
-    if summary:
+        if st.count_unresolved:
+            st.n_unresolved[b, i] += np.int64(abs(new) < thr) - np.int64(abs(old) < thr)
+        deta[s] = np.float64(eta_after - _decode(before, lut, st)[1])
+    st.eta_sum[b, i] += pairwise_sum(deta, 0, n_cells)
+    if st.summary:
         for s in range(n_cells):
-            eta_blocks[b, i, block_p[cells[s]]] += deta[s]
+            st.eta_blocks[b, i, st.block_p[cells[s]]] += deta[s]
     return n_touched
 
 
@@ -212,7 +211,7 @@ def _choose(b, actions, motion, r_d2, r_b, rule, taken, overridden):
     """Taken headings of episode b: the nearest allowed to the request, then the collision rule
     (``runtime.grid.nearest_allowed``; ``rule`` 1 ``runtime.avoid.avoid``, 2
     ``runtime.avoid.joint_headings``)."""
-    (pos, head, mask, _, _, _, circ, bearing, dxy, free_pat, inside_pat, bits) = motion
+    pos, head, mask, circ, bearing = motion.pos, motion.head, motion.mask, motion.circ, motion.bearing
     n = pos.shape[1]
     for i in range(n):
         if actions[b, i] < 0 or actions[b, i] > 7:
@@ -229,11 +228,12 @@ def _choose(b, actions, motion, r_d2, r_b, rule, taken, overridden):
             wide = np.empty((n, 8), dtype=np.bool_)
             for i in range(n):
                 x, y = pos[b, i, 0], pos[b, i, 1]
-                pat = free_pat[b, y, x] if free_pat[b, y, x] != 0 else inside_pat[y, x]
+                free = motion.free_pat[b, y, x]
+                pat = free if free != 0 else motion.inside_pat[y, x]
                 for a in range(8):
-                    wide[i, a] = bits[pat, a]
+                    wide[i, a] = motion.bits[pat, a]
             request = taken[b].copy()
-            _joint(pos[b], head[b], mask[b], wide, request, r_d2, bearing, r_b, circ, dxy, taken[b],
+            _joint(pos[b], head[b], mask[b], wide, request, r_d2, bearing, r_b, circ, motion.dxy, taken[b],
                    overridden[b])  # fmt: skip
         return
     if rule != 1:
@@ -258,17 +258,18 @@ def step(e, actions, u, geo, st, motion, out, work):
     """Steps 1-4 of ``BatchCore.step`` for running episodes ``e``: headings, moves,
     collisions, sensing, own evidence, fusion and the declared-at-start bookkeeping.
     ``work``: scratch buffers (``CompiledCore.work``), reused from call to call."""
-    (pad, wp, width, height, r_d2, r_c2, r_b, rule, disc, inside_p, d32, f32) = geo
-    (pos, head, _, t, obst, contact_prev, _, _, dxy, _, _, _) = motion
-    (taken, overridden, hit, centre, eta_sensed) = out
-    cnt, tot, T, _, decl_start, target_flat, crossed, _, _, eta_sum, _, _, thr, _, _ = st
+    pad, wp, width, height, disc, inside_p = geo.pad, geo.wp, geo.width, geo.height, geo.disc, geo.inside_p
+    pos, head, dxy, contact_prev = motion.pos, motion.head, motion.dxy, motion.contact_prev
+    taken, overridden, hit, centre = out.taken, out.overridden, out.hit, out.centre
+    cnt, tot, T, thr, target_flat, crossed = st.cnt, st.tot, st.logodds, st.thr, st.target_flat, st.crossed
     n, s_n = pos.shape[1], disc.size
-    cells, inc, all_cells, deta, changed, delta, touched, c_new, c_old, contact, sink = work
-    tf, df = T.reshape(-1), decl_start.reshape(-1)
+    cells, inc, all_cells, deta, touched = work.cells, work.inc, work.all_cells, work.deta, work.touched
+    c_new, c_old, contact = work.c_new, work.c_old, work.contact
+    tf, df = T.reshape(-1), st.decl_start.reshape(-1)
     for ee in range(e.size):
         b = e[ee]
         n_touched = 0
-        _choose(b, actions, motion, r_d2, r_b, rule, taken, overridden)
+        _choose(b, actions, motion, geo.r_d2, geo.r_b, geo.rule, taken, overridden)
         for i in range(n):
             c_old[i] = pos[b, i, 1] * (width + 2) + pos[b, i, 0]
             a = taken[b, i]
@@ -281,12 +282,12 @@ def step(e, actions, u, geo, st, motion, out, work):
         for i in range(n):
             x = min(max(pos[b, i, 0], 0), width - 1)
             y = min(max(pos[b, i, 1], 0), height - 1)
-            h = obst[b, y, x]
+            h = motion.obst[b, y, x]
             for j in range(n):
                 if j != i and (c_new[i] == c_new[j] or (c_new[i] == c_old[j] and c_new[j] == c_old[i])):
                     h = True
             hit[b, i] = h
-        t[b] += 1
+        motion.steps[b] += 1
         # sensing and own evidence, every vehicle before any fusion
         for i in range(n):
             centre[b, i] = (pos[b, i, 1] + pad) * wp + pos[b, i, 0] + pad
@@ -295,7 +296,7 @@ def step(e, actions, u, geo, st, motion, out, work):
                 all_cells[i, s] = c
                 if not inside_p[c]:
                     inc[i, s] = 0
-                elif u[ee, i, s] < (d32 if target_flat[b, c] else f32):
+                elif u[ee, i, s] < (geo.d32 if target_flat[b, c] else geo.f32):
                     inc[i, s] = 1
                 else:
                     inc[i, s] = 1 << 16
@@ -308,7 +309,7 @@ def step(e, actions, u, geo, st, motion, out, work):
             for s in range(s_n):
                 c = all_cells[i, s]
                 warm ^= cnt[b, i, i, c] ^ tot[b, i, c] ^ np.int32(T[b, i, c] < 0)
-        sink[0] = warm  # a store keeps the loads from being optimised away
+        work.sink[0] = warm  # a store keeps the loads from being optimised away
         for i in range(n):
             for s in range(s_n):
                 cells[s] = all_cells[i, s]
@@ -316,11 +317,11 @@ def step(e, actions, u, geo, st, motion, out, work):
                 cnt[b, i, i, c] += inc[i, s]
             n_touched = _absorb(b, i, -1, cells, inc[i], s_n, st, deta, touched, n_touched)
         for i in range(n):
-            eta_sensed[b, i] = eta_sum[b, i]  # own sensing only: RewardConfig.guide_own
+            out.eta_sensed[b, i] = st.eta_sum[b, i]  # own sensing only: RewardConfig.guide_own
         for i in range(n):  # runtime.fusion.neighbours at the new positions, self excluded
             for j in range(n):
                 dx, dy = pos[b, j, 0] - pos[b, i, 0], pos[b, j, 1] - pos[b, i, 1]
-                contact[i, j] = j != i and dx * dx + dy * dy < r_c2
+                contact[i, j] = j != i and dx * dx + dy * dy < geo.r_c2
         # fusion: sources heard last step too give this step's increment, in ascending order
         for i in range(n):
             for j in range(n):
@@ -330,9 +331,11 @@ def step(e, actions, u, geo, st, motion, out, work):
         for i in range(n):
             for j in range(n):
                 if contact[i, j] and not contact_prev[b, i, j]:
-                    k = _differences(cnt[b, j, j], cnt[b, i, j], changed, delta)
+                    k = _differences(cnt[b, j, j], cnt[b, i, j], work.changed, work.delta)
                     if k:
-                        n_touched = _absorb(b, i, j, changed, delta, k, st, deta, touched, n_touched)
+                        n_touched = _absorb(
+                            b, i, j, work.changed, work.delta, k, st, deta, touched, n_touched
+                        )
         contact_prev[b] = contact
         for k in range(n_touched):
             df[touched[k]] = tf[touched[k]] <= -thr
@@ -341,13 +344,18 @@ def step(e, actions, u, geo, st, motion, out, work):
 @_jit
 def finish(e, geo, st, motion, out, fin):
     """Step 5 of ``BatchCore.step`` under the paper protocol: rewards, outcomes, next masks."""
-    (o_off, o_dist, obst_only, r_o, cells_n, k_max, rw, target_idx, inside_p, free_pat, inside_pat,
-     mask_table, bits) = geo  # fmt: skip
-    (eta_prev, traj, eta_hist, found_step, exact, collided, done, reward, ended) = fin
-    (pos, head, mask, t) = motion
-    (hit, centre, eta_sensed) = out
-    _, _, T, _, _, target_flat, crossed, _, _, eta_sum, _, _, thr, _, _ = st
-    beta_1, beta_2, beta_3, beta_4, beta_omega, penalty, gamma_1, gamma_2, k_1, k_2, on_failure, own = rw
+    o_off, o_dist, obst_only, r_o, cells_n, k_max = (
+        geo.o_off,
+        geo.o_dist,
+        geo.obst_only,
+        geo.r_o,
+        geo.cells_n,
+        geo.k_max,
+    )
+    rw, target_idx, inside_p = geo.rewards, geo.target_idx, geo.inside_p
+    eta_prev, reward, found_step = fin.eta_prev, fin.reward, fin.found_step
+    pos, hit, centre, eta_sensed = motion.pos, out.hit, out.centre, out.eta_sensed
+    T, target_flat, crossed, eta_sum, thr = st.logodds, st.target_flat, st.crossed, st.eta_sum, st.thr
     n, p = pos.shape[1], T.shape[2]
     closeness = np.empty(o_off.size)
     now = np.empty(n)
@@ -360,16 +368,18 @@ def finish(e, geo, st, motion, out, fin):
                 near = obst_only[b, centre[b, i] + o_off[o]] and o_dist[o] < r_o
                 m += near
                 closeness[o] = (r_o - o_dist[o]) if near else 0.0
-            r_obst = -(pairwise_sum(closeness, 0, o_off.size) / max(m, 1)) / beta_omega - penalty * hit[b, i]
-            drop = eta_prev[b, i] - (eta_sensed[b, i] / cells_n if own else now[i])
-            guide = beta_4 * drop / max(eta_prev[b, i], 1e-12)
-            reward[b, i] = (beta_1 * crossed[b, i] + guide) + r_obst
+            r_obst = (
+                -(pairwise_sum(closeness, 0, o_off.size) / max(m, 1)) / rw.beta_omega - rw.penalty * hit[b, i]
+            )
+            drop = eta_prev[b, i] - (eta_sensed[b, i] / cells_n if rw.own else now[i])
+            guide = rw.beta_4 * drop / max(eta_prev[b, i], 1e-12)
+            reward[b, i] = (rw.beta_1 * crossed[b, i] + guide) + r_obst
             eta_prev[b, i] = now[i]
-        k = t[b]
+        k = motion.steps[b]
         for i in range(n):
-            traj[b, k, i, 0] = pos[b, i, 0]
-            traj[b, k, i, 1] = pos[b, i, 1]
-        eta_hist[b, k] = np.float32(pairwise_sum(now, 0, n) / n)
+            fin.traj[b, k, i, 0] = pos[b, i, 0]
+            fin.traj[b, k, i, 1] = pos[b, i, 1]
+        fin.eta_hist[b, k] = np.float32(pairwise_sum(now, 0, n) / n)
         found = True
         for q in range(target_idx.shape[1]):
             seen = False
@@ -384,28 +394,30 @@ def finish(e, geo, st, motion, out, fin):
                 for i in range(n):
                     union = union or T[b, i, c] <= -thr
                 same = same and (union and inside_p[c]) == target_flat[b, c]
-            exact[b] = same
+            fin.exact[b] = same
         crash = False
         for i in range(n):
             crash = crash or hit[b, i]
-        collided[b] = collided[b] or crash
+        fin.collided[b] = fin.collided[b] or crash
         end = found or crash or k >= k_max
         if end:
             kf = np.float64(k)
-            time_r = beta_3 * (k_max - kf + gamma_1 * max(k_1 - kf, 0.0) + gamma_2 * max(k_2 - kf, 0.0))
-            term = beta_2 * found + (time_r if (found or on_failure) else 0.0)
+            time_r = rw.beta_3 * (
+                k_max - kf + rw.gamma_1 * max(rw.k_1 - kf, 0.0) + rw.gamma_2 * max(rw.k_2 - kf, 0.0)
+            )
+            term = rw.beta_2 * found + (time_r if (found or rw.on_failure) else 0.0)
             for i in range(n):
                 reward[b, i] += term
-        ended[b] = end
-        done[b] = done[b] or end
-    masks(e, pos, head, mask, free_pat, inside_pat, mask_table, bits)
+        fin.ended[b] = end
+        fin.done[b] = fin.done[b] or end
+    masks(e, pos, motion.head, motion.mask, geo.free_pat, geo.inside_pat, geo.mask_table, geo.bits)
 
 
 @_jit
 def advance(e, actions, u, geo, st, motion, out, work, fin_geo, fin):
     """A whole step under the paper protocol, ``step`` then ``finish``: one call from Python."""
     step(e, actions, u, geo, st, motion, out, work)
-    finish(e, fin_geo, st, motion[:4], out[2:5], fin)
+    finish(e, fin_geo, st, motion, out, fin)
 
 
 @_jit

@@ -30,8 +30,8 @@ from runtime.grid import allowed_mask, move, nearest_allowed
 from runtime.mission import episode_seed
 from runtime.net import Counters, session
 from runtime.observe import disc_cells
+from runtime.stationmap import Station
 from runtime.swarm_config import SwarmConfig
-from sim_bridge.station import Station
 from sim_bridge.world_model import collisions, sample_world, scan
 
 LATE_WAIT = 0.25

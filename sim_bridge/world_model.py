@@ -1,7 +1,7 @@
 """Ground truth, sensing and collisions (docs/model.md, "Targets, obstacles and sensing").
 
-Placement, in this order, from one Generator: obstacles (axis-aligned rectangles, sides
-``obstacle_min..obstacle_max``, fully inside the area, overlaps allowed), then vehicle starts
+Placement, in this order, from one Generator: obstacles (``runtime.mission.draw_obstacles``:
+axis-aligned rectangles, the chart a boat knows too), then vehicle starts
 (free cells, pairwise at least ``R_d`` apart, random headings), then targets (distinct free
 cells that are not starts). Obstacles therefore never cover a target or a start.
 """
@@ -15,7 +15,7 @@ import numpy as np
 
 from runtime.belief import SensorModel
 from runtime.grid import M
-from runtime.mission import MissionConfig
+from runtime.mission import MissionConfig, draw_obstacles
 from runtime.observe import disc_cells, square_window
 
 
@@ -35,15 +35,8 @@ class World:
 
 def sample_world(cfg: MissionConfig, rng: np.random.Generator) -> World:
     """Draw one episode's ground truth."""
-    w, h = cfg.width, cfg.height
-    obstacles = np.zeros((h, w), dtype=bool)
-    for _ in range(cfg.n_obstacles):
-        sx, sy = rng.integers(cfg.obstacle_min, cfg.obstacle_max + 1, size=2)
-        sx, sy = min(sx, w), min(sy, h)
-        x0 = rng.integers(0, w - sx + 1)
-        y0 = rng.integers(0, h - sy + 1)
-        obstacles[y0 : y0 + sy, x0 : x0 + sx] = True
-
+    w = cfg.width
+    obstacles = draw_obstacles(cfg, rng)
     free = np.flatnonzero(~obstacles.ravel())
     starts: list[int] = []
     for _attempt in range(10_000):

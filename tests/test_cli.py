@@ -260,3 +260,14 @@ def test_the_readmes_per_process_commands_run_a_mission_from_usv_swarm_config(tm
             p.wait(timeout=10)
     result = json.loads((tmp_path / "out" / "result.json").read_text())
     assert codes[1:] == [0, 0] and codes[0] == (0 if result["field_success"] else 3), (codes, result)
+
+
+def test_every_subcommand_is_listed_where_its_module_keeps_it():
+    import importlib
+
+    from usv_swarm.cli import SUBCOMMANDS
+
+    for module, names in SUBCOMMANDS.items():
+        assert tuple(c.name for c in importlib.import_module(module).COMMANDS) == names
+    assert main.list_commands(None) == [n for names in SUBCOMMANDS.values() for n in names]
+    assert main.get_command(None, "no-such-command") is None

@@ -8,12 +8,11 @@ takes the boat's starting cell from its real position, and then
   a fix): the step and the step's cell while the boat sails, the cell it drifts into while it
   holds, so a holding boat is still seen and a restarted agent finds its boat;
 * counts a step as reached within ``acceptance_m`` of the target cell's centre and publishes the
-  step's pose and (with ``sitl_targets``) a simulated sonar scan from the scenario's targets; the
-  next command is then sent while the boat is still moving (look-ahead), so it does not stop
-  at every cell. A step whose command has not come within a second gets its scan again, for an
-  agent that restarted after it went out;
+  step's pose; the boat's sensor source (a real sonar's process, or ``usv-swarm sonar`` on SITL;
+  docs/protocol.md, "Sensors") answers it with the step's scan. The next command is then sent
+  while the boat is still moving (look-ahead), so it does not stop at every cell;
 * turns each agent command (``usv/<m>/<v>/cmd``) into the next cell's centre, checks it against
-  the mission area (geofence) and sends it as SET_POSITION_TARGET_GLOBAL_INT; in ``mission``
+  the mission area and the chart's obstacles (geofence) and sends it as SET_POSITION_TARGET_GLOBAL_INT; in ``mission``
   mode it uploads the vehicle's whole lawnmower plan (the strip ``strip_ranks`` gives it among
   the swarm's start cells, as the agents plan it) and lets the boat fly it in AUTO;
 * commands HOLD when its agent has not answered a step for ``agent_silence_s``, and GUIDED
@@ -22,7 +21,8 @@ takes the boat's starting cell from its real position, and then
   time limit) or on a world's / another bridge's ``done``, leaves the boat in ``end_mode`` and
   exits 0.
 
-It never dies of a malformed or unexpected message. Its status (``usv/<m>/<v>/bridge``, JSON,
+It flies the boat and nothing else: it draws no scan and knows no target, only the mission's
+chart (``runtime.mission.charted_obstacles``). It never dies of a malformed or unexpected message. Its status (``usv/<m>/<v>/bridge``, JSON,
 once a second; ``state: done`` when it ends the mission) carries the link, the step, the autopilot's mode, armed state, fix and last
 error, and its counters.
 """
@@ -41,20 +41,15 @@ import zenoh
 from runtime import codec, keys
 from runtime.codec import DecodeError, MsgType
 from runtime.grid import move
+from runtime.mission import charted_obstacles
 from runtime.net import session
-from runtime.observe import disc_cells
 from runtime.swarm_config import SwarmConfig
 from sim_bridge.mavlink.bringup import Keeper, bring_up
 from sim_bridge.mavlink.ending import MissionEnd
 from sim_bridge.mavlink.geo import Geo
-from sim_bridge.mavlink.homes import episode_truth
 from sim_bridge.mavlink.link import Link, mode_name
 from sim_bridge.mavlink.mission import upload
 from sim_bridge.mavlink.safety import area_polygon, arm_safely, stand_down
-from sim_bridge.world_model import scan
-
-RESEND_SCAN_S = 1.0
-"""A step unanswered this long gets its scan again (a restarted agent needs the step's scan)."""
 
 
 class Bridge:
@@ -69,18 +64,13 @@ class Bridge:
                          self.b.retry_s, self.log)  # fmt: skip
         self.keeper = Keeper(self.link, self.b.retry_s, self.log)
         self.mid = codec.mission_id(cfg.mission)
-        # the scenario episode's ground truth, for the simulated sonar and the charted obstacles
-        self.truth = episode_truth(cfg)
-        self.obstacles = self.truth.obstacles
-        self.sonar = np.random.default_rng([cfg.episode, vehicle, 7])
-        self.disc_size = len(disc_cells(self.mc.obs.r_s)[0])
+        self.obstacles = charted_obstacles(self.mc, cfg.episode)  # fenced off like the area's edge
         self.ending = MissionEnd(self.mc, self.b.time_limit_s)
         self.inbox: queue.Queue = queue.Queue()
         self.step, self.seq, self.cell, self.heading = 0, 0, None, 0
         self.target: tuple[int, int] | None = None
         self.sent_at = 0.0
-        self.step_at = self.cmd_at = self.scan_at = self.pose_at = time.monotonic()
-        self.scan_msg: bytes | None = None
+        self.step_at = self.cmd_at = self.pose_at = time.monotonic()
         self.started = 0.0
         self.holding = False
         self.link_state = "starting"
@@ -152,8 +142,8 @@ class Bridge:
             if ended is not None:
                 if not self.done and src != self.me:
                     self.done, self.end_reason = True, ended
-            elif msg.type == MsgType.SCAN and src == msg.vehicle and src != self.me:
-                self.ending.add(msg.body["x"], msg.body["y"], msg.body["z"])
+            elif msg.type == MsgType.SCAN and src == msg.vehicle:
+                self.ending.add(src, msg.step, msg.body["x"], msg.body["y"], msg.body["z"])
             elif msg.type == MsgType.STATUS and key.endswith("/bridge") and src == msg.vehicle:
                 cell = msg.body.get("cell")
                 if isinstance(cell, list) and len(cell) == 2 and src is not None:
@@ -184,21 +174,9 @@ class Bridge:
         self.stats["poses"] += 1
 
     def reach(self, pubs: dict, now: float) -> None:
-        """The step is reached: its pose and (with ``sitl_targets``) its scan."""
+        """The step is reached: its pose (the boat's sensor source answers it with the scan)."""
         self.step_at = now
         self.pose(pubs)
-        x, y = self.cell
-        if self.b.sitl_targets and self.step >= 1:
-            r_o = self.mc.obs.r_o
-            draws = self.sonar.random(self.disc_size, dtype=np.float32)
-            z, _, obst, _ = scan(self.truth, x, y, draws, self.mc.obs.r_s, r_o, self.mc.sensor)
-            self.ending.add(x, y, z)
-            self.seq += 1
-            self.scan_msg = codec.encode_scan(
-                self.mid, self.me, self.seq, self.step, x, y, self.mc.obs.r_s, r_o, z, obst
-            )
-            pubs["scan"].put(self.scan_msg)
-            self.scan_at = now
 
     def status(self, pubs: dict) -> None:
         link = self.link
@@ -256,7 +234,7 @@ class Bridge:
         self.link_state = "ok"
         with session(cfg.net, name=f"bridge-{me}") as s:
             pubs = {t: s.declare_publisher(keys.vehicle_key(m, me, t), congestion_control=zenoh.CongestionControl.BLOCK)
-                    for t in ("pose", "scan", "bridge")}  # fmt: skip
+                    for t in ("pose", "bridge")}  # fmt: skip
             pubs["status"] = pubs.pop("bridge")
             subs = [s.declare_subscriber(keys.vehicle_key(m, me, "cmd"), self.on_sample),
                     s.declare_subscriber(keys.vehicle_key(m, "*", "scan"), self.on_sample),
@@ -301,13 +279,6 @@ class Bridge:
                 ):
                     self.positions_seen, self.pose_at = self.link.positions, now
                     self.pose(pubs)
-                if (
-                    self.scan_msg is not None
-                    and self.target is None
-                    and now - max(self.step_at, self.scan_at) > RESEND_SCAN_S
-                ):
-                    pubs["scan"].put(self.scan_msg)
-                    self.scan_at = now
                 reason = self.ending.reason(self.step, now - self.started)
                 if not guided and not reason and self.waypoints and self.link.item_reached >= self.waypoints:
                     reason = "plan flown"  # the autopilot reached the last waypoint: nothing more to fly

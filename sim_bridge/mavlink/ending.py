@@ -1,7 +1,8 @@
 """When a mission without a simulated world is over, decided from the swarm's scans alone.
 
-Each bridge keeps the station map of the field protocol (docs/model.md, "Protocols") (``sim_bridge.station.Station``)
-from every vehicle's scans (``usv/<m>/*/scan``: its own and the others'), the same map the
+Each bridge keeps the station map of the field protocol (docs/model.md, "Protocols") (``runtime.stationmap.Station``)
+from every vehicle's scans (``usv/<m>/*/scan``: its own boat's and the others', each step's
+scan once however often its source repeats it), the same map the
 simulated world ends a field-protocol mission on. The mission is over at the first of
 
 * ``field rule``: the completion test holds on that map (:mod:`runtime.completion`: P(a declared
@@ -22,7 +23,7 @@ import numpy as np
 
 from runtime.mission import MissionConfig
 from runtime.observe import disc_cells
-from sim_bridge.station import Station
+from runtime.stationmap import Station
 
 
 class MissionEnd:
@@ -34,11 +35,14 @@ class MissionEnd:
         self.dy, self.dx = disc_cells(mc.obs.r_s)
         self.time_limit_s = time_limit_s
         self.scans = 0
+        self.taken: set[tuple[int, int]] = set()  # (vehicle, step) of every scan in the map
 
-    def add(self, x: int, y: int, z: np.ndarray) -> None:
-        """One scan at cell (x, y): ``z`` over the sensing disc (``disc_cells`` order)."""
-        if len(z) != len(self.dx):
+    def add(self, vehicle: int, step: int, x: int, y: int, z: np.ndarray) -> None:
+        """Vehicle ``vehicle``'s scan of ``step`` at cell (x, y): ``z`` over the sensing disc
+        (``disc_cells`` order); a repeat of a scan already in the map is left out."""
+        if len(z) != len(self.dx) or (vehicle, step) in self.taken:
             return
+        self.taken.add((vehicle, step))
         xs, ys = x + self.dx, y + self.dy
         inside = (xs >= 0) & (xs < self.w) & (ys >= 0) & (ys < self.h)
         self.station.add_scan(ys * self.w + xs, z, inside)

@@ -28,8 +28,8 @@ from pymavlink import mavutil
 from runtime import codec, keys
 from runtime.net import session
 from runtime.swarm_config import BridgeConfig, NetConfig, SwarmConfig
+from sim_bridge.homes import episode_truth, home_loc, homes
 from sim_bridge.mavlink.geo import Geo
-from sim_bridge.mavlink.homes import episode_truth, home_loc, homes
 from sim_bridge.swarm import free_port, stop, wait_listening
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -235,7 +235,7 @@ def sitl_config(
 ) -> SwarmConfig:
     """The swarm config of docs/sitl.md for ``n`` boats on the small scenario (``overrides``: more
     scenario fields)."""
-    b = {"sitl_targets": True, "agent_silence_s": 3.0, "retry_s": 1.0, "ready_timeout_s": 90.0,
+    b = {"agent_silence_s": 3.0, "retry_s": 1.0, "ready_timeout_s": 90.0,
          "arm_timeout_s": 90.0, "time_limit_s": 240.0, "failsafe_s": 30.0, **bridge}  # fmt: skip
     return SwarmConfig(
         mission=f"sitl{n}", scenario="small", vehicles=n, policy="lawnmower", lockstep=False, episode=episode,
@@ -377,6 +377,7 @@ def run_mission(folder: Path, n: int, tmp: Path, speedup: int = 10, episode: int
             for i, s in enumerate(run.sitls):
                 spawn(f"bridge{i}", ["bridge", "--vehicle", str(i), "--mavlink", s.serial0])
                 spawn(f"agent{i}", ["agent", "--vehicle", str(i)])
+                spawn(f"sonar{i}", ["sonar", "--vehicle", str(i)])  # the boat's sensor source
             for i, s_ in enumerate(run.sitls):  # once its bridge is on SERIAL0, SITL's clock runs
                 if sim_params:
                     url = f"tcp:127.0.0.1:{5763 + 10 * s_.instance}"

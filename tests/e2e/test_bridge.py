@@ -14,8 +14,8 @@ from runtime import codec, keys
 from runtime.net import session
 from runtime.pki import make_keys, tls_paths
 from runtime.swarm_config import BridgeConfig, NetConfig, SwarmConfig
+from sim_bridge.homes import episode_truth
 from sim_bridge.mavlink.geo import Geo
-from sim_bridge.mavlink.homes import episode_truth
 from sim_bridge.swarm import free_port, stop, wait_listening
 from tests.e2e.sitl_harness import agent_status
 from tests.sim_bridge.autopilot_double import MODES, AutopilotDouble
@@ -71,7 +71,7 @@ def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, secure):
         mission="mav", scenario="small", policy="lawnmower", lockstep=False, world_timeout=30.0, episode=3,
         overrides={"width": 20, "height": 20, "n_vehicles": n, "n_targets": 2, "n_obstacles": 0, "fusion": "evidence", "k_max": 120},
         net=net,
-        bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON, sitl_targets=True, agent_silence_s=1.5, link_timeout_s=1.5),
+        bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON, agent_silence_s=1.5, link_timeout_s=1.5),
     )  # fmt: skip
     path = tmp_path / "swarm.json"
     path.write_text(cfg.to_json())
@@ -101,6 +101,7 @@ def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, secure):
     try:
         for i in range(n):
             for role, args in (("bridge", ["bridge", "--vehicle", str(i), "--mavlink", f"udpout:127.0.0.1:{ports[i]}"]),
+                               ("sonar", ["sonar", "--vehicle", str(i)]),
                                ("agent", ["agent", "--vehicle", str(i)])):  # fmt: skip
                 log = (tmp_path / f"{role}{i}.log").open("w")
                 logs.append(log)
@@ -128,7 +129,7 @@ def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, secure):
             log.close()
         for d in doubles:
             d.stop.set()
-    assert codes == [0] * (2 * n)
+    assert codes == [0] * (3 * n)
     # in the simulator this episode is found in 33 steps; real time adds boat motion, other sonar draws
     assert found.is_set(), f"declared {declared}, targets {target_cells}"
     assert {"mode", "armed", "fix", "last_error"} <= set(states[-1])
@@ -184,7 +185,7 @@ def test_mission_mode_uploads_the_whole_plan_and_flies_it_in_auto(tmp_path, rout
         mission="auto", scenario="small", policy="lawnmower", vehicles=1, lockstep=False, world_timeout=30.0,
         overrides={"width": 12, "height": 12, "n_targets": 1, "n_obstacles": 0, "fusion": "evidence", "k_max": 300},
         net=NetConfig(mode="client", connect=[router], lease_ms=1000),
-        bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON, sitl_targets=True, mode="mission", retry_s=0.5),
+        bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON, mode="mission", retry_s=0.5),
     )  # fmt: skip
     path = tmp_path / "swarm.json"
     path.write_text(cfg.to_json())
@@ -193,6 +194,7 @@ def test_mission_mode_uploads_the_whole_plan_and_flies_it_in_auto(tmp_path, rout
     args = [
         ["bridge", "--vehicle", "0", "--mavlink", f"udpout:127.0.0.1:{ports[0]}"],
         ["agent", "--vehicle", "0"],
+        ["sonar", "--vehicle", "0"],
     ]
     logs = [(tmp_path / f"{a[0]}.log").open("w") for a in args]
     procs = [subprocess.Popen([*CMD, *a, "--config", str(path)], stdout=f, stderr=subprocess.STDOUT)
@@ -205,7 +207,7 @@ def test_mission_mode_uploads_the_whole_plan_and_flies_it_in_auto(tmp_path, rout
         for f in logs:
             f.close()
     out = (tmp_path / "bridge.log").read_text()
-    assert codes == [0, 0], out
+    assert codes == [0, 0, 0], out
     assert "mission over (field rule)" in out or "mission over (plan flown)" in out, out
     # home and every waypoint of both passes: more than one lane, every one a cell centre inside
     assert d.expected == len(d.items) >= 5 and d.reached == list(range(1, d.expected))

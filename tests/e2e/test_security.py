@@ -170,8 +170,9 @@ def test_a_revoked_identity_may_neither_write_nor_read(tmp_path):
 
 def test_each_role_writes_only_its_own_part(secure_router):
     """Agent ``usv-1`` writes its command but not boat 1's pose or scan; bridge ``bridge-1``
-    writes boat 1's pose and its bridge status (a mission end included) but no command, map or
-    world status; neither writes for vehicle 2."""
+    writes boat 1's pose and its bridge status (a mission end included) but no scan, command, map
+    or world status; sonar ``sonar-1`` writes boat 1's scan and nothing else; none writes for
+    vehicle 2."""
     _, net = secure_router
     mid = codec.mission_id(MISSION)
     got: list[str] = []
@@ -183,7 +184,12 @@ def test_each_role_writes_only_its_own_part(secure_router):
 
     pose = codec.encode_pose(mid, 1, 1, 3, 5, 5, 0, False)
     done = codec.encode_status(mid, 1, 2, 3, {"state": "done", "reason": "field rule"})
-    with _open(net, "usv-1") as agent, _open(net, "bridge-1") as bridge, _open(net, "station") as ear:
+    with (
+        _open(net, "usv-1") as agent,
+        _open(net, "bridge-1") as bridge,
+        _open(net, "sonar-1") as sonar,
+        _open(net, "station") as ear,
+    ):
         sub = ear.declare_subscriber(f"usv/{MISSION}/**", on)
         time.sleep(1.0)
         agent.put(keys.vehicle_key(MISSION, 1, "cmd"), b"agent")
@@ -191,11 +197,14 @@ def test_each_role_writes_only_its_own_part(secure_router):
             agent.put(keys.vehicle_key(MISSION, 1, topic), pose)  # the bridge's part: refused
         bridge.put(keys.vehicle_key(MISSION, 1, "pose"), pose)
         bridge.put(keys.vehicle_key(MISSION, 1, "bridge"), done)
-        for key in ("1/cmd", "1/map", "2/pose", "world/status"):
+        for key in ("1/cmd", "1/map", "1/scan", "2/pose", "world/status"):
             bridge.put(f"usv/{MISSION}/{key}", done)  # not a bridge's: refused
+        sonar.put(keys.vehicle_key(MISSION, 1, "scan"), pose)
+        for key in ("1/pose", "1/bridge", "1/cmd", "2/scan"):
+            sonar.put(f"usv/{MISSION}/{key}", done)  # not a sonar's: refused
         time.sleep(1.0)
         del sub
-    assert sorted(got) == sorted(keys.vehicle_key(MISSION, 1, t) for t in ("cmd", "pose", "bridge"))
+    assert sorted(got) == sorted(keys.vehicle_key(MISSION, 1, t) for t in ("cmd", "pose", "bridge", "scan"))
 
 
 def test_swarm_secure_runs_on_the_keys_it_is_given_and_says_which(tmp_path):

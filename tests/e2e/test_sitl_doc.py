@@ -56,7 +56,7 @@ def test_the_pages_script_runs_a_search_on_sitl_boats_and_cleans_up(tmp_path):
     run = tmp_path / "sitl-run"
     logs = "\n".join(f"--- {p.name}\n{p.read_text()[-1200:]}" for p in sorted(run.glob("*.log")))
     assert r.returncode == 0, f"{r.stdout[-2000:]}\n{r.stderr[-2000:]}\n{logs}"
-    assert "bridges and agents: all exited 0" in r.stdout
+    assert "bridges, agents and sonars: all exited 0" in r.stdout
     assert r.stdout.count("mission over (field rule)") == 3, r.stdout
     # what the page says to compare: the declared cells against homes.txt's targets
     targets = {int(c) for c in (run / "homes.txt").read_text().split("targets:")[1].split()}

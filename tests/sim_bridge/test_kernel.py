@@ -113,11 +113,10 @@ def test_pairwise_sum_is_numpys_sum(n):
 def test_counts_beyond_the_tables_decode_as_from_counts():
     cfg = scenario("small", fusion="evidence")
     c = BatchCore(cfg, 1, compiled=True).compiled
-    qs = c.st[-1]
     for pos, neg in [(0, 0), (3, 500), (kernel.LUT, 2), (7, kernel.LUT + 9), (4000, 65535)]:
         packed = np.int32(pos | (neg << 16)) if neg < 2**15 else np.int64(pos | (neg << 16))
         want = from_counts(pos, neg, cfg.sensor)
-        belief, eta = kernel._decode(packed, c.lut, qs)
+        belief, eta = kernel._decode(packed, c.lut, c.st)
         assert belief == want
         assert eta == pytest.approx(float(np.exp(np.abs(want) * np.float32(-cfg.sensor.beta_eta))), rel=1e-6)
 

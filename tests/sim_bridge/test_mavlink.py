@@ -1,5 +1,6 @@
 """The bridge's MAVLink side against an autopilot double that speaks real MAVLink over UDP."""
 
+import itertools
 import socket
 import time
 from contextlib import contextmanager
@@ -207,9 +208,10 @@ def test_the_end_rule_is_the_completion_test_on_a_cell_by_cell_station_map():
     rng = np.random.default_rng(5)
     ones, zeros = np.zeros((9, 12), np.int64), np.zeros((9, 12), np.int64)
     # scans at corners and edges too: their discs reach outside the area
-    for x, y in [(0, 0), (11, 8), (0, 8), (11, 0), *rng.integers(0, [12, 9], size=(40, 2))]:
+    for k, (x, y) in enumerate([(0, 0), (11, 8), (0, 8), (11, 0), *rng.integers(0, [12, 9], size=(40, 2))]):
         z = rng.random(len(end.dx)) < 0.3
-        end.add(int(x), int(y), z)
+        end.add(k % 2, k, int(x), int(y), z)
+        end.add(k % 2, k, int(x), int(y), z)  # a sensor's repeat of the scan: in the map once
         xs, ys = x + end.dx, y + end.dy
         ok = (xs >= 0) & (xs < 12) & (ys >= 0) & (ys < 9)
         np.add.at(ones, (ys[ok], xs[ok]), z[ok])
@@ -222,10 +224,12 @@ def test_the_end_rule_is_the_completion_test_on_a_cell_by_cell_station_map():
     )
     done = p_false <= mc.max_false and p_missed <= mc.max_missed
     assert end.reason(0, 0.0) == ("field rule" if done else None) and state["complete"] == done
+    steps = itertools.count(100)
     for _ in range(6):  # six misses on every cell clear the whole area: the rule ends the mission
         for x, y in [(x, y) for x in range(0, 12, 4) for y in range(0, 9, 4)]:
-            end.add(x, y, np.zeros(len(end.dx), dtype=bool))
+            end.add(2, next(steps), x, y, np.zeros(len(end.dx), dtype=bool))
     assert end.reason(0, 0.0) == "field rule" and end.completion()["open"] == 0
+    assert end.scans == 44 + 6 * 9
     fresh = MissionEnd(mc, time_limit_s=30.0)
     assert fresh.reason(49, 29.9) is None  # no scans: nothing is resolved yet
     assert fresh.reason(50, 0.0) == "k_max" and fresh.reason(3, 30.0) == "time limit"
@@ -233,14 +237,16 @@ def test_the_end_rule_is_the_completion_test_on_a_cell_by_cell_station_map():
 
 
 def test_sitl_homes_start_every_boat_in_its_own_start_cell():
-    from runtime.mission import episode_seed
+    from runtime.mission import charted_obstacles, episode_generator
     from runtime.swarm_config import SwarmConfig
-    from sim_bridge.mavlink.homes import home_loc, homes
+    from sim_bridge.homes import home_loc, homes
     from sim_bridge.world_model import sample_world
 
     cfg = SwarmConfig(scenario="small", vehicles=5, episode=4)
     mc = cfg.mission_config()
-    truth = sample_world(mc, np.random.default_rng(episode_seed(mc.name, cfg.episode).spawn(2)[0]))
+    truth = sample_world(mc, episode_generator(mc.name, cfg.episode))
+    # the chart a bridge fences off is the simulated world's obstacles, drawn without its targets
+    np.testing.assert_array_equal(charted_obstacles(mc, cfg.episode), truth.obstacles)
     g = Geo(cfg.bridge.origin_lat, cfg.bridge.origin_lon, cfg.bridge.cell_m, cfg.bridge.bearing_deg)
     hs = homes(cfg)
     cells = [g.to_cell(lat, lon) for lat, lon, _ in hs]

@@ -3,7 +3,7 @@ import pytest
 
 from runtime.belief import SensorModel, from_counts
 from runtime.completion import Completion, open_cells, risks
-from sim_bridge.station import Station
+from runtime.stationmap import Station
 
 S = SensorModel()
 C = Completion.of(2.0, 50, 0.01, 0.01)

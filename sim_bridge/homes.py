@@ -11,23 +11,21 @@ heading as the yaw) starts every boat in its own cell, where the lock-step simul
 
 from __future__ import annotations
 
-import numpy as np
-
-from runtime.mission import episode_seed
+from runtime.mission import episode_generator
 from runtime.swarm_config import SwarmConfig
 from sim_bridge.mavlink.geo import Geo
 from sim_bridge.world_model import sample_world
 
 
 def episode_truth(cfg: SwarmConfig):
-    """``cfg``'s episode as the lock-step simulator and the bridge's simulated sonar
-    (``bridge.sitl_targets``) draw it: start cells, headings, targets, obstacles."""
+    """``cfg``'s episode as the lock-step simulator and the simulated sonar (``usv-swarm sonar``)
+    draw it: start cells, headings, targets, obstacles."""
     mc = cfg.mission_config()
-    return sample_world(mc, np.random.default_rng(episode_seed(mc.name, cfg.episode).spawn(2)[0]))
+    return sample_world(mc, episode_generator(mc.name, cfg.episode))
 
 
 def sonar_targets(cfg: SwarmConfig) -> list[int]:
-    """The flat cells ``y * W + x`` of the targets the bridges' simulated sonar answers to."""
+    """The flat cells ``y * W + x`` of the targets the simulated sonar (``usv-swarm sonar``) answers to."""
     w = cfg.mission_config().width
     return sorted(int(y) * w + int(x) for x, y in episode_truth(cfg).targets)
 
