@@ -33,8 +33,10 @@ def table(rows: list[dict]) -> str:
     """Markdown: one row per (policy, protocol, episode set)."""
     order = {p: i for i, p in enumerate(ORDER)}
     by = {(r["policy"], r["protocol"], r["first_episode"], r["rule"], r["scenario"]): r for r in rows}
-    sets = sorted({(r["policy"], r["protocol"], r["first_episode"], r["episodes"]) for r in rows},
-                  key=lambda k: (k[1], order.get(k[0], len(order)), -k[2]))  # fmt: skip
+    sets = sorted(
+        {(r["policy"], r["protocol"], r["first_episode"], r["episodes"]) for r in rows},
+        key=lambda k: (k[1], order.get(k[0], len(order)), -k[2]),
+    )
     out = [
         "| policy | protocol | episodes | collision episodes, paper rule | joint rule "
         "| sum of nine mean times, paper rule | joint rule | paired change (joint - paper) "
@@ -56,9 +58,11 @@ def table(rows: list[dict]) -> str:
         ]
         change = sum(float(d.mean()) for d in diffs)
         se = float(np.sqrt(sum(d.var(ddof=1) / d.size for d in diffs)))
-        out.append(f"| {pol} | {protocol} | {first}..{first + n - 1} | {coll['paper']} of {9 * n} | "
-                   f"{coll['joint']} | {total['paper']:.1f} | {total['joint']:.1f} | {change:+.1f} ± {se:.1f} | "
-                   f"{fail['paper']} | {fail['joint']} |")  # fmt: skip
+        out.append(
+            f"| {pol} | {protocol} | {first}..{first + n - 1} | {coll['paper']} of {9 * n} | "
+            f"{coll['joint']} | {total['paper']:.1f} | {total['joint']:.1f} | {change:+.1f} ± {se:.1f} | "
+            f"{fail['paper']} | {fail['joint']} |"
+        )
     return "\n".join(out)
 
 
@@ -88,13 +92,20 @@ def main() -> None:
                 res = run(cfg, pol, episodes, workers=a.workers, policy_kwargs=kwargs, progress=False)
                 row = summarize(res, cfg, pol)
                 times = res["search_time"] if a.protocol == "paper" else res["field_time"]
-                row.update(rule=rule, first_episode=a.first_episode, collisions=int(res["collided"].sum()),
-                           collided_episodes=[int(e) for e in res["episode"][res["collided"]]],
-                           times=[int(t) for t in times])  # fmt: skip
+                row.update(
+                    rule=rule,
+                    first_episode=a.first_episode,
+                    collisions=int(res["collided"].sum()),
+                    collided_episodes=[int(e) for e in res["episode"][res["collided"]]],
+                    times=[int(t) for t in times],
+                )
                 with a.out.open("a") as f:
                     f.write(json.dumps(row) + "\n")
-                print(f"{pol} {name} {rule}: mean {row['search_time_mean']:.1f} failures {row['failures']} "
-                      f"collisions {row['collisions']}", flush=True)  # fmt: skip
+                print(
+                    f"{pol} {name} {rule}: mean {row['search_time_mean']:.1f} failures {row['failures']} "
+                    f"collisions {row['collisions']}",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

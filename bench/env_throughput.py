@@ -195,8 +195,10 @@ def main() -> None:
         "core": [],
     }
 
-    print(f"\nParallelEnv (evidence) vs DSSE {dsse or '-'}: {AGENTS} agents, random allowed actions, "
-          f"{args.env_steps} env steps x {args.repeats} alternating repeats, medians")  # fmt: skip
+    print(
+        f"\nParallelEnv (evidence) vs DSSE {dsse or '-'}: {AGENTS} agents, random allowed actions, "
+        f"{args.env_steps} env steps x {args.repeats} alternating repeats, medians"
+    )
     print(f"{'grid':>9s} {'ParallelEnv':>14s} {'DSSE':>14s} {'ratio':>7s}   (vehicle-steps/s)")
     for size in (40, 100):
         r = compare(size, args.env_steps, args.repeats, dsse is not None)

@@ -37,8 +37,10 @@ def read_rows(path: Path) -> list[dict]:
 def table(rows: list[dict]) -> str:
     """Markdown: one row per (policy, episode set), one cell per scenario: mean / p90 (success)."""
     order = {p: i for i, p in enumerate(ORDER)}
-    sets = sorted({(r["policy"], r["first_episode"], r["episodes"]) for r in rows},
-                  key=lambda k: (order.get(k[0], len(order)), -k[1]))  # fmt: skip
+    sets = sorted(
+        {(r["policy"], r["first_episode"], r["episodes"]) for r in rows},
+        key=lambda k: (order.get(k[0], len(order)), -k[1]),
+    )
     by = {(r["policy"], r["first_episode"], r["scenario"]): r for r in rows}
     sweep = {r["scenario"]: r["full_sweep"] for r in rows}
     head = "| policy | episodes | " + " | ".join(SCENARIOS) + " |"
@@ -48,8 +50,12 @@ def table(rows: list[dict]) -> str:
         cells = []
         for s in SCENARIOS:
             r = by.get((pol, first, s))
-            cells.append("" if r is None else f"{r['search_time_mean']:.0f} / {r['search_time_p90']:.0f} "
-                         f"({100 * r['accuracy']:.1f} %{', ' + str(r['collisions']) + ' coll.' if r['collisions'] else ''})")  # fmt: skip
+            cells.append(
+                ""
+                if r is None
+                else f"{r['search_time_mean']:.0f} / {r['search_time_p90']:.0f} "
+                f"({100 * r['accuracy']:.1f} %{', ' + str(r['collisions']) + ' coll.' if r['collisions'] else ''})"
+            )
         out.append(f"| {pol} | {first}..{first + n - 1} | " + " | ".join(cells) + " |")
     return "\n".join(out)
 
@@ -77,13 +83,20 @@ def main() -> None:
             episodes = range(a.first_episode, a.first_episode + a.episodes)
             res = run(cfg, pol, episodes, workers=a.workers, policy_kwargs=kwargs, progress=False)
             row = summarize(res, cfg, pol)
-            row.update(first_episode=a.first_episode, collisions=int(res["collided"].sum()),
-                       p_missed_mean=float(res["p_missed"].mean()), p_false_mean=float(res["p_false"].mean()))  # fmt: skip
+            row.update(
+                first_episode=a.first_episode,
+                collisions=int(res["collided"].sum()),
+                p_missed_mean=float(res["p_missed"].mean()),
+                p_false_mean=float(res["p_false"].mean()),
+            )
             with a.out.open("a") as f:
                 f.write(json.dumps(row) + "\n")
-            print(f"{name} {pol}: mean {row['search_time_mean']:.1f} p90 {row['search_time_p90']:.0f} "
-                  f"success {100 * row['accuracy']:.1f} % collisions {row['collisions']} "
-                  f"(full sweep {row['full_sweep']})", flush=True)  # fmt: skip
+            print(
+                f"{name} {pol}: mean {row['search_time_mean']:.1f} p90 {row['search_time_p90']:.0f} "
+                f"success {100 * row['accuracy']:.1f} % collisions {row['collisions']} "
+                f"(full sweep {row['full_sweep']})",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -53,9 +53,15 @@ def one(cfg: SwarmConfig, kill_at: int, out: Path) -> dict:
                 events["killed"] = k
 
         result = sw.follow(on_step)
-    return {"episode": cfg.episode, "victim": victim, "killed_at": events.get("killed", -1),
-            "found": bool(result["found"]), "search_time": int(result["search_time"]),
-            "collided": bool(result["collided"]), "wall_s": round(time.monotonic() - t0, 1)}  # fmt: skip
+    return {
+        "episode": cfg.episode,
+        "victim": victim,
+        "killed_at": events.get("killed", -1),
+        "found": bool(result["found"]),
+        "search_time": int(result["search_time"]),
+        "collided": bool(result["collided"]),
+        "wall_s": round(time.monotonic() - t0, 1),
+    }
 
 
 @click.command()
@@ -70,18 +76,29 @@ def main(scenario: str, policy: str, episodes: int, kill_at: int, json_out: Path
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for e in range(episodes):
-            cfg = SwarmConfig(mission=f"lost{e}", scenario=scenario, policy=policy, episode=e,
-                              step_period=0.01, overrides={"fusion": "evidence"},
-                              net=NetConfig(lease_ms=1000))  # fmt: skip
+            cfg = SwarmConfig(
+                mission=f"lost{e}",
+                scenario=scenario,
+                policy=policy,
+                episode=e,
+                step_period=0.01,
+                overrides={"fusion": "evidence"},
+                net=NetConfig(lease_ms=1000),
+            )
             rows.append(one(cfg, kill_at, Path(tmp) / f"e{e}"))
             r = rows[-1]
-            print(f"episode {e}: vehicle {r['victim']} killed at step {r['killed_at']}, "
-                  f"{'found' if r['found'] else 'not found'} at {r['search_time']} ({r['wall_s']} s)", flush=True)  # fmt: skip
+            print(
+                f"episode {e}: vehicle {r['victim']} killed at step {r['killed_at']}, "
+                f"{'found' if r['found'] else 'not found'} at {r['search_time']} ({r['wall_s']} s)",
+                flush=True,
+            )
     found = np.array([r["found"] for r in rows])
     times = np.array([r["search_time"] for r in rows])
-    print(f"{scenario} / {policy}, one boat of the middle strip lost at step {kill_at}, episodes 0..{episodes - 1}: "
-          f"found {found.sum()} of {episodes}, mean search time {times.mean():.1f} (k_max counted for the rest), "
-          f"collisions {sum(r['collided'] for r in rows)}")  # fmt: skip
+    print(
+        f"{scenario} / {policy}, one boat of the middle strip lost at step {kill_at}, episodes 0..{episodes - 1}: "
+        f"found {found.sum()} of {episodes}, mean search time {times.mean():.1f} (k_max counted for the rest), "
+        f"collisions {sum(r['collided'] for r in rows)}"
+    )
     print("machine:", json.dumps(machine()))
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)

@@ -78,14 +78,37 @@ def bench_tick(ticks: int) -> dict[str, list[float]]:
         swarm = np.array([[x, y], [x + 3, y], [x, y + 4], [0, 0], [99, 99]])
         belief_p = pad_map(vm.t[None], pad, 0.0)
         block = block_uncertainty(vm.t[None], mc.sensor, mc.obs.blocks) if mc.obs.global_summary else None
-        obs = observe(belief_p, inside_p, pad_map(vm.obstacles, pad, True), pos, head, (swarm - pos)[None],
-                      np.array([[False, True, True, True, True]]), mc.obs, mc.sensor, block_eta=block,
-                      shape=(mc.width, mc.height), progress=np.array([k / mc.k_max]))  # fmt: skip
+        obs = observe(
+            belief_p,
+            inside_p,
+            pad_map(vm.obstacles, pad, True),
+            pos,
+            head,
+            (swarm - pos)[None],
+            np.array([[False, True, True, True, True]]),
+            mc.obs,
+            mc.sensor,
+            block_eta=block,
+            shape=(mc.width, mc.height),
+            progress=np.array([k / mc.k_max]),
+        )
         t4 = time.perf_counter()
-        s = Situation(pos=pos, heading=head, mask=mask, vehicle=np.array([0]), step=np.array([k]),
-                      swarm_pos=swarm[None], swarm_known=np.ones((1, 5), dtype=bool), belief_p=belief_p,
-                      inside_p=inside_p, shape=(mc.width, mc.height), spec=mc.obs, sensor=mc.sensor,
-                      rngs=[rng], observation=lambda obs=obs: obs)  # fmt: skip
+        s = Situation(
+            pos=pos,
+            heading=head,
+            mask=mask,
+            vehicle=np.array([0]),
+            step=np.array([k]),
+            swarm_pos=swarm[None],
+            swarm_known=np.ones((1, 5), dtype=bool),
+            belief_p=belief_p,
+            inside_p=inside_p,
+            shape=(mc.width, mc.height),
+            spec=mc.obs,
+            sensor=mc.sensor,
+            rngs=[rng],
+            observation=lambda obs=obs: obs,
+        )
         a = int(policy.act(s)[0])
         t5 = time.perf_counter()
         times["map update"].append(t1 - t0)
@@ -129,8 +152,12 @@ def bench_signing(n: int = 2000) -> dict:
             keyring.verify(0, signed)
             t_check.append(time.perf_counter() - t1)
             t_sign.append(t1 - t0)
-        out[name] = {"bytes": len(m), "signed_bytes": len(signed), "sign_us": float(np.median(t_sign) * 1e6),
-                     "check_us": float(np.median(t_check) * 1e6)}  # fmt: skip
+        out[name] = {
+            "bytes": len(m),
+            "signed_bytes": len(signed),
+            "sign_us": float(np.median(t_sign) * 1e6),
+            "check_us": float(np.median(t_check) * 1e6),
+        }
     return out
 
 
@@ -172,8 +199,15 @@ def bench_wire(steps: int, secure: bool = False) -> dict:
 def bench_rate(sizes: list[int], steps: int) -> list[dict]:
     rows = []
     for n in sizes:
-        cfg = SwarmConfig(mission=f"rate{n}", scenario="paper-c2", vehicles=n, policy="lawnmower", step_period=0.5,
-                          start_timeout=120, overrides={"fusion": "evidence", "k_max": steps, "protocol": "field"})  # fmt: skip
+        cfg = SwarmConfig(
+            mission=f"rate{n}",
+            scenario="paper-c2",
+            vehicles=n,
+            policy="lawnmower",
+            step_period=0.5,
+            start_timeout=120,
+            overrides={"fusion": "evidence", "k_max": steps, "protocol": "field"},
+        )
         stamps: list[tuple[int, float]] = []
         with tempfile.TemporaryDirectory() as tmp, LocalSwarm(cfg, Path(tmp)) as sw:
             res = sw.follow(lambda k, stamps=stamps: stamps.append((k, time.monotonic())))
@@ -207,8 +241,10 @@ def main() -> None:
         wire = bench_wire(args.wire_steps, secure)
         bpv = wire["bytes_per_vehicle_step"]
         mode = "secure: mTLS, access control, signed maps" if secure else "plain"
-        print(f"bytes on the wire per vehicle per step (paper-c2, 5 vehicles, evidence, lawnmower, {wire['steps']} steps, "
-              f"shared memory off, {mode}):")  # fmt: skip
+        print(
+            f"bytes on the wire per vehicle per step (paper-c2, 5 vehicles, evidence, lawnmower, {wire['steps']} steps, "
+            f"shared memory off, {mode}):"
+        )
         for kind, b in sorted(bpv.items()):
             print(f"  {kind:12s} {b:8.1f} B")
         print(

@@ -67,8 +67,14 @@ def figures(run) -> dict:
         (t0, k0), (t1, k1) = run.steps[i][0], run.steps[i][-1]
         per_cell.append((t1 - t0) / max(k1 - k0, 1))
     first = min(s[0][0] for s in run.steps.values())
-    out = {"arm_s": arm, "found": run.found_step, "field": max(run.status[i][-1]["step"] for i in range(n)),
-           "wall_s": run.ended - first, "s_per_cell": per_cell, "codes_ok": all(c == 0 for c in run.codes.values())}  # fmt: skip
+    out = {
+        "arm_s": arm,
+        "found": run.found_step,
+        "field": max(run.status[i][-1]["step"] for i in range(n)),
+        "wall_s": run.ended - first,
+        "s_per_cell": per_cell,
+        "codes_ok": all(c == 0 for c in run.codes.values()),
+    }
     out["xte_m"], out["outside"] = [], 0
     mc, geo = run.cfg.mission_config(), run.geo
     for i in range(n):
@@ -139,37 +145,67 @@ def main() -> None:
     if folder is None:
         print("no SITL bundle ($USV_SITL_DIR or <repo>/../shared/sitl); nothing to measure")
         return
-    print(f"machine: {machine()}; SITL speedup {a.speedup}; small scenario, episode {a.episode}; "
-          f"lead_cells {a.lead_cells}; wind {a.wind} m/s from {a.wind_dir} deg; current {a.current} m/s "
-          f"towards {a.current_dir} deg; end mode {a.end_mode}; "
-          f"bridge mode {a.mode}")  # fmt: skip
-    sea = {**({"SIM_WIND_SPD": a.wind, "SIM_WIND_DIR": a.wind_dir} if a.wind else {}),
-           **({"SIM_TIDE_SPEED": a.current, "SIM_TIDE_DIR": a.current_dir} if a.current else {})}  # fmt: skip
-    bridge = {"lead_cells": a.lead_cells, "end_mode": a.end_mode, "mode": a.mode, "time_limit_s": a.time_limit,
-              "failsafe_s": max(5.0, 3.0 * a.speedup)}  # fmt: skip
+    print(
+        f"machine: {machine()}; SITL speedup {a.speedup}; small scenario, episode {a.episode}; "
+        f"lead_cells {a.lead_cells}; wind {a.wind} m/s from {a.wind_dir} deg; current {a.current} m/s "
+        f"towards {a.current_dir} deg; end mode {a.end_mode}; "
+        f"bridge mode {a.mode}"
+    )
+    sea = {
+        **({"SIM_WIND_SPD": a.wind, "SIM_WIND_DIR": a.wind_dir} if a.wind else {}),
+        **({"SIM_TIDE_SPEED": a.current, "SIM_TIDE_DIR": a.current_dir} if a.current else {}),
+    }
+    bridge = {
+        "lead_cells": a.lead_cells,
+        "end_mode": a.end_mode,
+        "mode": a.mode,
+        "time_limit_s": a.time_limit,
+        "failsafe_s": max(5.0, 3.0 * a.speedup),
+    }
     jobs = [(int(n), 0) for n in a.boats.split(",")] + ([(3, 10)] if a.kill else [])
     for n, kill in jobs:
         with tempfile.TemporaryDirectory() as tmp:
-            run = run_mission(folder, n, Path(tmp), a.speedup, a.episode, kill_at=kill, sim_params=sea or None,
-                              watch_after_s=a.watch_after, timeout=a.time_limit + 120.0,
-                              overrides={"max_missed": a.max_missed}, **bridge)  # fmt: skip
+            run = run_mission(
+                folder,
+                n,
+                Path(tmp),
+                a.speedup,
+                a.episode,
+                kill_at=kill,
+                sim_params=sea or None,
+                watch_after_s=a.watch_after,
+                timeout=a.time_limit + 120.0,
+                overrides={"max_missed": a.max_missed},
+                **bridge,
+            )
             f, ref = figures(run), lockstep(run)
         arm = ", ".join(f"{v:.1f}" for v in f["arm_s"])
         cell = ", ".join(f"{v:.2f}" for v in f["s_per_cell"])
-        print(f"{n} boat(s){' (kill and restart)' if kill else ''}: arm {arm} s; found at step {f['found']} "
-              f"(lock-step {ref['found']}), field rule at step {f['field']} (lock-step {ref['field']}); "
-              f"wall {f['wall_s']:.1f} s; s/cell {cell} (mean {np.mean(f['s_per_cell']):.2f}); "
-              f"all exited 0: {f['codes_ok']}", flush=True)  # fmt: skip
-        xte = "; ".join(f"{np.mean(x):.2f} / {np.percentile(x, 95):.2f} / {np.max(x):.2f}" if x else "none"
-                        for x in f["xte_m"])  # fmt: skip
-        print(f"  cross-track error per boat, mean / p95 / max m: {xte}; targets outside the area: "
-              f"{f['outside']}; ended: {f['ended']}; SITL read back {run.sim_params}", flush=True)  # fmt: skip
+        print(
+            f"{n} boat(s){' (kill and restart)' if kill else ''}: arm {arm} s; found at step {f['found']} "
+            f"(lock-step {ref['found']}), field rule at step {f['field']} (lock-step {ref['field']}); "
+            f"wall {f['wall_s']:.1f} s; s/cell {cell} (mean {np.mean(f['s_per_cell']):.2f}); "
+            f"all exited 0: {f['codes_ok']}",
+            flush=True,
+        )
+        xte = "; ".join(
+            f"{np.mean(x):.2f} / {np.percentile(x, 95):.2f} / {np.max(x):.2f}" if x else "none"
+            for x in f["xte_m"]
+        )
+        print(
+            f"  cross-track error per boat, mean / p95 / max m: {xte}; targets outside the area: "
+            f"{f['outside']}; ended: {f['ended']}; SITL read back {run.sim_params}",
+            flush=True,
+        )
         if a.end_mode == "RTL" or a.watch_after:
             home = ", ".join(f"{d:.1f}" for d in f["home_m"])
             print(f"  {a.watch_after:.0f} s after the end, metres from home per boat: {home}", flush=True)
         if kill:
-            print(f"  kill-to-HOLD {f['kill_to_hold_s']:.2f} s, restart-to-moving {f['restart_to_moving_s']:.2f} s, "
-                  f"restart-to-step {f['restart_to_step_s']:.2f} s", flush=True)  # fmt: skip
+            print(
+                f"  kill-to-HOLD {f['kill_to_hold_s']:.2f} s, restart-to-moving {f['restart_to_moving_s']:.2f} s, "
+                f"restart-to-step {f['restart_to_step_s']:.2f} s",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -27,8 +27,14 @@ from sim_bridge.swarm import LocalSwarm
 
 
 def one_start(i: int, k_max: int, clients: int, pause: float, folder: Path) -> dict:
-    cfg = SwarmConfig(mission=f"boot{i}", scenario="small", vehicles=5, policy="lawnmower", episode=i,
-                      overrides={"fusion": "evidence", "k_max": k_max})  # fmt: skip
+    cfg = SwarmConfig(
+        mission=f"boot{i}",
+        scenario="small",
+        vehicles=5,
+        policy="lawnmower",
+        episode=i,
+        overrides={"fusion": "evidence", "k_max": k_max},
+    )
     out = folder / f"run{i}"
     t0 = time.monotonic()
     with LocalSwarm(cfg, out) as sw:
@@ -40,8 +46,16 @@ def one_start(i: int, k_max: int, clients: int, pause: float, folder: Path) -> d
     codes = result["agent_exit_codes"]
     fatal = [j for j in range(5) if "Fatal Python error" in (out / f"agent{j}.log").read_text()]
     crashed = sorted({j for j, c in enumerate(codes) if c != 0} | set(fatal))
-    return {"codes": codes, "crashed": crashed, "fatal": fatal, "ok": tally.ok, "bad": len(tally.bad),
-            "errors": tally.errors, "seconds": time.monotonic() - t0, "out": str(out)}  # fmt: skip
+    return {
+        "codes": codes,
+        "crashed": crashed,
+        "fatal": fatal,
+        "ok": tally.ok,
+        "bad": len(tally.bad),
+        "errors": tally.errors,
+        "seconds": time.monotonic() - t0,
+        "out": str(out),
+    }
 
 
 def main() -> None:
@@ -66,12 +80,18 @@ def main() -> None:
     crashes = sum(len(r["crashed"]) for r in runs)
     secs = sorted(r["seconds"] for r in runs)
     print(f"machine: {machine()}")
-    print(f"{args.starts} starts of a 5-vehicle swarm (small scenario, lawnmower, evidence, k_max {args.k_max}, "
-          f"episodes 0..{args.starts - 1}), {args.clients} querying clients, {args.pause} s between rounds")  # fmt: skip
-    print(f"agents crashed: {crashes} of {5 * args.starts} in {sum(1 for r in runs if r['crashed'])} starts; "
-          f"fatal-signal stacks: {sum(len(r['fatal']) for r in runs)}; agent exit codes {dict(codes)}")  # fmt: skip
-    print(f"query replies: {sum(r['ok'] for r in runs)} decoded, {sum(r['bad'] for r in runs)} undecodable, "
-          f"{sum(r['errors'] for r in runs)} error replies")  # fmt: skip
+    print(
+        f"{args.starts} starts of a 5-vehicle swarm (small scenario, lawnmower, evidence, k_max {args.k_max}, "
+        f"episodes 0..{args.starts - 1}), {args.clients} querying clients, {args.pause} s between rounds"
+    )
+    print(
+        f"agents crashed: {crashes} of {5 * args.starts} in {sum(1 for r in runs if r['crashed'])} starts; "
+        f"fatal-signal stacks: {sum(len(r['fatal']) for r in runs)}; agent exit codes {dict(codes)}"
+    )
+    print(
+        f"query replies: {sum(r['ok'] for r in runs)} decoded, {sum(r['bad'] for r in runs)} undecodable, "
+        f"{sum(r['errors'] for r in runs)} error replies"
+    )
     print(
         f"seconds per start (launch to last agent out): median {secs[len(secs) // 2]:.1f}, max {secs[-1]:.1f}"
     )

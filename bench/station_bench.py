@@ -58,8 +58,10 @@ class Load:
         self.cfg, self.mc = cfg, cfg.mission_config()
         self.mid, m, n = codec.mission_id(cfg.mission), cfg.mission, self.mc.n_vehicles
         block = zenoh.CongestionControl.BLOCK
-        self.pubs = {t: [s.declare_publisher(keys.vehicle_key(m, i, t), congestion_control=block) for i in range(n)]
-                     for t in ("pose", "map", "map/delta", "cmd", "status")}  # fmt: skip
+        self.pubs = {
+            t: [s.declare_publisher(keys.vehicle_key(m, i, t), congestion_control=block) for i in range(n)]
+            for t in ("pose", "map", "map/delta", "cmd", "status")
+        }
         self.world = s.declare_publisher(keys.world_status(m), congestion_control=block)
         self.tokens = [s.liveliness().declare_token(keys.alive(m, i)) for i in range(n)]
         self.tokens.append(s.liveliness().declare_token(keys.alive(m, "world")))
@@ -88,13 +90,19 @@ class Load:
                     codec.encode_map(self.mid, i, self.seq, k, MapKind.COUNTS, self.counts[i])
                 )
             else:
-                self.pubs["map/delta"][i].put(codec.encode_delta(self.mid, i, self.seq, k, MapKind.COUNTS, shape, k - 1,
-                                                                 cells, flat[:, cells]))  # fmt: skip
+                self.pubs["map/delta"][i].put(
+                    codec.encode_delta(
+                        self.mid, i, self.seq, k, MapKind.COUNTS, shape, k - 1, cells, flat[:, cells]
+                    )
+                )
             declared = np.flatnonzero(flat[0] >= 3)[:5]
             self.pubs["cmd"][i].put(codec.encode_cmd(self.mid, i, self.seq, k + 1, 6, False, declared))
             if k % 10 == 0:
-                self.pubs["status"][i].put(codec.encode_status(self.mid, i, self.seq, k,
-                                                               {"vehicle": i, "step": k, "dropped": {}, "policy": "bench"}))  # fmt: skip
+                self.pubs["status"][i].put(
+                    codec.encode_status(
+                        self.mid, i, self.seq, k, {"vehicle": i, "step": k, "dropped": {}, "policy": "bench"}
+                    )
+                )
             self.pos[i, 1] = (y + 1) % mc.height
         sent = time.time()
         self.world.put(codec.encode_status(self.mid, 0, self.seq, k, {"state": "running", "step": k}))
@@ -112,18 +120,28 @@ def main() -> None:
     if find_chromium() is None:
         sys.exit("station_bench: needs chromium (apt-get install chromium)")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    cfg = SwarmConfig(mission="bench", scenario=a.scenario, vehicles=a.vehicles, overrides={"fusion": "evidence"},
-                      net=NetConfig(mode="client", connect=[endpoint]))  # fmt: skip
+    cfg = SwarmConfig(
+        mission="bench",
+        scenario=a.scenario,
+        vehicles=a.vehicles,
+        overrides={"fusion": "evidence"},
+        net=NetConfig(mode="client", connect=[endpoint]),
+    )
     mc = cfg.mission_config()
     print(f"machine: {machine()}")
-    print(f"load: {a.vehicles} vehicles on {mc.width}x{mc.height} ({a.scenario}), {a.rate:g} steps/s, "
-          f"disc r_s={mc.obs.r_s}; {a.warmup:g} s warm-up, {a.seconds:g} s measured")  # fmt: skip
+    print(
+        f"load: {a.vehicles} vehicles on {mc.width}x{mc.height} ({a.scenario}), {a.rate:g} steps/s, "
+        f"disc r_s={mc.obs.r_s}; {a.warmup:g} s warm-up, {a.seconds:g} s measured"
+    )
     with tempfile.TemporaryDirectory() as tmp, session(NetConfig(mode="router", listen=[endpoint])) as s:
         path = Path(tmp) / "swarm.json"
         path.write_text(cfg.to_json())
         addr = f"127.0.0.1:{free_port()}"
-        station = subprocess.Popen([sys.executable, "-m", "usv_swarm", "station", "--config", str(path), "--http", addr],
-                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        station = subprocess.Popen(
+            [sys.executable, "-m", "usv_swarm", "station", "--config", str(path), "--http", addr],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         try:
             wait_listening(f"tcp/{addr}", station)
             load = Load(s, cfg)
@@ -166,17 +184,23 @@ def main() -> None:
         finally:
             stop([station])
     dom_ms = np.array(dom) * 1e3
-    print(f"station: CPU {100 * cpu / wall:.1f} % of one core ({cpu:.2f} s over {wall:.1f} s); "
-          f"page shows {shown} vehicles alive")  # fmt: skip
+    print(
+        f"station: CPU {100 * cpu / wall:.1f} % of one core ({cpu:.2f} s over {wall:.1f} s); "
+        f"page shows {shown} vehicles alive"
+    )
     print(
         f"load achieved: {(k - k0) / wall:.2f} steps/s ({(k - k0) * a.vehicles / wall:.0f} vehicle-steps/s)"
     )
     print(f"page: {frames / wall:.2f} frames/s")
-    print(f"latency station->page: p50 {np.percentile(lat, 50):.0f} ms, p95 {np.percentile(lat, 95):.0f} ms, "
-          f"max {lat.max():.0f} ms ({lat.size} frames)")  # fmt: skip
+    print(
+        f"latency station->page: p50 {np.percentile(lat, 50):.0f} ms, p95 {np.percentile(lat, 95):.0f} ms, "
+        f"max {lat.max():.0f} ms ({lat.size} frames)"
+    )
     print(f"link lost: token undeclared -> page shows 'lost' in {lost_ms:.0f} ms (one vehicle, once)")
-    print(f"latency publish->DOM: p50 {np.percentile(dom_ms, 50):.0f} ms, p95 {np.percentile(dom_ms, 95):.0f} ms "
-          f"({dom_ms.size} updates of the step field)")  # fmt: skip
+    print(
+        f"latency publish->DOM: p50 {np.percentile(dom_ms, 50):.0f} ms, p95 {np.percentile(dom_ms, 95):.0f} ms "
+        f"({dom_ms.size} updates of the step field)"
+    )
 
 
 if __name__ == "__main__":

@@ -58,10 +58,17 @@ def main() -> None:
     step_path = f"compiled (numba {kernel.numba.__version__})" if kernel.ENABLED else "numpy"
     print(f"machine: {machine()}\nbatched-core step: {step_path}; torch threads {args.threads}")
     base = TrainConfig(
-        scenarios=tuple(args.scenario.split(",")), fusion="evidence", multiscale=not args.paper_windows, total_steps=args.steps, num_envs=args.num_envs,
-        threads=args.threads, eval_every=0, checkpoint_every=10**12, learning_starts=args.learning_starts,
+        scenarios=tuple(args.scenario.split(",")),
+        fusion="evidence",
+        multiscale=not args.paper_windows,
+        total_steps=args.steps,
+        num_envs=args.num_envs,
+        threads=args.threads,
+        eval_every=0,
+        checkpoint_every=10**12,
+        learning_starts=args.learning_starts,
         gradient_steps=args.gradient_steps,
-    )  # fmt: skip
+    )
     # a first short run compiles the core and warms torch, so neither counts below
     run(dataclasses.replace(base, total_steps=2_000, learning_starts=1_000))
     rows = {
@@ -69,8 +76,10 @@ def main() -> None:
         "full": run(base),
     }
     view = "paper windows" if args.paper_windows else "multi-scale view"
-    print(f"\n{args.scenario}, evidence fusion, {view}, obs {base.mission(base.scenarios[0]).obs.size}, {args.num_envs} episodes per core step, {args.steps} transitions, "
-          f"batch {base.batch_size} x {base.gradient_steps} gradient steps per core step")  # fmt: skip
+    print(
+        f"\n{args.scenario}, evidence fusion, {view}, obs {base.mission(base.scenarios[0]).obs.size}, {args.num_envs} episodes per core step, {args.steps} transitions, "
+        f"batch {base.batch_size} x {base.gradient_steps} gradient steps per core step"
+    )
     print(f"{'loop':10s} {'transitions/s':>14s} {'grad steps/s':>13s} {'1e7 transitions':>16s}")
     for name, r in rows.items():
         rate = r["transitions"] / r["wall_s"]

@@ -22,17 +22,16 @@ import numpy as np
 import zenoh
 
 from runtime import codec, keys, signing
-from runtime.avoid import collision_rule, rule_applies
 from runtime.clock import StepClock
 from runtime.codec import DecodeError, MsgType
+from runtime.decide import NO_POSE, SwarmView, decide
 from runtime.fusion import fusable, pose_ages
-from runtime.grid import M, allowed_mask, nearest_allowed
 from runtime.mapexchange import MapExchange
 from runtime.mapstate import VehicleMap
 from runtime.net import Counters, session
-from runtime.observe import block_uncertainty, observe, pad_map
+from runtime.observe import pad_map
 from runtime.peer import Peer
-from runtime.policies import Situation, make_policy
+from runtime.policies import make_policy
 from runtime.policies.onnx import model_layout
 from runtime.swarm_config import SwarmConfig
 
@@ -52,8 +51,15 @@ class Agent:
         self.mid = codec.mission_id(cfg.mission)
         self.shape = (self.mc.height, self.mc.width)
         self.inside_p = pad_map(np.ones(self.shape, dtype=bool), self.mc.obs.pad, False)
-        self.map = VehicleMap(vehicle, self.mc.n_vehicles, self.mc.width, self.mc.height, self.mc.fusion,
-                              self.mc.sensor, self.mc.obs.r_s)  # fmt: skip
+        self.map = VehicleMap(
+            vehicle,
+            self.mc.n_vehicles,
+            self.mc.width,
+            self.mc.height,
+            self.mc.fusion,
+            self.mc.sensor,
+            self.mc.obs.r_s,
+        )
         if cfg.policy == "ddqn":
             # the model carries its observation layout; the radii and the fusion must agree
             spec, _ = model_layout(self.mc.obs, cfg.model)
@@ -204,68 +210,44 @@ class Agent:
         ok = fusable(np.array(self.pos, dtype=np.float64), poses, ages[others], self.mc.obs.r_c, max_age)
         return [j for j, keep in zip(others, ok, strict=True) if keep]
 
-    def decide(self, step: int, now: float) -> int:
-        """Fused map -> observation -> collision rule or policy -> heading for step + 1."""
-        mc = self.mc
-        pos = np.array([self.pos])
-        head = np.array([self.heading])
-        mask = allowed_mask(
-            pos, head, mc.width, mc.height, mc.turn_limit, self.map.obstacles if mc.safety_filter else None
-        )
-        swarm = np.array([self.peers[j].pose[:2] if self.peers[j].pose is not None else (-10**6, -10**6)
-                          for j in range(mc.n_vehicles)])  # fmt: skip
-        swarm[self.me] = self.pos
+    def view(self, step: int, now: float) -> SwarmView:
+        """What this boat knows of every vehicle now (``runtime.decide``)."""
+        n = self.mc.n_vehicles
+        has_pose = np.array([j == self.me or p.pose is not None for j, p in enumerate(self.peers)])
+        pos = np.array([p.pose[:2] if p.pose is not None else (NO_POSE, NO_POSE) for p in self.peers])
+        heading = np.array([p.pose[2] if p.pose is not None else 0 for p in self.peers])
+        pos[self.me], heading[self.me] = self.pos, self.heading
         ages, max_age = self._pose_ages(step, now)
-        alive = np.array([j == self.me or self.peers[j].alive for j in range(mc.n_vehicles)])
+        alive = np.array([j == self.me or p.alive for j, p in enumerate(self.peers)])
         # a lost boat holds its cell (the world holds it; a stopped bridge leaves it holding): its
         # last pose stays known however old (no step waits for it), and the rule keeps clear of it
-        lost = ~alive & (swarm[:, 0] > -(10**6))
-        known = (ages <= max_age) | (np.arange(mc.n_vehicles) == self.me) | lost
-        pad = mc.obs.pad
-        belief_p = pad_map(self.map.t[None], pad, 0.0)
-        inside_p = self.inside_p
+        known = (ages <= max_age) | (np.arange(n) == self.me) | (~alive & has_pose)
+        return SwarmView(pos=pos, heading=heading, known=known, alive=alive)
 
-        def observation() -> np.ndarray:
-            rel = (swarm - pos[0])[None]
-            block = (
-                block_uncertainty(self.map.t[None], mc.sensor, mc.obs.blocks)
-                if mc.obs.global_summary
-                else None
-            )
-            return observe(belief_p, inside_p, pad_map(self.map.obstacles, pad, True), pos, head, rel,
-                           (known & (np.arange(mc.n_vehicles) != self.me))[None], mc.obs, mc.sensor,
-                           block_eta=block, shape=(mc.width, mc.height),
-                           progress=np.array([step / mc.k_max]))  # fmt: skip
-
-        s = Situation(pos=pos, heading=head, mask=mask, vehicle=np.array([self.me]), step=np.array([step]),
-                      swarm_pos=swarm[None], swarm_known=known[None], belief_p=belief_p, inside_p=inside_p,
-                      shape=(mc.width, mc.height), spec=mc.obs, sensor=mc.sensor, rngs=[self.rng],
-                      observation=observation, swarm_alive=alive[None], completion=mc.completion)  # fmt: skip
-        a = nearest_allowed(self.policy.act(s), mask, head)
-        rows = np.flatnonzero(known)  # the rule sees the vehicles whose poses are fresh
-        sub = swarm[rows][None]
-        if mc.avoidance and rule_applies(sub, mc.obs.r_d, mc.collision_rule)[0]:
-            # every boat works out the same joint answer from the same poses: each neighbour's
-            # masks from its pose and this boat's known obstacles; a lost boat holds its cell
-            heads = np.array([[self.heading if j == self.me else self.peers[j].pose[2] for j in rows]])
-            obst = self.map.obstacles if mc.safety_filter else None
-            masks = allowed_mask(sub, heads, mc.width, mc.height, mc.turn_limit, obst)
-            wide = allowed_mask(sub, heads, mc.width, mc.height, M // 2, obst)
-            held = ~alive[rows]
-            masks[0, held], wide[0, held] = False, False
-            req = np.where(rows == self.me, a[0], heads[0])[None]
-            taken, _ = collision_rule(mc.collision_rule, sub, heads, masks, wide, req, mc.obs.r_d)
-            a = taken[:, rows == self.me][0]
-        return int(a[0])
+    def decide(self, step: int, now: float) -> int:
+        """The heading for step + 1 (``runtime.decide``, from this boat's view and fused map)."""
+        return decide(
+            self.mc, self.policy, self.me, self.view(step, now), self.map, self.inside_p, step, self.rng
+        )
 
     def status(self) -> dict:
-        peers = {j: {"alive": p.alive, "map_step": p.map_step, "pose_step": p.pose_step}
-                 for j, p in enumerate(self.peers) if j != self.me}  # fmt: skip
-        return {"vehicle": self.me, "step": self.step, "received": self.counters.received,
-                "dropped": self.counters.snapshot(), "policy": self.cfg.policy, "peers": peers,
-                "fused": {j: int(self.fused_step[j]) for j in peers},
-                "fusions": {j: int(self.fusions[j]) for j in peers},
-                "missed_scans": self.missed_scans, "clock_jumps": self.clock.jumps}  # fmt: skip
+        peers = {
+            j: {"alive": p.alive, "map_step": p.map_step, "pose_step": p.pose_step}
+            for j, p in enumerate(self.peers)
+            if j != self.me
+        }
+        return {
+            "vehicle": self.me,
+            "step": self.step,
+            "received": self.counters.received,
+            "dropped": self.counters.snapshot(),
+            "policy": self.cfg.policy,
+            "peers": peers,
+            "fused": {j: int(self.fused_step[j]) for j in peers},
+            "fusions": {j: int(self.fusions[j]) for j in peers},
+            "missed_scans": self.missed_scans,
+            "clock_jumps": self.clock.jumps,
+        }
 
     # --------------------------------------------------------------- loop
     def try_step(self, pubs: dict[str, zenoh.Publisher], now: float) -> None:
@@ -327,9 +309,18 @@ class Agent:
             for j in new:
                 self.peers[j].fused_map = self.peers[j].map_step
             self.map.fuse_consensus({j: self.peers[j].t for j in new})
-        heading = self.decide(k, now)
-        self.last_cmd = codec.encode_cmd(self.mid, self.me, self.maps.seq(), k + 1, heading, self.map.complete(int(self.mc.field_tolerance * self.mc.cells)),
-                                         self.map.declared_cells())  # fmt: skip
+        heading = decide(
+            self.mc, self.policy, self.me, self.view(k, now), self.map, self.inside_p, k, self.rng
+        )
+        self.last_cmd = codec.encode_cmd(
+            self.mid,
+            self.me,
+            self.maps.seq(),
+            k + 1,
+            heading,
+            self.map.complete(int(self.mc.field_tolerance * self.mc.cells)),
+            self.map.declared_cells(),
+        )
         pubs["cmd"].put(self.last_cmd)
         self.cmd_at = now
         self.step, self.pending = k, None
@@ -345,9 +336,11 @@ class Agent:
                 s.declare_subscriber(keys.vehicle_key(m, "*", t), self.on_sample)
                 for t in ("pose", "map", "map/delta")
             ]
-            subs += [s.declare_subscriber(keys.vehicle_key(m, me, "scan"), self.on_sample),
-                     s.declare_subscriber(keys.vehicle_key(m, "*", "bridge"), self.on_sample),
-                     s.declare_subscriber(keys.world_status(m), self.on_sample)]  # fmt: skip
+            subs += [
+                s.declare_subscriber(keys.vehicle_key(m, me, "scan"), self.on_sample),
+                s.declare_subscriber(keys.vehicle_key(m, "*", "bridge"), self.on_sample),
+                s.declare_subscriber(keys.world_status(m), self.on_sample),
+            ]
             live = s.liveliness().declare_subscriber(keys.alive(m), history=True, handler=self.on_alive)
             qs = [
                 s.declare_queryable(keys.vehicle_key(m, me, t), self.maps.on_query)
@@ -363,8 +356,11 @@ class Agent:
             used = self.maps.recover(s)
             token = s.liveliness().declare_token(keys.alive(m, me))
             seen = int((self.map.own.sum(0) > 0).sum())
-            print(f"agent {me}: up ({cfg.policy}, {self.mc.fusion}); recovered {used} map(s) from the swarm, "
-                  f"own evidence on {seen} cells", flush=True)  # fmt: skip
+            print(
+                f"agent {me}: up ({cfg.policy}, {self.mc.fusion}); recovered {used} map(s) from the swarm, "
+                f"own evidence on {seen} cells",
+                flush=True,
+            )
             code, holding = 0, False
             self.world_heard = time.monotonic()
             while not self.done:
@@ -379,7 +375,11 @@ class Agent:
                 now = time.monotonic()
                 self.try_step(pubs, now)
                 if self.boat_left == (token is not None):  # away, the others take its strip over
-                    token = token.undeclare() if token is not None else s.liveliness().declare_token(keys.alive(m, me))  # fmt: skip
+                    token = (
+                        token.undeclare()
+                        if token is not None
+                        else s.liveliness().declare_token(keys.alive(m, me))
+                    )
                     print(
                         f"agent {me}: its boat {'is back' if token else 'left (its bridge stopped)'}",
                         flush=True,
@@ -390,23 +390,32 @@ class Agent:
                 if silent > cfg.world_timeout and not holding:
                     # the vehicle holds (no command: the world or the bridge keeps it in place)
                     # and this agent waits for the world to come back
-                    print(f"agent {me}: no word from the world for {cfg.world_timeout:.0f} s; holding",
-                          file=sys.stderr, flush=True)  # fmt: skip
+                    print(
+                        f"agent {me}: no word from the world for {cfg.world_timeout:.0f} s; holding",
+                        file=sys.stderr,
+                        flush=True,
+                    )
                     holding = True
                 elif holding and silent < cfg.world_timeout:
                     print(f"agent {me}: the world is back; rejoining at step {self.clock.now}", flush=True)
                     holding = False
                 if cfg.world_give_up and silent > cfg.world_give_up:
-                    print(f"agent {me}: no word from the world for {cfg.world_give_up:.0f} s; exiting",
-                          file=sys.stderr, flush=True)  # fmt: skip
+                    print(
+                        f"agent {me}: no word from the world for {cfg.world_give_up:.0f} s; exiting",
+                        file=sys.stderr,
+                        flush=True,
+                    )
                     code = 3
                     break
             pubs["status"].put(
                 codec.encode_status(self.mid, me, self.maps.seq(), max(self.step, 0), self.status())
             )
             print(f"agent {me}: status {json.dumps(self.status())}", flush=True)
-            print(f"agent {me}: {'mission over' if self.done else 'stopped'} at step {self.step}; "
-                  f"dropped {self.counters.snapshot() or 'nothing'}", flush=True)  # fmt: skip
+            print(
+                f"agent {me}: {'mission over' if self.done else 'stopped'} at step {self.step}; "
+                f"dropped {self.counters.snapshot() or 'nothing'}",
+                flush=True,
+            )
             del subs, live, qs, token
             return code
 

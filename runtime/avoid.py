@@ -232,8 +232,20 @@ def joint(
     head = np.broadcast_to(np.asarray(heading, dtype=np.int64), (*lead, n))
     req = np.broadcast_to(np.asarray(request, dtype=np.int64), (*lead, n))
     for ix in np.ndindex(*lead):
-        joint_headings(pos[ix], head[ix], allowed[ix], wide[ix], req[ix], r_d * r_d, table, r_b, CIRC, _DXY,
-                       taken[ix], ruled[ix])  # fmt: skip
+        joint_headings(
+            pos[ix],
+            head[ix],
+            allowed[ix],
+            wide[ix],
+            req[ix],
+            r_d * r_d,
+            table,
+            r_b,
+            CIRC,
+            _DXY,
+            taken[ix],
+            ruled[ix],
+        )
     return taken, ruled
 
 

@@ -185,9 +185,15 @@ def _map_values(kind: MapKind, values: np.ndarray) -> bytes:
 
 
 def encode_map(
-    mission: int, vehicle: int, seq: int, step: int, kind: MapKind, values: np.ndarray, epoch: int = 0,
+    mission: int,
+    vehicle: int,
+    seq: int,
+    step: int,
+    kind: MapKind,
+    values: np.ndarray,
+    epoch: int = 0,
     role: MapRole = MapRole.STREAM,
-) -> bytes:  # fmt: skip
+) -> bytes:
     """A keyframe: counts (2, H, W) or log-odds (H, W), of the sender's ``epoch``."""
     h, w = values.shape[-2:]
     raw = _map_values(kind, values)
@@ -199,9 +205,17 @@ def encode_map(
 
 
 def encode_delta(
-    mission: int, vehicle: int, seq: int, step: int, kind: MapKind, shape: tuple[int, int], base: int,
-    cells: np.ndarray, values: np.ndarray, epoch: int = 0,
-) -> bytes:  # fmt: skip
+    mission: int,
+    vehicle: int,
+    seq: int,
+    step: int,
+    kind: MapKind,
+    shape: tuple[int, int],
+    base: int,
+    cells: np.ndarray,
+    values: np.ndarray,
+    epoch: int = 0,
+) -> bytes:
     """A delta on top of the map as of step ``base`` of the same ``epoch``: new values at flat
     cells (sorted, unique). values: (2, n) counts or (n,) log-odds."""
     cells = np.asarray(cells, dtype=np.int64)

@@ -56,9 +56,12 @@ def clean_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
 
 def json_out(help_text: str = "Write the outcome as JSON to this file ('-': stdout).") -> Any:
     return click.option(
-        "--json", "json_path", type=click.Path(dir_okay=False, allow_dash=True, path_type=Path),
-        default=None, help=help_text,
-    )  # fmt: skip
+        "--json",
+        "json_path",
+        type=click.Path(dir_okay=False, allow_dash=True, path_type=Path),
+        default=None,
+        help=help_text,
+    )
 
 
 def write_json(path: Path | None, obj: object) -> None:
@@ -133,8 +136,10 @@ def outcome_line(o: dict[str, Any], protocol: str, max_false: float, max_missed:
             f"targets found in {o['search_time']} steps" if o["found"] else f"not found in {o['steps']} steps"
         )
         tail = f"; final uncertainty {o['final_uncertainty']:.3f}" if "final_uncertainty" in o else ""
-        return (f"{found}{crash} (the simulator knows the targets and ends the mission): {ok}; every target "
-                f"declared at the end: {'yes' if o['exact'] else 'no'}{tail}")  # fmt: skip
+        return (
+            f"{found}{crash} (the simulator knows the targets and ends the mission): {ok}; every target "
+            f"declared at the end: {'yes' if o['exact'] else 'no'}{tail}"
+        )
     if not o["complete"]:
         verdict = f"the swarm was not done by step {o['steps']}{crash}"
     elif o["collided"]:
@@ -143,5 +148,7 @@ def outcome_line(o: dict[str, Any], protocol: str, max_false: float, max_missed:
         right = "exactly" if o["mission_success"] else "not exactly"
         verdict = f"the swarm declared itself done at step {o['field_time']}, its declared cells {right} the targets"
     achieved = o.get("completion") or o
-    return (f"{verdict}: {ok}; P(a declared cell is empty) {achieved['p_false']:.2g} (stated {max_false:g}), "
-            f"P(a target missed) {achieved['p_missed']:.2g} (stated {max_missed:g})")  # fmt: skip
+    return (
+        f"{verdict}: {ok}; P(a declared cell is empty) {achieved['p_false']:.2g} (stated {max_false:g}), "
+        f"P(a target missed) {achieved['p_missed']:.2g} (stated {max_missed:g})"
+    )

@@ -44,8 +44,13 @@ def agent(vehicle: int, config: Path) -> None:
 @click.option(
     "--listen", default="tcp/127.0.0.1:7447", show_default=True, help="Zenoh endpoint to listen on."
 )
-@click.option("--config", "config", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Swarm config: with net.tls_ca set, a secure router (mTLS + access control).")  # fmt: skip
+@click.option(
+    "--config",
+    "config",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Swarm config: with net.tls_ca set, a secure router (mTLS + access control).",
+)
 @clean_errors
 def router(listen: str, config: Path | None) -> None:
     """A Zenoh router (a Python process in router mode: no zenohd needed). Ctrl-C stops it;
@@ -97,8 +102,14 @@ def router(listen: str, config: Path | None) -> None:
     "--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Folder for the keys."
 )
 @click.option("--vehicles", required=True, type=click.IntRange(min=1), help="One certificate per vehicle.")
-@click.option("--host", "hosts", multiple=True, default=("localhost", "127.0.0.1"), show_default=True,
-              help="Names and addresses the certificates are valid for.")  # fmt: skip
+@click.option(
+    "--host",
+    "hosts",
+    multiple=True,
+    default=("localhost", "127.0.0.1"),
+    show_default=True,
+    help="Names and addresses the certificates are valid for.",
+)
 @clean_errors
 def keys(out: Path, vehicles: int, hosts: tuple[str, ...]) -> None:
     """A test CA and certificates for router, world, station, usv-0..N-1, bridge-0..N-1 and sonar-0..N-1 (never
@@ -120,21 +131,47 @@ def keys(out: Path, vehicles: int, hosts: tuple[str, ...]) -> None:
     "--vehicles", default=None, type=click.IntRange(min=1), help="Swarm size (default: the scenario's)."
 )
 @click.option("--policy", type=POLICY, default="lawnmower", show_default=True, help="The vehicles' policy.")
-@click.option("--fusion", type=click.Choice(FUSION_MODES), default="evidence", show_default=True,
-              help="Map fusion.")  # fmt: skip
-@click.option("--protocol", type=click.Choice(["paper", "field"]), default="field", show_default=True,
-              help="Termination: the swarm's own completion test (field) or ground truth (paper).")  # fmt: skip
+@click.option(
+    "--fusion", type=click.Choice(FUSION_MODES), default="evidence", show_default=True, help="Map fusion."
+)
+@click.option(
+    "--protocol",
+    type=click.Choice(["paper", "field"]),
+    default="field",
+    show_default=True,
+    help="Termination: the swarm's own completion test (field) or ground truth (paper).",
+)
 @click.option("--mission", default="demo", show_default=True, help="Mission name (letters, digits, _ and -).")
 @click.option(
     "--connect", default="tcp/127.0.0.1:7447", show_default=True, help="The router's Zenoh endpoint."
 )
-@click.option("--keys", "keys_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Secure mode: the folder of `usv-swarm keys` (the endpoint becomes tls/).")  # fmt: skip
-@click.option("--out", "out", type=click.Path(dir_okay=False, allow_dash=True, path_type=Path), default=Path("-"),
-              show_default=True, help="Write the config here ('-': stdout).")  # fmt: skip
+@click.option(
+    "--keys",
+    "keys_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Secure mode: the folder of `usv-swarm keys` (the endpoint becomes tls/).",
+)
+@click.option(
+    "--out",
+    "out",
+    type=click.Path(dir_okay=False, allow_dash=True, path_type=Path),
+    default=Path("-"),
+    show_default=True,
+    help="Write the config here ('-': stdout).",
+)
 @clean_errors
-def config(scenario_name: str, vehicles: int | None, policy: str, fusion: str, protocol: str, mission: str,
-           connect: str, keys_dir: Path | None, out: Path) -> None:  # fmt: skip
+def config(
+    scenario_name: str,
+    vehicles: int | None,
+    policy: str,
+    fusion: str,
+    protocol: str,
+    mission: str,
+    connect: str,
+    keys_dir: Path | None,
+    out: Path,
+) -> None:
     """A swarm config for the per-process commands (router, world, agent, bridge, station), every
     process a client of one router; validated as they will load it."""
     from runtime.pki import tls_paths
@@ -145,16 +182,25 @@ def config(scenario_name: str, vehicles: int | None, policy: str, fusion: str, p
         if not (keys_dir / "ca.pem").is_file():
             raise ValueError(f"{keys_dir}: no ca.pem (make the keys with `usv-swarm keys --out {keys_dir}`)")
         net = NetConfig(mode="client", connect=[connect.replace("tcp/", "tls/", 1)], **tls_paths(keys_dir))
-    cfg = SwarmConfig(mission=mission, scenario=scenario_name, vehicles=vehicles, policy=policy, net=net,
-                      overrides={"fusion": fusion, "protocol": protocol})  # fmt: skip
+    cfg = SwarmConfig(
+        mission=mission,
+        scenario=scenario_name,
+        vehicles=vehicles,
+        policy=policy,
+        net=net,
+        overrides={"fusion": fusion, "protocol": protocol},
+    )
     cfg.mission_config()  # the scenario, the size and the overrides, checked now
     text = cfg.to_json() + "\n"
     if str(out) == "-":
         click.echo(text, nl=False)
     else:
         out.write_text(text)
-        click.echo(f"{out}: mission {mission}, {scenario_name}, {policy}, {fusion} fusion, {protocol} protocol, "
-                   f"router {net.connect[0]}", err=True)  # fmt: skip
+        click.echo(
+            f"{out}: mission {mission}, {scenario_name}, {policy}, {fusion} fusion, {protocol} protocol, "
+            f"router {net.connect[0]}",
+            err=True,
+        )
 
 
 COMMANDS = [agent, router, keys, config]

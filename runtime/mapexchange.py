@@ -149,8 +149,22 @@ class MapExchange:
             else:
                 changed = np.flatnonzero(self.map.t != self.published_t)
                 vals = self.map.t.ravel()[changed]
-            pub_delta.put(self._signed(codec.encode_delta(self.mid, self.me, self.seq(), step, kind, self.shape,
-                                                          self.published_step, changed, vals, self.epoch)))  # fmt: skip
+            pub_delta.put(
+                self._signed(
+                    codec.encode_delta(
+                        self.mid,
+                        self.me,
+                        self.seq(),
+                        step,
+                        kind,
+                        self.shape,
+                        self.published_step,
+                        changed,
+                        vals,
+                        self.epoch,
+                    )
+                )
+            )
         self.published_own = self.map.stream()
         self.published_t = self.map.t.copy()
         self.published_step = step
@@ -176,8 +190,16 @@ class MapExchange:
                 )
                 query.reply(reply_key, self._signed(blob))
                 if served.earlier is not None:  # a joiner adds the stream on top of these
-                    blob = codec.encode_map(self.mid, self.me, self.seq(), served.step, MapKind.COUNTS,
-                                            served.earlier, self.epoch, MapRole.EARLIER)  # fmt: skip
+                    blob = codec.encode_map(
+                        self.mid,
+                        self.me,
+                        self.seq(),
+                        served.step,
+                        MapKind.COUNTS,
+                        served.earlier,
+                        self.epoch,
+                        MapRole.EARLIER,
+                    )
                     query.reply(reply_key, self._signed(blob))
             elif "/copy/" in key and self.mc.fusion == "evidence":
                 u = int(key.rsplit("/", 1)[1])
@@ -233,8 +255,11 @@ class MapExchange:
             elif not copy and msg.vehicle != self.me and msg.type == MsgType.MAP_KEY:
                 self.absorb(self.peers[msg.vehicle], msg, blob)
                 used += 1
-        mine = [(h, e) for k, h in rebuilt.items()
-                if (e := h.evidence()) is not None and self.counts_plausible(e, latest[k])]  # fmt: skip
+        mine = [
+            (h, e)
+            for k, h in rebuilt.items()
+            if (e := h.evidence()) is not None and self.counts_plausible(e, latest[k])
+        ]
         for h, _ in mine:
             if h.epoch is not None and not codec.epoch_after(self.epoch, h.epoch):
                 self.epoch = codec.next_epoch(h.epoch)  # later than any the others hold

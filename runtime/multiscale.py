@@ -98,9 +98,15 @@ def neighbours(rel: np.ndarray, near: np.ndarray, r_c: float) -> np.ndarray:
 
 
 def multiscale(
-    t: np.ndarray | None, pos: np.ndarray, rel: np.ndarray, near: np.ndarray, progress: np.ndarray,
-    r_c: float, sensor: SensorModel, levels: np.ndarray | None = None,
-) -> np.ndarray:  # fmt: skip
+    t: np.ndarray | None,
+    pos: np.ndarray,
+    rel: np.ndarray,
+    near: np.ndarray,
+    progress: np.ndarray,
+    r_c: float,
+    sensor: SensorModel,
+    levels: np.ndarray | None = None,
+) -> np.ndarray:
     """(V, SIZE) float32: pyramid, neighbours and progress (the module's docstring); ``levels``:
     the pyramid already computed (by the simulator's compiled path; ``t`` is then not read),
     else ``t`` gives it."""

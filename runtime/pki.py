@@ -34,8 +34,11 @@ def identities(vehicles: int) -> list[str]:
 def tls_paths(folder: Path) -> dict[str, str]:
     """``NetConfig``'s secure-mode paths for the keys ``make_keys`` wrote to ``folder``
     (``{name}`` is each process's identity)."""
-    return {"tls_ca": str(folder / "ca.pem"), "tls_cert": str(folder / "{name}.pem"),
-            "tls_key": str(folder / "{name}.key")}  # fmt: skip
+    return {
+        "tls_ca": str(folder / "ca.pem"),
+        "tls_cert": str(folder / "{name}.pem"),
+        "tls_key": str(folder / "{name}.key"),
+    }
 
 
 def make_keys(
@@ -53,18 +56,27 @@ def make_keys(
 
     def save(key, cert, name: str) -> None:
         path = out / f"{name}.key"
-        path.write_bytes(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                           serialization.NoEncryption()))  # fmt: skip
+        path.write_bytes(
+            key.private_bytes(
+                serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+            )
+        )
         path.chmod(0o600)
         (out / f"{name}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
 
     ca_key = ec.generate_private_key(ec.SECP256R1())
     ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "usv-swarm test CA")])
-    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
-          .serial_number(x509.random_serial_number()).not_valid_before(now)
-          .not_valid_after(now + datetime.timedelta(days=days))
-          .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
-          .sign(ca_key, hashes.SHA256()))  # fmt: skip
+    ca = (
+        x509.CertificateBuilder()
+        .subject_name(ca_name)
+        .issuer_name(ca_name)
+        .public_key(ca_key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now)
+        .not_valid_after(now + datetime.timedelta(days=days))
+        .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
+        .sign(ca_key, hashes.SHA256())
+    )
     save(ca_key, ca, "ca")
     sans: list = []
     for h in hosts:
@@ -77,11 +89,17 @@ def make_keys(
         key = ec.generate_private_key(ec.SECP256R1())
         server = name == "router"
         usage = ExtendedKeyUsageOID.SERVER_AUTH if server else ExtendedKeyUsageOID.CLIENT_AUTH
-        cert = (x509.CertificateBuilder().subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))
-                .issuer_name(ca_name).public_key(key.public_key()).serial_number(x509.random_serial_number())
-                .not_valid_before(now).not_valid_after(now + datetime.timedelta(days=days))
-                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-                .add_extension(x509.ExtendedKeyUsage([usage]), critical=False))  # fmt: skip
+        cert = (
+            x509.CertificateBuilder()
+            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))
+            .issuer_name(ca_name)
+            .public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now)
+            .not_valid_after(now + datetime.timedelta(days=days))
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(x509.ExtendedKeyUsage([usage]), critical=False)
+        )
         if server:
             cert = cert.add_extension(x509.SubjectAlternativeName(sans), critical=False)
         save(key, cert.sign(ca_key, hashes.SHA256()), name)
@@ -102,17 +120,36 @@ def access_control(mission: str, vehicles: int, revoked: tuple[str, ...] | list[
     # publisher or a querier know someone is listening
     everything = [*read, "put", "delete", "reply", "declare_queryable", "liveliness_token"]
     rules = [
-        {"id": "read", "messages": read, "flows": ["ingress"], "permission": "allow", "key_exprs": [f"{m}/**"]},
-        {"id": "receive", "messages": everything, "flows": ["egress"], "permission": "allow", "key_exprs": [f"{m}/**"]},
-        {"id": "world-writes", "messages": ["put", "delete", "liveliness_token"], "flows": ["ingress"], "permission": "allow",
-         "key_exprs": [f"{m}/*/pose", f"{m}/*/scan", f"{m}/world/status", f"{m}/alive/world"]},
-    ]  # fmt: skip
+        {
+            "id": "read",
+            "messages": read,
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [f"{m}/**"],
+        },
+        {
+            "id": "receive",
+            "messages": everything,
+            "flows": ["egress"],
+            "permission": "allow",
+            "key_exprs": [f"{m}/**"],
+        },
+        {
+            "id": "world-writes",
+            "messages": ["put", "delete", "liveliness_token"],
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [f"{m}/*/pose", f"{m}/*/scan", f"{m}/world/status", f"{m}/alive/world"],
+        },
+    ]
     subjects = [
         {"id": "world", "cert_common_names": ["world"]},
         {"id": "station", "cert_common_names": ["station"]},
     ]
-    policies = [{"rules": ["read", "receive", "world-writes"], "subjects": ["world"]},
-                {"rules": ["read", "receive"], "subjects": ["station"]}]  # fmt: skip
+    policies = [
+        {"rules": ["read", "receive", "world-writes"], "subjects": ["world"]},
+        {"rules": ["read", "receive"], "subjects": ["station"]},
+    ]
     for i in range(vehicles):
         v = f"{m}/{i}"
         own = [

@@ -67,8 +67,12 @@ class Station:
         increment (cell 0's, for a scan at the top-left corner)."""
         inside = np.asarray(inside, dtype=bool)
         n = int(inside.sum())
-        self.add(np.array([b]), np.asarray(cells)[inside][None], np.asarray(z, dtype=bool)[inside][None],
-                 np.ones((1, n), dtype=bool))  # fmt: skip
+        self.add(
+            np.array([b]),
+            np.asarray(cells)[inside][None],
+            np.asarray(z, dtype=bool)[inside][None],
+            np.ones((1, n), dtype=bool),
+        )
 
     def belief(self, b: int) -> np.ndarray:
         """The station map of episode ``b``: log-odds T per flat cell."""
@@ -96,8 +100,11 @@ class Station:
         the stated budgets, the achieved probabilities, the open cells and the declared ones."""
         c = self.completion
         return {
-            "max_false": c.max_false, "max_missed": c.max_missed,
-            "p_false": round(float(self.p_false(b)), 6), "p_missed": round(float(self.p_missed(b)), 6),
-            "open": int(self.open[b]), "complete": bool(self.complete(b)),
+            "max_false": c.max_false,
+            "max_missed": c.max_missed,
+            "p_false": round(float(self.p_false(b)), 6),
+            "p_missed": round(float(self.p_missed(b)), 6),
+            "open": int(self.open[b]),
+            "complete": bool(self.complete(b)),
             "declared": self.declared(b).tolist(),
-        }  # fmt: skip
+        }

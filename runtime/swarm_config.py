@@ -137,8 +137,16 @@ class BridgeConfig:
             raise ValueError(
                 f"bridge.failsafe_s must lie in [2, 120] (FS_GCS_TIMEOUT), got {self.failsafe_s}"
             )
-        for name in ("cell_m", "acceptance_m", "agent_silence_s", "link_timeout_s", "ready_timeout_s",
-                     "arm_timeout_s", "retry_s", "position_hz"):  # fmt: skip
+        for name in (
+            "cell_m",
+            "acceptance_m",
+            "agent_silence_s",
+            "link_timeout_s",
+            "ready_timeout_s",
+            "arm_timeout_s",
+            "retry_s",
+            "position_hz",
+        ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"bridge.{name} must be positive")
         if self.time_limit_s < 0:

@@ -37,10 +37,10 @@ import numpy as np
 from runtime.avoid import collision_rule, rule_applies
 from runtime.grid import mask_from_patterns, move, move_patterns, nearest_allowed, wide_mask
 from runtime.mission import MissionConfig
-from runtime.observe import block_index, centre_index, disc_offsets, observe, pad_map, window_offsets
+from runtime.observe import centre_index, disc_offsets, observe, pad_map, window_offsets
 from runtime.policies.base import Situation
 from runtime.stationmap import Station
-from sim_bridge.beliefs import BeliefBook
+from sim_bridge.beliefs import Beliefs
 from sim_bridge.compiled import CompiledCore, multiscale_rows, supports
 from sim_bridge.rewards import guide_reward, obstacle_reward, target_reward, terminal_reward
 from sim_bridge.world_model import collisions, sample_world, sense
@@ -66,7 +66,7 @@ def _as_seedseq(seed: int | np.random.SeedSequence) -> np.random.SeedSequence:
     return seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
 
 
-class BatchCore(BeliefBook):
+class BatchCore:
     """State and step of B independent episodes of one mission configuration."""
 
     def __init__(self, cfg: MissionConfig, batch: int, compiled: bool | None = None) -> None:
@@ -82,39 +82,10 @@ class BatchCore(BeliefBook):
         self.inside_p = pad_map(np.ones((cfg.height, cfg.width), dtype=bool), p, False)
         self.inside_cells = np.flatnonzero(self.inside_p)
         self.disc = disc_offsets(sp.r_s, self.Wp)
-        self.thr = np.float32(sensor.threshold)
-        self.qh, self.qm = np.float32(sensor.q_hit), np.float32(sensor.q_miss)
-        self.neg_beta = np.float32(-sensor.beta_eta)
-        self.G2 = sp.blocks**2
-        blk = block_index(cfg.width, cfg.height, sp.blocks)
-        self.block_p = pad_map(blk, p, 0).ravel()
-        self.block_cells = np.bincount(blk.ravel(), minlength=self.G2).astype(np.float64)
-        self.block_starts = (
-            np.flatnonzero(np.diff(blk[:, 0], prepend=-1)),
-            np.flatnonzero(np.diff(blk[0, :], prepend=-1)),
-        )
         self.o_off = window_offsets(sp.r_o, self.Wp)
         k = np.arange(-(sp.r_o - 1), sp.r_o)
         self.o_dist = np.sqrt(k[:, None] ** 2 + k[None, :] ** 2).ravel()
         B, N, P = batch, self.N, self.P
-        self.T = np.zeros((B, N, P), dtype=np.float32)
-        if cfg.fusion == "evidence":
-            # Counts are packed: z=1 count in the low 16 bits, z=0 count above. Copies never
-            # exceed their source, so packed differences never borrow across the halves.
-            # cnt[b, i, j]: what holder i knows of source j's own counts ([b, i, i]: its own).
-            self.cnt = np.zeros((B, N, N, P), dtype=np.int32)
-            self.tot = np.zeros((B, N, P), dtype=np.int32)
-        self.eta_blocks = np.zeros((B, N, self.G2))
-        self.eta_sum = np.zeros((B, N))
-        self.eta_prev = np.ones((B, N))
-        self.eta_sensed = np.zeros((B, N))  # eta_sum after own sensing, before fusion
-        self.n_declared = np.zeros((B, N), dtype=np.int64)
-        self.n_unresolved = np.zeros((B, N), dtype=np.int64)  # kept where the field protocol reads it
-        self.count_unresolved = cfg.protocol == "field"
-        self.crossed = np.zeros((B, N), dtype=np.int64)
-        self.decl_start = np.zeros((B, N, P), dtype=bool)  # declared at the start of the step
-        self._touched: list[np.ndarray] = []
-        self.contact_prev = np.zeros((B, N, N), dtype=bool)
         self.pos = np.zeros((B, N, 2), dtype=np.int64)
         self.head = np.zeros((B, N), dtype=np.int64)
         self.obst = np.zeros((B, cfg.height, cfg.width), dtype=bool)
@@ -123,19 +94,22 @@ class BatchCore(BeliefBook):
         self.free_pat = np.zeros((B, cfg.height, cfg.width), dtype=np.uint8)
         self.obst_only = np.zeros((B, P), dtype=bool)
         self.target_flat = np.zeros((B, P), dtype=bool)
+        self.beliefs = bl = Beliefs(cfg, batch, self.target_flat)
+        self.eta_prev = np.ones((B, N))
         self.target_idx = np.zeros((B, cfg.n_targets), dtype=np.int64)
         self.target_flat_idx = np.zeros((B, N, cfg.n_targets), dtype=np.int64)  # into T.ravel()
         self.targets = np.zeros((B, cfg.n_targets, 2), dtype=np.int64)
         self.mask = np.ones((B, N, 8), dtype=bool)
         self.episodes_all, self.veh_all = np.arange(B), np.arange(B * N)
-        self.rows_all = self.vehicle_rows(self.veh_all)
+        self.rows_all = bl.vehicle_rows(self.veh_all)
         self.others = ~np.eye(N, dtype=bool)
         self.others_rows = np.tile(self.others, (B, 1))  # (B * N, N): every other vehicle exists
         self.station = (
             Station(B, self.inside_p, sensor, cfg.completion) if cfg.field_rule == "station" else None
         )
         self.field_slack = int(cfg.field_tolerance * cfg.cells)
-        self.t = np.zeros(B, dtype=np.int64)
+        self.steps = np.zeros(B, dtype=np.int64)
+        """(B,) steps each episode has taken."""
         self.done = np.ones(B, dtype=bool)
         self.collided = np.zeros(B, dtype=bool)
         self.found_step = np.full(B, -1, dtype=np.int64)
@@ -177,20 +151,11 @@ class BatchCore(BeliefBook):
         self.target_flat[b] = False
         self.target_flat[b, self.target_idx[b]] = True
         self.target_flat_idx[b] = (b * self.N + np.arange(self.N))[:, None] * self.P + self.target_idx[b]
-        self.T[b] = 0.0
-        self.decl_start[b] = False
+        self.beliefs.reset(b)
         if self.station is not None:
             self.station.reset(b)
-        if cfg.fusion == "evidence":
-            self.cnt[b] = 0
-            self.tot[b] = 0
-        self.eta_blocks[b] = self.block_cells
-        self.eta_sum[b] = cfg.cells
         self.eta_prev[b] = 1.0
-        self.n_declared[b] = 0
-        self.n_unresolved[b] = cfg.cells
-        self.contact_prev[b] = False
-        self.t[b] = 0
+        self.steps[b] = 0
         self.done[b] = self.collided[b] = self.exact[b] = self.field_success[b] = False
         self.found_step[b] = self.complete_step[b] = -1
         self.traj[b] = 0
@@ -240,13 +205,13 @@ class BatchCore(BeliefBook):
         new = move(pos, a)
         hit = collisions(pos, new, self.obst[ix])
         self.pos[ix], self.head[ix] = new, a
-        self.t[ix] += 1
+        self.steps[ix] += 1
 
         if e.size == self.B:  # every vehicle: the row tables built once
             veh, rows = self.veh_all, self.rows_all
         else:
             veh = (e[:, None] * n + np.arange(n)).ravel()  # (E*N,)
-            rows = self.vehicle_rows(veh)
+            rows = self.beliefs.vehicle_rows(veh)
         centre = centre_index(new, self.pad, self.Wp)
         cells = (centre[..., None] + self.disc).reshape(veh.size, -1)
         valid = self.inside_p.ravel()[cells]
@@ -259,25 +224,9 @@ class BatchCore(BeliefBook):
             zz, vv, cc = (a.reshape(e.size, n, s) for a in (z, valid, cells))
             for i in range(n):  # one vehicle per call keeps each episode's cells unique
                 self.station.add(e, cc[:, i], zz[:, i], vv[:, i])
-        self.crossed[ix] = 0
         d = new[..., :, None, :] - new[..., None, :, :]  # integers: runtime.fusion.neighbours exactly
         contact = ((d * d).sum(-1) < cfg.obs.r_c**2) & self.others
-        if cfg.fusion == "evidence":
-            inc = self._own_evidence(veh, rows, cells, z, valid)
-            self.eta_sensed[ix] = self.eta_sum[ix]
-            self._fuse_evidence(e, cells.reshape(e.size, n, s), inc.reshape(e.size, n, s), contact)
-        else:
-            flat = rows.belief + cells
-            old = self.T.reshape(-1)[flat]
-            inc = np.where(z, self.qh, self.qm) * valid
-            self._apply(veh, cells, old + inc, old=old, flat=flat)
-            self.eta_sensed[ix] = self.eta_sum[ix]
-            self._fuse_consensus(e, new)
-        self.contact_prev[ix] = contact
-        if self._touched:
-            flat = np.concatenate(self._touched)
-            self.decl_start.reshape(-1)[flat] = self.T.reshape(-1)[flat] <= -self.thr
-            self._touched.clear()
+        self.beliefs.sense(e, ix, veh, rows, cells, z, valid, new, contact)
 
         self._finish(e, ix, new, centre, hit, out)
         return out
@@ -292,31 +241,33 @@ class BatchCore(BeliefBook):
         out: StepOut,
     ) -> None:
         cfg, n = self.cfg, self.N
-        eta_now = self.eta_sum[ix] / cfg.cells
+        eta_now = self.beliefs.eta_sum[ix] / cfg.cells
         near = self.obst_only[e[:, None, None], centre[..., None] + self.o_off]
         if near.any():
             r_o = obstacle_reward(near, self.o_dist, cfg.obs.r_o, hit, cfg.rewards)
         else:  # no obstacle in any window: obstacle_reward is its collision part, the same floats
             r_o = -(cfg.rewards.collision_penalty * hit)
         reward = (
-            target_reward(self.crossed[ix], cfg.rewards)
+            target_reward(self.beliefs.crossed[ix], cfg.rewards)
             + guide_reward(
                 self.eta_prev[ix],
-                self.eta_sensed[ix] / cfg.cells if cfg.rewards.guide_own else eta_now,
+                self.beliefs.eta_sensed[ix] / cfg.cells if cfg.rewards.guide_own else eta_now,
                 cfg.rewards,
             )
             + r_o
         )
         self.eta_prev[ix] = eta_now
-        t = self.t[e]
+        t = self.steps[e]
         self.traj[e, t] = new
         self.eta_hist[e, t] = eta_now.sum(-1) / n  # the mean, without np.mean's overhead
 
-        found = (self.T.reshape(-1)[self.target_flat_idx[ix]] <= -self.thr).any(1).all(-1)
+        found = (
+            (self.beliefs.logodds.reshape(-1)[self.target_flat_idx[ix]] <= -self.beliefs.thr).any(1).all(-1)
+        )
         first = found & (self.found_step[ix] < 0)
         for ee in np.flatnonzero(first):
             self.found_step[e[ee]] = t[ee]
-            self.exact[e[ee]] = self._declared_equals_truth(e[ee], self.T[e[ee]])
+            self.exact[e[ee]] = self._declared_equals_truth(e[ee], self.beliefs.logodds[e[ee]])
         collided = hit.any(-1)
         self.collided[ix] |= collided
         if cfg.protocol == "paper":
@@ -327,13 +278,14 @@ class BatchCore(BeliefBook):
                 complete = self.station.complete(e)
                 decided = [self.station.declared(b) for b in e[complete]]
             else:
-                done_map = self.n_unresolved[e] <= self.field_slack
+                done_map = self.beliefs.n_unresolved[e] <= self.field_slack
                 if cfg.field_rule == "count":
-                    done_map &= self.n_declared[e] == cfg.n_targets
+                    done_map &= self.beliefs.n_declared[e] == cfg.n_targets
                 complete = done_map.any(-1)
                 decided = [
                     np.flatnonzero(
-                        (self.T[e[ee], int(np.argmax(done_map[ee]))] <= -self.thr) & self.inside_p.ravel()
+                        (self.beliefs.logodds[e[ee], int(np.argmax(done_map[ee]))] <= -self.beliefs.thr)
+                        & self.inside_p.ravel()
                     )
                     for ee in np.flatnonzero(complete)
                 ]
@@ -352,7 +304,7 @@ class BatchCore(BeliefBook):
 
     def _declared_equals_truth(self, b: int, maps: np.ndarray) -> bool:
         """The union of the declared cells of ``maps`` (K, P) equals episode b's true targets."""
-        union = (maps <= -self.thr).any(0) & self.inside_p.ravel()
+        union = (maps <= -self.beliefs.thr).any(0) & self.inside_p.ravel()
         return bool(np.array_equal(union, self.target_flat[b]))
 
     def _update_masks(self, e: np.ndarray | slice) -> None:
@@ -387,11 +339,21 @@ class BatchCore(BeliefBook):
             block_eta = None
             if cfg.obs.global_summary:
                 g = cfg.obs.blocks
-                block_eta = (self.eta_blocks[ix] / self.block_cells).reshape(b * n, g, g)
-            obs = observe(self.T[ix].reshape(b * n, self.Hp, self.Wp), self.inside_p, self.obst_p[ix],
-                          pos.reshape(b * n, 2), self.head[ix].reshape(b * n), rel.reshape(b * n, n, 2),
-                          self.others_rows[: b * n], cfg.obs, cfg.sensor, block_eta=block_eta,
-                          shape=(cfg.width, cfg.height), progress=np.repeat(self.t[ix], n) / cfg.k_max)  # fmt: skip
+                block_eta = (self.beliefs.eta_blocks[ix] / self.beliefs.block_cells).reshape(b * n, g, g)
+            obs = observe(
+                self.beliefs.logodds[ix].reshape(b * n, self.Hp, self.Wp),
+                self.inside_p,
+                self.obst_p[ix],
+                pos.reshape(b * n, 2),
+                self.head[ix].reshape(b * n),
+                rel.reshape(b * n, n, 2),
+                self.others_rows[: b * n],
+                cfg.obs,
+                cfg.sensor,
+                block_eta=block_eta,
+                shape=(cfg.width, cfg.height),
+                progress=np.repeat(self.steps[ix], n) / cfg.k_max,
+            )
             if clip:
                 obs = np.minimum(obs, np.float32(1.0))
         return obs.reshape(b, n, -1)
@@ -404,10 +366,10 @@ class BatchCore(BeliefBook):
             heading=self.head.reshape(b * n),
             mask=self.mask.reshape(b * n, 8),
             vehicle=np.tile(np.arange(n), b),
-            step=np.repeat(self.t, n),
+            step=np.repeat(self.steps, n),
             swarm_pos=np.repeat(self.pos, n, axis=0),
             swarm_known=np.ones((b * n, n), dtype=bool),
-            belief_p=self.T.reshape(b * n, self.Hp, self.Wp),
+            belief_p=self.beliefs.logodds.reshape(b * n, self.Hp, self.Wp),
             inside_p=self.inside_p,
             shape=(cfg.width, cfg.height),
             spec=cfg.obs,
@@ -420,11 +382,13 @@ class BatchCore(BeliefBook):
     def belief(self, b: int) -> np.ndarray:
         """(N, H, W) the unpadded beliefs of episode ``b``."""
         p = self.pad
-        return self.T[b].reshape(self.N, self.Hp, self.Wp)[:, p : p + self.cfg.height, p : p + self.cfg.width]
+        return self.beliefs.logodds[b].reshape(self.N, self.Hp, self.Wp)[
+            :, p : p + self.cfg.height, p : p + self.cfg.width
+        ]
 
     def uncertainty_mean(self) -> np.ndarray:
         """(B, N) each vehicle's global uncertainty (mean eta over the area)."""
-        return self.eta_sum / self.cfg.cells
+        return self.beliefs.eta_sum / self.cfg.cells
 
     def outcomes(self) -> dict[str, np.ndarray]:
         """Per-episode results so far (docs/model.md, "Protocols"): arrays over the B episodes."""
@@ -433,7 +397,7 @@ class BatchCore(BeliefBook):
         complete = self.complete_step >= 0
         field = self.station is not None and self.cfg.protocol == "field"
         return {
-            "steps": self.t.copy(),
+            "steps": self.steps.copy(),
             "found": found,
             "collided": self.collided.copy(),
             "search_time": np.where(found, self.found_step, k),

@@ -5,8 +5,10 @@ hearing continuously (evidence: their newest counts), and a full-map difference 
 vehicle hears another for the first time after a gap. Uncertainty, declared and unresolved
 counts and net upward crossings are kept incrementally from those changes (the unresolved
 count only under the field protocol, whose completion rule is its one reader). Consensus fusion
-mixes whole maps, so it is full-map work whenever vehicles are in range. A mixin of
-:class:`sim_bridge.batch.BatchCore`, whose arrays it uses.
+mixes whole maps, so it is full-map work whenever vehicles are in range. A component the
+batched core (:class:`sim_bridge.batch.BatchCore`) holds: it owns the belief arrays and their
+statistics; of the core it reads only the episodes' true target cells (``target_flat``, for
+rewards on true targets only), an array the core fills in place.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import numpy as np
 
 from runtime.belief import from_counts
 from runtime.fusion import consensus_fuse, consensus_weights, neighbours
+from runtime.mission import MissionConfig
+from runtime.observe import block_index, pad_map
 from runtime.stationmap import PACKED_INC
 
 
@@ -26,19 +30,104 @@ class VehicleRows(NamedTuple):
     own: np.ndarray
     """Into ``cnt``: the vehicle's own counts, ``(veh * N + i) * P``."""
     belief: np.ndarray
-    """Into ``T`` and ``tot``: ``veh * P``."""
+    """Into ``logodds`` and ``tot``: ``veh * P``."""
     episode: np.ndarray
     """Into the per-episode maps (B, P): ``b * P``."""
 
 
-class BeliefBook:
-    """Cell-wise belief updates for B episodes x N vehicles (state lives on the core)."""
+class Beliefs:
+    """Every vehicle's belief of B episodes x N vehicles over the padded cells (P of them), with
+    the statistics kept from each change."""
+
+    def __init__(self, cfg: MissionConfig, batch: int, target_flat: np.ndarray) -> None:
+        self.cfg, self.B, self.N = cfg, batch, cfg.n_vehicles
+        sp, sensor, p = cfg.obs, cfg.sensor, cfg.obs.pad
+        self.pad, self.Hp, self.Wp = p, cfg.height + 2 * p, cfg.width + 2 * p
+        self.P = self.Hp * self.Wp
+        self.thr = np.float32(sensor.threshold)
+        self.qh, self.qm = np.float32(sensor.q_hit), np.float32(sensor.q_miss)
+        self.neg_beta = np.float32(-sensor.beta_eta)
+        self.G2 = sp.blocks**2
+        blk = block_index(cfg.width, cfg.height, sp.blocks)
+        self.block_p = pad_map(blk, p, 0).ravel()
+        self.block_cells = np.bincount(blk.ravel(), minlength=self.G2).astype(np.float64)
+        self.block_starts = (
+            np.flatnonzero(np.diff(blk[:, 0], prepend=-1)),
+            np.flatnonzero(np.diff(blk[0, :], prepend=-1)),
+        )
+        self.target_flat = target_flat  # (B, P) the core's truth: rewards on true targets only
+        B, N, P = batch, self.N, self.P
+        self.logodds = np.zeros((B, N, P), dtype=np.float32)
+        """(B, N, P) each vehicle's belief T (log-odds, negative = target-like)."""
+        if cfg.fusion == "evidence":
+            # Counts are packed: z=1 count in the low 16 bits, z=0 count above. Copies never
+            # exceed their source, so packed differences never borrow across the halves.
+            # cnt[b, i, j]: what holder i knows of source j's own counts ([b, i, i]: its own).
+            self.cnt = np.zeros((B, N, N, P), dtype=np.int32)
+            self.tot = np.zeros((B, N, P), dtype=np.int32)
+        self.eta_blocks = np.zeros((B, N, self.G2))
+        self.eta_sum = np.zeros((B, N))
+        self.eta_sensed = np.zeros((B, N))  # eta_sum after own sensing, before fusion
+        self.n_declared = np.zeros((B, N), dtype=np.int64)
+        self.n_unresolved = np.zeros((B, N), dtype=np.int64)  # kept where the field protocol reads it
+        self.count_unresolved = cfg.protocol == "field"
+        self.crossed = np.zeros((B, N), dtype=np.int64)
+        self.decl_start = np.zeros((B, N, P), dtype=bool)  # declared at the start of the step
+        self.touched: list[np.ndarray] = []
+        self.contact_prev = np.zeros((B, N, N), dtype=bool)
+
+    def reset(self, b: int) -> None:
+        """Episode ``b`` starts: every belief at 0, nothing heard."""
+        self.logodds[b] = 0.0
+        self.decl_start[b] = False
+        if self.cfg.fusion == "evidence":
+            self.cnt[b] = 0
+            self.tot[b] = 0
+        self.eta_blocks[b] = self.block_cells
+        self.eta_sum[b] = self.cfg.cells
+        self.n_declared[b] = 0
+        self.n_unresolved[b] = self.cfg.cells
+        self.contact_prev[b] = False
+
+    def sense(
+        self,
+        e: np.ndarray,
+        ix: np.ndarray | slice,
+        veh: np.ndarray,
+        rows: VehicleRows,
+        cells: np.ndarray,
+        z: np.ndarray,
+        valid: np.ndarray,
+        new: np.ndarray,
+        contact: np.ndarray,
+    ) -> None:
+        """Steps 3-4 for episodes ``e`` (rows ``ix``): each vehicle's own observations ``z`` at
+        ``cells`` (vehicles ``veh``), then fusion with the vehicles in ``contact`` at the new
+        positions ``new``; the declared-at-start marks follow."""
+        n, s = self.N, cells.shape[-1]
+        self.crossed[ix] = 0
+        if self.cfg.fusion == "evidence":
+            inc = self.own_evidence(veh, rows, cells, z, valid)
+            self.eta_sensed[ix] = self.eta_sum[ix]
+            self.fuse_evidence(e, cells.reshape(e.size, n, s), inc.reshape(e.size, n, s), contact)
+        else:
+            flat = rows.belief + cells
+            old = self.logodds.reshape(-1)[flat]
+            inc = np.where(z, self.qh, self.qm) * valid
+            self.apply(veh, cells, old + inc, old=old, flat=flat)
+            self.eta_sensed[ix] = self.eta_sum[ix]
+            self.fuse_consensus(e, new)
+        self.contact_prev[ix] = contact
+        if self.touched:
+            flat = np.concatenate(self.touched)
+            self.decl_start.reshape(-1)[flat] = self.logodds.reshape(-1)[flat] <= -self.thr
+            self.touched.clear()
 
     def vehicle_rows(self, veh: np.ndarray) -> VehicleRows:
         n, p = self.N, self.P
         return VehicleRows(((veh * n + veh % n) * p)[:, None], (veh * p)[:, None], (veh // n * p)[:, None])
 
-    def _apply(
+    def apply(
         self,
         veh: np.ndarray,
         cells: np.ndarray,
@@ -51,7 +140,7 @@ class BeliefBook:
         ``old`` and ``flat`` (``veh * P + cells``) save work when the caller has them."""
         if flat is None:
             flat = veh[:, None] * self.P + cells
-        tf = self.T.reshape(-1)
+        tf = self.logodds.reshape(-1)
         if old is None:
             old = tf[flat]
         tf[flat] = new_t
@@ -69,7 +158,7 @@ class BeliefBook:
             sign = np.where(up, 1, -1)
             np.add.at(self.crossed.reshape(-1), veh[rows], sign * fresh)
             np.add.at(self.n_declared.reshape(-1), veh[rows], sign)
-            self._touched.append(f)
+            self.touched.append(f)
         abs_new, abs_old = np.abs(new_t), np.abs(old)
         if self.count_unresolved:  # only the field protocol's completion reads it
             un, uo = abs_new < thr, abs_old < thr
@@ -84,10 +173,10 @@ class BeliefBook:
             bins = veh[:, None] * self.G2 + self.block_p[cells]
             np.add.at(self.eta_blocks.reshape(-1), bins.ravel(), deta.ravel().astype(np.float64))
 
-    def _decode(self, packed: np.ndarray) -> np.ndarray:
+    def decode(self, packed: np.ndarray) -> np.ndarray:
         return from_counts(packed & 0xFFFF, packed >> 16, self.cfg.sensor)
 
-    def _absorb(
+    def absorb(
         self, holder: np.ndarray, source: np.ndarray, cells: np.ndarray, delta: np.ndarray | None = None
     ) -> None:
         """Evidence fusion: holders (K,) take sources' (K,) latest counts at ``cells`` (K, S).
@@ -103,9 +192,9 @@ class BeliefBook:
         totf, flat = self.tot.reshape(-1), holder[:, None] * p + cells
         after = totf[flat] + delta
         totf[flat] = after
-        self._apply(holder, cells, self._decode(after), flat=flat)
+        self.apply(holder, cells, self.decode(after), flat=flat)
 
-    def _own_evidence(
+    def own_evidence(
         self, veh: np.ndarray, rows: VehicleRows, cells: np.ndarray, z: np.ndarray, valid: np.ndarray
     ) -> np.ndarray:
         """Add each vehicle's own observations; return the packed increments (K, S)."""
@@ -117,10 +206,10 @@ class BeliefBook:
         after = before + inc
         totf[tot_idx] = after
         # T is decode(tot) cell for cell, so the old beliefs are a gather, not a second decode
-        self._apply(veh, cells, self._decode(after), old=self.T.reshape(-1)[tot_idx], flat=tot_idx)
+        self.apply(veh, cells, self.decode(after), old=self.logodds.reshape(-1)[tot_idx], flat=tot_idx)
         return inc
 
-    def _fuse_evidence(self, e: np.ndarray, cells: np.ndarray, inc: np.ndarray, contact: np.ndarray) -> None:
+    def fuse_evidence(self, e: np.ndarray, cells: np.ndarray, inc: np.ndarray, contact: np.ndarray) -> None:
         n = self.N
         ee, i, j = np.nonzero(contact & self.contact_prev[e])  # holders' sources in ascending j
         if ee.size:
@@ -138,25 +227,25 @@ class BeliefBook:
                 groups = [np.flatnonzero(rank == r) for r in range(int(rank.max()) + 1)]
             for sel in groups:
                 es, js = ee[sel], j[sel]
-                self._absorb(e[es] * n + i[sel], e[es] * n + js, cells[es, js], delta=inc[es, js])
+                self.absorb(e[es] * n + i[sel], e[es] * n + js, cells[es, js], delta=inc[es, js])
         for ee, i, j in zip(*np.nonzero(contact & ~self.contact_prev[e]), strict=True):
             b = e[ee]
             changed = np.flatnonzero(self.cnt[b, j, j] != self.cnt[b, i, j])
             if changed.size:
-                self._absorb(np.array([b * n + i]), np.array([b * n + j]), changed[None, :])
+                self.absorb(np.array([b * n + i]), np.array([b * n + j]), changed[None, :])
 
-    def _fuse_consensus(self, e: np.ndarray, new: np.ndarray) -> None:
+    def fuse_consensus(self, e: np.ndarray, new: np.ndarray) -> None:
         nbr = neighbours(new, self.cfg.obs.r_c)
         ec = np.flatnonzero((nbr.sum(-1) > 1).any(-1))
         if ec.size == 0:
             return
         b = e[ec]
-        old = self.T[b]
+        old = self.logodds[b]
         fused = consensus_fuse(old, consensus_weights(nbr[ec]))
-        self.T[b] = fused
-        self._recount(b, old, fused)
+        self.logodds[b] = fused
+        self.recount(b, old, fused)
 
-    def _recount(self, b: np.ndarray, old: np.ndarray, new: np.ndarray) -> None:
+    def recount(self, b: np.ndarray, old: np.ndarray, new: np.ndarray) -> None:
         """Recompute the statistics of whole maps ``new`` (K, N, P) of episodes ``b`` (K,)."""
         thr, p, cfg = self.thr, self.pad, self.cfg
         nd, od = new <= -thr, old <= -thr

@@ -77,24 +77,46 @@ def sonar(vehicle: int, config: Path) -> None:
     "--fusion", type=click.Choice(FUSION_MODES), default="evidence", show_default=True, help="Map fusion."
 )
 @click.option(
-    "--protocol", type=click.Choice(["paper", "field"]), default="paper", show_default=True,
+    "--protocol",
+    type=click.Choice(["paper", "field"]),
+    default="paper",
+    show_default=True,
     help="Termination: ground truth (paper) or the swarm's own belief (field).",
-)  # fmt: skip
+)
 @click.option("--router", "use_router", is_flag=True, help="Start a separate Zenoh router process.")
-@click.option("--step-period", default=0.0, show_default=True, type=click.FloatRange(min=0),
-              help="The world's seconds per step at least (0: as fast as the agents answer; 0.15: a pace to watch).")  # fmt: skip
-@click.option("--secure", is_flag=True, help="mTLS with per-vehicle certificates and access control.")
-@click.option("--keys", "keys_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Secure mode: the certificates of `usv-swarm keys` (default: a test PKI made in OUT/keys).")  # fmt: skip
 @click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/swarm"), show_default=True,
+    "--step-period",
+    default=0.0,
+    show_default=True,
+    type=click.FloatRange(min=0),
+    help="The world's seconds per step at least (0: as fast as the agents answer; 0.15: a pace to watch).",
+)
+@click.option("--secure", is_flag=True, help="mTLS with per-vehicle certificates and access control.")
+@click.option(
+    "--keys",
+    "keys_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Secure mode: the certificates of `usv-swarm keys` (default: a test PKI made in OUT/keys).",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("out/swarm"),
+    show_default=True,
     help="Folder for the configs, the logs, episode.json, episode.png and result.json.",
-)  # fmt: skip
+)
 @json_out()
 @click.option(
     "--station", "station", default=None, metavar="HOST:PORT", help="Serve the live ground-station view here."
 )
-@click.option("--linger", default=0.0, show_default=True, type=click.FloatRange(min=0), help="Seconds the station stays after the end.")  # fmt: skip
+@click.option(
+    "--linger",
+    default=0.0,
+    show_default=True,
+    type=click.FloatRange(min=0),
+    help="Seconds the station stays after the end.",
+)
 @clean_errors
 def swarm(
     vehicles: int | None,
@@ -119,8 +141,16 @@ def swarm(
     from runtime.swarm_config import SwarmConfig
     from sim_bridge.swarm import launch
 
-    cfg = SwarmConfig(mission=f"m{episode}", scenario=scenario_name, vehicles=vehicles, policy=policy, model=model,
-                      episode=episode, step_period=step_period, overrides={"fusion": fusion, "protocol": protocol})  # fmt: skip
+    cfg = SwarmConfig(
+        mission=f"m{episode}",
+        scenario=scenario_name,
+        vehicles=vehicles,
+        policy=policy,
+        model=model,
+        episode=episode,
+        step_period=step_period,
+        overrides={"fusion": fusion, "protocol": protocol},
+    )
     cfg.mission_config()
     if station is not None:
         from sim_bridge.groundstation.server import parse_http
@@ -134,9 +164,12 @@ def swarm(
     def report(res: dict) -> None:  # at the mission's end, before the station's linger
         res.update(model_identity((model or DEFAULT_MODEL) if policy == "ddqn" else None))
         res["mission_success"] = res["field_success"] if mc.protocol == "field" else res["success"]
-        click.echo(f"{res['scenario']} / {label(res['policy'], res)} / {res['fusion']} fusion / {mc.protocol} protocol, "
-                   f"swarm of {len(res['agent_exit_codes'])}: {outcome_line(res, mc.protocol, mc.max_false, mc.max_missed)}; "
-                   f"messages dropped by the world: {res['dropped'] or 'none'}", err=err)  # fmt: skip
+        click.echo(
+            f"{res['scenario']} / {label(res['policy'], res)} / {res['fusion']} fusion / {mc.protocol} protocol, "
+            f"swarm of {len(res['agent_exit_codes'])}: {outcome_line(res, mc.protocol, mc.max_false, mc.max_missed)}; "
+            f"messages dropped by the world: {res['dropped'] or 'none'}",
+            err=err,
+        )
         click.echo(f"episode log: {out / 'episode.json'}; picture: {out / 'episode.png'}", err=err)
 
     res = launch(
@@ -154,7 +187,13 @@ def swarm(
 @click.option(
     "--http", "http", default="127.0.0.1:8080", show_default=True, help="HOST:PORT the page is served on."
 )
-@click.option("--rate", default=4.0, show_default=True, type=click.FloatRange(min=0.1, max=50), help="Page updates per second.")  # fmt: skip
+@click.option(
+    "--rate",
+    default=4.0,
+    show_default=True,
+    type=click.FloatRange(min=0.1, max=50),
+    help="Page updates per second.",
+)
 @clean_errors
 def station(config: Path, http: str, rate: float) -> None:
     """The live ground-station view: joins the swarm read-only and serves a web page (Ctrl-C stops it)."""

@@ -18,7 +18,7 @@ from runtime.multiscale import PLANES, SIDES, WINDOW, multiscale
 from runtime.observe import _gauss_patches, _offsets
 from sim_bridge.kernel import ENABLED, LUT, _jit, advance, masks, step
 from sim_bridge.kernel_data import (
-    Beliefs,
+    BeliefArrays,
     Finish,
     FinishGeometry,
     Geometry,
@@ -90,60 +90,123 @@ class CompiledCore:
         # beliefs and uncertainties of every count pair below LUT, computed by numpy
         pos, neg = np.meshgrid(np.arange(LUT), np.arange(LUT), indexing="ij")
         belief = from_counts(pos, neg, cfg.sensor)
-        self.lut = np.stack([belief, np.exp(np.abs(belief) * core.neg_beta)], axis=-1)
-        self.st = Beliefs(
-            cnt=core.cnt, tot=core.tot, logodds=core.T, lut=self.lut, decl_start=core.decl_start,
-            target_flat=core.target_flat, crossed=core.crossed, n_declared=core.n_declared,
-            n_unresolved=core.n_unresolved, eta_sum=core.eta_sum, eta_blocks=core.eta_blocks,
-            block_p=core.block_p, thr=core.thr, true_only=bool(cfg.rewards.true_targets_only),
-            count_unresolved=bool(core.count_unresolved), summary=bool(sp.global_summary),
-            q_hit=core.qh, q_miss=core.qm, neg_beta=core.neg_beta,
-        )  # fmt: skip
+        self.lut = np.stack([belief, np.exp(np.abs(belief) * core.beliefs.neg_beta)], axis=-1)
+        self.st = BeliefArrays(
+            cnt=core.beliefs.cnt,
+            tot=core.beliefs.tot,
+            logodds=core.beliefs.logodds,
+            lut=self.lut,
+            decl_start=core.beliefs.decl_start,
+            target_flat=core.target_flat,
+            crossed=core.beliefs.crossed,
+            n_declared=core.beliefs.n_declared,
+            n_unresolved=core.beliefs.n_unresolved,
+            eta_sum=core.beliefs.eta_sum,
+            eta_blocks=core.beliefs.eta_blocks,
+            block_p=core.beliefs.block_p,
+            thr=core.beliefs.thr,
+            true_only=bool(cfg.rewards.true_targets_only),
+            count_unresolved=bool(core.beliefs.count_unresolved),
+            summary=bool(sp.global_summary),
+            q_hit=core.beliefs.qh,
+            q_miss=core.beliefs.qm,
+            neg_beta=core.beliefs.neg_beta,
+        )
         r_b = max(sp.r_d, 2)  # the joint rule also looks at vehicles two cells apart
         rule = {"paper": 1, "joint": 2}[cfg.collision_rule] if cfg.avoidance else 0
         self.geo = Geometry(
-            pad=core.pad, wp=core.Wp, width=cfg.width, height=cfg.height, r_d2=float(sp.r_d**2),
-            r_c2=float(sp.r_c**2), r_b=r_b, rule=rule, disc=core.disc, inside_p=inside,
-            d32=np.float32(cfg.sensor.d), f32=np.float32(cfg.sensor.f),
-        )  # fmt: skip
+            pad=core.pad,
+            wp=core.Wp,
+            width=cfg.width,
+            height=cfg.height,
+            r_d2=float(sp.r_d**2),
+            r_c2=float(sp.r_c**2),
+            r_b=r_b,
+            rule=rule,
+            disc=core.disc,
+            inside_p=inside,
+            d32=np.float32(cfg.sensor.d),
+            f32=np.float32(cfg.sensor.f),
+        )
         self.motion = Motion(
-            pos=core.pos, head=core.head, mask=core.mask, steps=core.t, obst=core.obst,
-            contact_prev=core.contact_prev, circ=CIRC, bearing=bearing_table(r_b),
-            dxy=np.stack([DX, DY], axis=-1), free_pat=core.free_pat, inside_pat=core.inside_pat, bits=_BITS,
-        )  # fmt: skip
+            pos=core.pos,
+            head=core.head,
+            mask=core.mask,
+            steps=core.steps,
+            obst=core.obst,
+            contact_prev=core.beliefs.contact_prev,
+            circ=CIRC,
+            bearing=bearing_table(r_b),
+            dxy=np.stack([DX, DY], axis=-1),
+            free_pat=core.free_pat,
+            inside_pat=core.inside_pat,
+            bits=_BITS,
+        )
         self.hit = np.zeros((core.B, core.N), dtype=bool)
         self.draws = np.zeros((core.B, core.N * core.disc.size), dtype=np.float32)
         self.centre = np.zeros((core.B, core.N), dtype=np.int64)
         rw = cfg.rewards
         rewards = RewardWeights(
-            beta_1=rw.beta_1, beta_2=rw.beta_2, beta_3=rw.beta_3, beta_4=rw.beta_4, beta_omega=rw.beta_omega,
-            penalty=rw.collision_penalty, gamma_1=rw.gamma_1, gamma_2=rw.gamma_2, k_1=rw.k_1, k_2=rw.k_2,
-            on_failure=rw.time_reward_on_failure, own=rw.guide_own,
-        )  # fmt: skip
+            beta_1=rw.beta_1,
+            beta_2=rw.beta_2,
+            beta_3=rw.beta_3,
+            beta_4=rw.beta_4,
+            beta_omega=rw.beta_omega,
+            penalty=rw.collision_penalty,
+            gamma_1=rw.gamma_1,
+            gamma_2=rw.gamma_2,
+            k_1=rw.k_1,
+            k_2=rw.k_2,
+            on_failure=rw.time_reward_on_failure,
+            own=rw.guide_own,
+        )
         rewards = rewards._make(float(x) for x in rewards)  # one float type for every weight
         self.mask_args = (core.free_pat, core.inside_pat, _mask_table(cfg.turn_limit), _BITS)
         self.fin_geo = FinishGeometry(
-            o_off=core.o_off, o_dist=core.o_dist, obst_only=core.obst_only, r_o=sp.r_o,
-            cells_n=float(cfg.cells), k_max=cfg.k_max, rewards=rewards, target_idx=core.target_idx,
-            inside_p=inside, free_pat=core.free_pat, inside_pat=core.inside_pat,
-            mask_table=self.mask_args[2], bits=_BITS,
-        )  # fmt: skip
+            o_off=core.o_off,
+            o_dist=core.o_dist,
+            obst_only=core.obst_only,
+            r_o=sp.r_o,
+            cells_n=float(cfg.cells),
+            k_max=cfg.k_max,
+            rewards=rewards,
+            target_idx=core.target_idx,
+            inside_p=inside,
+            free_pat=core.free_pat,
+            inside_pat=core.inside_pat,
+            mask_table=self.mask_args[2],
+            bits=_BITS,
+        )
         self.obs_geo = ObsGeometry(
-            pad=core.pad, wp=core.Wp, w_off=_offsets(sp.r_s, core.Wp), o_off=_offsets(sp.r_o, core.Wp),
-            r_c2=float(sp.r_c**2), r_d2=float(sp.r_d**2), half_c=int(sp.r_c) - 1, half_d=int(sp.r_d) - 1,
-            gauss=_gauss_patches(sp.r_c, float(sp.sigma_c)), blocks=sp.blocks if sp.global_summary else 0,
-            width=cfg.width, height=cfg.height,
-        )  # fmt: skip
+            pad=core.pad,
+            wp=core.Wp,
+            w_off=_offsets(sp.r_s, core.Wp),
+            o_off=_offsets(sp.r_o, core.Wp),
+            r_c2=float(sp.r_c**2),
+            r_d2=float(sp.r_d**2),
+            half_c=int(sp.r_c) - 1,
+            half_d=int(sp.r_d) - 1,
+            gauss=_gauss_patches(sp.r_c, float(sp.sigma_c)),
+            blocks=sp.blocks if sp.global_summary else 0,
+            width=cfg.width,
+            height=cfg.height,
+        )
         self.obs_size = sp.size - sp.parts.get("multiscale", 0)
         n, s, p = core.N, core.disc.size, core.P
         i64 = np.int64
         self.work = Work(
-            cells=np.empty(s, dtype=i64), inc=np.empty((n, s), dtype=np.int32),
-            all_cells=np.empty((n, s), dtype=i64), deta=np.empty(max(s, p)), changed=np.empty(p, dtype=i64),
-            delta=np.empty(p, dtype=np.int32), touched=np.empty(n * n * (s + p), dtype=i64),
-            c_new=np.empty(n, dtype=i64), c_old=np.empty(n, dtype=i64), contact=np.empty((n, n), dtype=np.bool_),
+            cells=np.empty(s, dtype=i64),
+            inc=np.empty((n, s), dtype=np.int32),
+            all_cells=np.empty((n, s), dtype=i64),
+            deta=np.empty(max(s, p)),
+            changed=np.empty(p, dtype=i64),
+            delta=np.empty(p, dtype=np.int32),
+            touched=np.empty(n * n * (s + p), dtype=i64),
+            c_new=np.empty(n, dtype=i64),
+            c_old=np.empty(n, dtype=i64),
+            contact=np.empty((n, n), dtype=np.bool_),
             sink=np.empty(1, dtype=i64),
-        )  # fmt: skip
+        )
 
     def step(self, e: np.ndarray, ix, actions: np.ndarray, out) -> None:
         core = self.core
@@ -156,12 +219,25 @@ class CompiledCore:
                 rngs[b].random(size, dtype=np.float32, out=u[k])
         acts = np.asarray(actions, dtype=np.int64).reshape(core.B, core.N)
         u = u.reshape(e.size, core.N, -1)
-        out_arrays = Outputs(taken=out.taken, overridden=out.overridden, hit=self.hit, centre=self.centre,
-                             eta_sensed=core.eta_sensed)  # fmt: skip
+        out_arrays = Outputs(
+            taken=out.taken,
+            overridden=out.overridden,
+            hit=self.hit,
+            centre=self.centre,
+            eta_sensed=core.beliefs.eta_sensed,
+        )
         if self.paper:
-            fin = Finish(eta_prev=core.eta_prev, traj=core.traj, eta_hist=core.eta_hist, found_step=core.found_step,
-                         exact=core.exact, collided=core.collided, done=core.done, reward=out.reward,
-                         ended=out.ended)  # fmt: skip
+            fin = Finish(
+                eta_prev=core.eta_prev,
+                traj=core.traj,
+                eta_hist=core.eta_hist,
+                found_step=core.found_step,
+                exact=core.exact,
+                collided=core.collided,
+                done=core.done,
+                reward=out.reward,
+                ended=out.ended,
+            )
             advance(e, acts, u, self.geo, self.st, self.motion, out_arrays, self.work, self.fin_geo, fin)
         else:
             step(e, acts, u, self.geo, self.st, self.motion, out_arrays, self.work)
@@ -172,8 +248,20 @@ class CompiledCore:
         (``BatchCore.observe`` appends it); ``clip``: at most 1."""
         core = self.core
         out = np.empty((index.size * core.N, self.obs_size), dtype=np.float32)
-        observe(index, core.pos, core.head, core.T, self.inside, core.obst_p, core.thr, self.obs_geo,
-                core.eta_blocks, core.block_cells, out, clip)  # fmt: skip
+        observe(
+            index,
+            core.pos,
+            core.head,
+            core.beliefs.logodds,
+            self.inside,
+            core.obst_p,
+            core.beliefs.thr,
+            self.obs_geo,
+            core.beliefs.eta_blocks,
+            core.beliefs.block_cells,
+            out,
+            clip,
+        )
         return out.reshape(index.size, core.N, -1)
 
     def masks(self, e: np.ndarray) -> None:
@@ -238,9 +326,9 @@ def multiscale_rows(core, idx: np.ndarray | slice, pos: np.ndarray, rel: np.ndar
     the neighbours ``observe`` would list: the others strictly within R_c."""
     cfg, n, p = core.cfg, core.N, core.pad
     near = core.others_rows[: len(pos)] & ((rel * rel).sum(-1) < cfg.obs.r_c**2)
-    t_p = core.T[idx].reshape(len(pos), core.Hp, core.Wp)
+    t_p = core.beliefs.logodds[idx].reshape(len(pos), core.Hp, core.Wp)
     levels = pyramid_compiled(t_p, p, (cfg.width, cfg.height), pos, cfg.sensor)
-    progress = np.repeat(core.t[idx], n) / cfg.k_max
+    progress = np.repeat(core.steps[idx], n) / cfg.k_max
     return multiscale(None, pos, rel, near, progress, cfg.obs.r_c, cfg.sensor, levels)
 
 

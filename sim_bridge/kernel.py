@@ -15,8 +15,9 @@ protocol's map rules; the field protocol's completion check stays numpy). It nee
 ``sim`` extra); without it, or with ``USV_SWARM_JIT=0``, the core takes the numpy path.
 Compiled code is cached beside the module, so only the first process on a machine compiles
 (about 20 s). numba keys that cache on this file alone, while the step also compiles
-``runtime.avoid.joint_headings``: ``_drop_stale_cache`` drops it when that function's source
-changes, so no process runs an old collision rule.
+``runtime.avoid.joint_headings`` and takes the structures of ``sim_bridge.kernel_data``:
+``_drop_stale_cache`` drops this module's and ``sim_bridge.compiled``'s cache when either
+changes, so no process runs an old collision rule or unpickles a structure that is gone.
 """
 
 from __future__ import annotations
@@ -42,10 +43,11 @@ def _drop_stale_cache() -> None:
     cache = Path(__file__).parent / "__pycache__"
     stamp = cache / "kernel.joint.sha256"
     try:
-        digest = hashlib.sha256(inspect.getsource(joint_headings).encode()).hexdigest()
+        named = (Path(__file__).parent / "kernel_data.py").read_text()
+        digest = hashlib.sha256((inspect.getsource(joint_headings) + named).encode()).hexdigest()
         if stamp.is_file() and stamp.read_text() == digest:
             return
-        for f in cache.glob("kernel.*.nb[ic]"):
+        for f in [*cache.glob("kernel.*.nb[ic]"), *cache.glob("compiled.*.nb[ic]")]:
             f.unlink(missing_ok=True)
         cache.mkdir(exist_ok=True)
         stamp.write_text(digest)
@@ -124,7 +126,7 @@ an ulp of numpy's ``exp``. Belief and uncertainty of a pair lie side by side in 
 @_jit
 def _decode(packed, lut, st):
     """(belief, uncertainty) float32 of a packed count: ``runtime.belief.from_counts`` and
-    ``exp(-beta |T|)`` as ``BeliefBook._apply`` computes them."""
+    ``exp(-beta |T|)`` as ``Beliefs.apply`` computes them."""
     pos, neg = packed & 0xFFFF, packed >> 16
     if pos < lut.shape[0] and neg < lut.shape[1]:
         return lut[pos, neg, 0], lut[pos, neg, 1]
@@ -135,7 +137,7 @@ def _decode(packed, lut, st):
 @_jit
 def _absorb(b, i, j, cells, delta, n_cells, st, deta, touched, n_touched):
     """Holder i of episode b takes ``delta`` (packed counts) of source j at ``cells``; the
-    beliefs and statistics follow (``BeliefBook._absorb`` and ``_apply``). Returns the new
+    beliefs and statistics follow (``Beliefs.absorb`` and ``apply``). Returns the new
     number of touched cells (``touched`` has room for every write of one episode's step)."""
     cnt, tot, T, lut, thr = st.cnt, st.tot, st.logodds, st.lut, st.thr
     decl_start, target_flat, crossed, n_declared = st.decl_start, st.target_flat, st.crossed, st.n_declared
@@ -233,8 +235,20 @@ def _choose(b, actions, motion, r_d2, r_b, rule, taken, overridden):
                 for a in range(8):
                     wide[i, a] = motion.bits[pat, a]
             request = taken[b].copy()
-            _joint(pos[b], head[b], mask[b], wide, request, r_d2, bearing, r_b, circ, motion.dxy, taken[b],
-                   overridden[b])  # fmt: skip
+            _joint(
+                pos[b],
+                head[b],
+                mask[b],
+                wide,
+                request,
+                r_d2,
+                bearing,
+                r_b,
+                circ,
+                motion.dxy,
+                taken[b],
+                overridden[b],
+            )
         return
     if rule != 1:
         return

@@ -31,8 +31,8 @@ class Geometry(NamedTuple):
     f32: np.float32  # P(z = 1 | empty)
 
 
-class Beliefs(NamedTuple):
-    """The core's belief arrays and the constants of their update (``BeliefBook``)."""
+class BeliefArrays(NamedTuple):
+    """The core's belief arrays and the constants of their update (``sim_bridge.beliefs.Beliefs``)."""
 
     cnt: np.ndarray  # (B, N, N, P) packed counts: holder i's copy of source j's own
     tot: np.ndarray  # (B, N, P) packed totals

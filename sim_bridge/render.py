@@ -15,10 +15,16 @@ from sim_bridge.batch import BatchCore
 
 
 def figure(
-    width: int, height: int, obstacles: np.ndarray, targets: np.ndarray, traj: np.ndarray,
-    belief: np.ndarray | None, sensor: SensorModel, title: str,
+    width: int,
+    height: int,
+    obstacles: np.ndarray,
+    targets: np.ndarray,
+    traj: np.ndarray,
+    belief: np.ndarray | None,
+    sensor: SensorModel,
+    title: str,
     belief_label: str = "P(target), most certain vehicle",
-) -> plt.Figure:  # fmt: skip
+) -> plt.Figure:
     """Tracks ``traj`` (T, N, 2) over the area, each vehicle its colour in the key, a circle at
     its start and a triangle at its end; with ``belief`` (M, H, W) log-odds maps, per cell the
     P(target) of the map most certain about it and the cells declared in any map. The key lists
@@ -54,17 +60,30 @@ def figure(
     ax.set_ylabel("y (south)")
     ax.set_title(title)
     # below the map, where it covers no start, end or target
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), fontsize=7, framealpha=0.8,
-              ncol=min(6, 3 + traj.shape[1]))  # fmt: skip
+    ax.legend(
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.1),
+        fontsize=7,
+        framealpha=0.8,
+        ncol=min(6, 3 + traj.shape[1]),
+    )
     fig.tight_layout()
     return fig
 
 
 def episode_figure(core: BatchCore, b: int = 0, title: str | None = None) -> plt.Figure:
     """Episode ``b`` of a batched core, with the vehicles' beliefs."""
-    cfg, steps = core.cfg, int(core.t[b])
-    return figure(cfg.width, cfg.height, core.obst[b], core.targets[b], core.traj[b, : steps + 1],
-                  core.belief(b), cfg.sensor, title or f"{cfg.name}: step {steps}")  # fmt: skip
+    cfg, steps = core.cfg, int(core.steps[b])
+    return figure(
+        cfg.width,
+        cfg.height,
+        core.obst[b],
+        core.targets[b],
+        core.traj[b, : steps + 1],
+        core.belief(b),
+        cfg.sensor,
+        title or f"{cfg.name}: step {steps}",
+    )
 
 
 def log_figure(log: dict) -> plt.Figure:
@@ -79,9 +98,16 @@ def log_figure(log: dict) -> plt.Figure:
     station = log.get("station_belief")
     belief = None if station is None else np.asarray(station, dtype=np.float32)[None]
     return figure(
-        w, h, obst, np.array(log["targets"]).reshape(-1, 2), np.array(log["trajectories"]), belief,
-        SensorModel(), title, belief_label="P(target), ground station (all scans)",
-    )  # fmt: skip
+        w,
+        h,
+        obst,
+        np.array(log["targets"]).reshape(-1, 2),
+        np.array(log["trajectories"]),
+        belief,
+        SensorModel(),
+        title,
+        belief_label="P(target), ground station (all scans)",
+    )
 
 
 def figure_to_rgb(fig: plt.Figure) -> np.ndarray:

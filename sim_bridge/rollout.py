@@ -32,7 +32,7 @@ def run_batch(
     res = {key: val[:k] for key, val in core.outcomes().items()}
     # After an episode ends its curve stays at its last value.
     curve = core.eta_hist[:k].copy()
-    steps = core.t[:k]
+    steps = core.steps[:k]
     idx = np.minimum(np.arange(cfg.k_max + 1)[None, :], steps[:, None])
     res["eta_curve"] = np.take_along_axis(curve, idx, axis=1)
     if core.station is not None and cfg.protocol == "field":  # the completion test's two probabilities

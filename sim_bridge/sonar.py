@@ -93,8 +93,10 @@ class Sonar:
                 keys.vehicle_key(m, me, "scan"), congestion_control=zenoh.CongestionControl.BLOCK
             )
             subs = [s.declare_subscriber(keys.vehicle_key(m, me, t), self.on_sample) for t in ("pose", "cmd")]
-            subs += [s.declare_subscriber(keys.vehicle_key(m, "*", "bridge"), self.on_sample),
-                     s.declare_subscriber(keys.world_status(m), self.on_sample)]  # fmt: skip
+            subs += [
+                s.declare_subscriber(keys.vehicle_key(m, "*", "bridge"), self.on_sample),
+                s.declare_subscriber(keys.world_status(m), self.on_sample),
+            ]
             print(f"sonar {me}: up; scanning at each step of boat {me}", flush=True)
             while not (self.ended or stop["now"]):
                 try:
@@ -108,8 +110,11 @@ class Sonar:
                     self.sent_at = now
                     self.repeats += 1
             del subs
-        print(f"sonar {me}: {self.ended or 'stopped'} at step {self.scanned}; {self.scans} scans, "
-              f"{self.repeats} repeats, {self.dropped} messages dropped", flush=True)  # fmt: skip
+        print(
+            f"sonar {me}: {self.ended or 'stopped'} at step {self.scanned}; {self.scans} scans, "
+            f"{self.repeats} repeats, {self.dropped} messages dropped",
+            flush=True,
+        )
         return 0
 
 

@@ -177,11 +177,21 @@ class LocalSwarm:
             # the agents start only once the router (or the world, as the router) listens: they
             # connect at start-up, and the port must not be free for anyone else meanwhile
             if self.router:
-                self.procs.append(_spawn(_cmd("router", "--listen", self.endpoint, "--config", str(self.agent_cfg)),
-                                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))  # fmt: skip
+                self.procs.append(
+                    _spawn(
+                        _cmd("router", "--listen", self.endpoint, "--config", str(self.agent_cfg)),
+                        stdout=subprocess.DEVNULL,
+                        stderr=subprocess.DEVNULL,
+                    )
+                )
                 wait_listening(self.endpoint, self.procs[-1])
-            self.world = _spawn(_cmd("world", "--config", str(self.world_cfg)), stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, text=True, bufsize=1)  # fmt: skip
+            self.world = _spawn(
+                _cmd("world", "--config", str(self.world_cfg)),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+                bufsize=1,
+            )
             self.procs.append(self.world)
             if self.router:
                 time.sleep(0.3)
@@ -199,8 +209,11 @@ class LocalSwarm:
     def start_agent(self, i: int, tag: str = "") -> subprocess.Popen:
         log = (self.out / f"agent{i}{tag}.log").open("w")
         self.logs.append(log)
-        p = _spawn(_cmd("agent", "--vehicle", str(i), "--config", str(self.agent_cfg)),
-                   stdout=log, stderr=subprocess.STDOUT)  # fmt: skip
+        p = _spawn(
+            _cmd("agent", "--vehicle", str(i), "--config", str(self.agent_cfg)),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
         self.procs.append(p)
         self.agents[i] = p
         return p
@@ -209,8 +222,11 @@ class LocalSwarm:
         """The ground station (``usv-swarm station``) on HTTP address ``station``, up and serving."""
         log = (self.out / "station.log").open("w")
         self.logs.append(log)
-        p = subprocess.Popen(_cmd("station", "--config", str(self.agent_cfg), "--http", self.station),
-                             stdout=log, stderr=subprocess.STDOUT)  # fmt: skip
+        p = subprocess.Popen(
+            _cmd("station", "--config", str(self.agent_cfg), "--http", self.station),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
         self.procs.append(p)
         wait_listening(f"tcp/{self.station}", p)
         if p.poll() is not None:
@@ -261,10 +277,16 @@ class LocalSwarm:
 
 
 def launch(
-    cfg: SwarmConfig, router: bool, out: Path, progress: bool = True, secure: bool = False,
-    station: str | None = None, linger: float = 0.0, keys: Path | None = None,
+    cfg: SwarmConfig,
+    router: bool,
+    out: Path,
+    progress: bool = True,
+    secure: bool = False,
+    station: str | None = None,
+    linger: float = 0.0,
+    keys: Path | None = None,
     report: Callable[[dict], None] | None = None,
-) -> dict:  # fmt: skip
+) -> dict:
     """Run the swarm to the end of its mission; return the world's result. With ``station``
     (HOST:PORT) the ground station serves the live view there, and stays ``linger`` seconds
     after the end."""
@@ -274,8 +296,10 @@ def launch(
     with stopped_by_sigterm(), LocalSwarm(cfg, out, router, secure, station, keys) as sw:
         if progress:
             mode = f"; secure, with {sw.keys_note}" if secure else ""
-            print(f"swarm: mission {cfg.mission}, {sw.n} vehicles; Zenoh clients connect to {sw.endpoint}{mode}",
-                  flush=True)  # fmt: skip
+            print(
+                f"swarm: mission {cfg.mission}, {sw.n} vehicles; Zenoh clients connect to {sw.endpoint}{mode}",
+                flush=True,
+            )
         if station:
             print(f"station: http://{station}/ (the live view; its log {out / 'station.log'})", flush=True)
         bar = tqdm(

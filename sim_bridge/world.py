@@ -142,8 +142,11 @@ class World:
                 self.complete_step = k
                 self.field_success = set(self.station.declared(0).tolist()) == truth and not self.collided
         else:
-            done = [v for v, c in self.cmds.items() if c["complete"]
-                    and (mc.field_rule == "resolved" or len(c["declared"]) == mc.n_targets)]  # fmt: skip
+            done = [
+                v
+                for v, c in self.cmds.items()
+                if c["complete"] and (mc.field_rule == "resolved" or len(c["declared"]) == mc.n_targets)
+            ]
             if done and self.complete_step < 0:
                 self.complete_step = k
                 self.field_success = (
@@ -156,21 +159,38 @@ class World:
         k, mc = self.step, self.mc
         found = self.found_step >= 0
         return {
-            "mission": self.cfg.mission, "scenario": mc.name, "episode": self.cfg.episode, "policy": self.cfg.policy,
-            "fusion": mc.fusion, "protocol": mc.protocol, "steps": k, "found": found, "collided": self.collided,
-            "search_time": self.found_step if found else mc.k_max, "success": found and not self.collided,
-            "exact": found and self.exact and not self.collided, "complete": self.complete_step >= 0,
+            "mission": self.cfg.mission,
+            "scenario": mc.name,
+            "episode": self.cfg.episode,
+            "policy": self.cfg.policy,
+            "fusion": mc.fusion,
+            "protocol": mc.protocol,
+            "steps": k,
+            "found": found,
+            "collided": self.collided,
+            "search_time": self.found_step if found else mc.k_max,
+            "success": found and not self.collided,
+            "exact": found and self.exact and not self.collided,
+            "complete": self.complete_step >= 0,
             "field_time": self.complete_step if self.complete_step >= 0 else mc.k_max,
-            "field_success": self.field_success, "dropped": self.counters.snapshot(),
+            "field_success": self.field_success,
+            "dropped": self.counters.snapshot(),
             "completion": self.station.status(0),
-        }  # fmt: skip
+        }
 
     def run(self) -> int:
         cfg, mc, m = self.cfg, self.mc, self.cfg.mission
         n = mc.n_vehicles
         with session(cfg.net, name="world") as s:
-            pubs = {t: [s.declare_publisher(keys.vehicle_key(m, i, t), congestion_control=zenoh.CongestionControl.BLOCK)
-                        for i in range(n)] for t in ("pose", "scan")}  # fmt: skip
+            pubs = {
+                t: [
+                    s.declare_publisher(
+                        keys.vehicle_key(m, i, t), congestion_control=zenoh.CongestionControl.BLOCK
+                    )
+                    for i in range(n)
+                ]
+                for t in ("pose", "scan")
+            }
             status = s.declare_publisher(
                 keys.world_status(m), congestion_control=zenoh.CongestionControl.BLOCK
             )
@@ -182,8 +202,11 @@ class World:
                 time.sleep(0.05)
             if not self.alive.any():
                 # nothing would move: no steps, no result (an earlier run's result stays its own)
-                print(f"world: no agent of mission {m} came up within {cfg.start_timeout:g} s; "
-                      "no mission run, no result written", flush=True)  # fmt: skip
+                print(
+                    f"world: no agent of mission {m} came up within {cfg.start_timeout:g} s; "
+                    "no mission run, no result written",
+                    flush=True,
+                )
                 return 1
             print(f"world: {int(self.alive.sum())}/{n} agents alive; mission {m} starts", flush=True)
             hit = np.zeros(n, dtype=bool)
@@ -222,8 +245,14 @@ class World:
 
     def _move(self) -> np.ndarray:
         mc = self.mc
-        mask = allowed_mask(self.pos, self.head, mc.width, mc.height, mc.turn_limit,
-                            self.truth.obstacles if mc.safety_filter else None)  # fmt: skip
+        mask = allowed_mask(
+            self.pos,
+            self.head,
+            mc.width,
+            mc.height,
+            mc.turn_limit,
+            self.truth.obstacles if mc.safety_filter else None,
+        )
         new, head = self.pos.copy(), self.head.copy()
         for v, c in self.cmds.items():
             a = int(nearest_allowed(np.array([c["heading"]]), mask[v : v + 1], self.head[v : v + 1])[0])
@@ -236,10 +265,17 @@ class World:
     def _write(self, out: dict) -> None:
         folder = Path(self.cfg.out)
         folder.mkdir(parents=True, exist_ok=True)
-        log = {"outcome": out, "width": self.mc.width, "height": self.mc.height,
-               "targets": self.truth.targets.tolist(), "obstacles": np.argwhere(self.truth.obstacles).tolist(),
-               "trajectories": np.array(self.traj).tolist(),
-               "station_belief": np.round(self.station.belief(0), 3).reshape(self.mc.height, self.mc.width).tolist()}  # fmt: skip
+        log = {
+            "outcome": out,
+            "width": self.mc.width,
+            "height": self.mc.height,
+            "targets": self.truth.targets.tolist(),
+            "obstacles": np.argwhere(self.truth.obstacles).tolist(),
+            "trajectories": np.array(self.traj).tolist(),
+            "station_belief": np.round(self.station.belief(0), 3)
+            .reshape(self.mc.height, self.mc.width)
+            .tolist(),
+        }
         (folder / "episode.json").write_text(json.dumps(log))
         (folder / "result.json").write_text(json.dumps(out, indent=2))
         try:  # the picture needs matplotlib, which a runtime-only install (the boat image) lacks

@@ -39,8 +39,21 @@ def test_sims_words_json_and_exit_status_say_one_thing(tmp_path, protocol):
     words of the protocol that ran (the field's never speaks of ground-truth finding)."""
     for episode in range(3):
         js = tmp_path / f"{episode}.json"
-        r = run("sim", "--scenario", "small", "--policy", "random", "--protocol", protocol, "--episode", str(episode),
-                "--png", str(tmp_path / "p.png"), "--json", str(js))  # fmt: skip
+        r = run(
+            "sim",
+            "--scenario",
+            "small",
+            "--policy",
+            "random",
+            "--protocol",
+            protocol,
+            "--episode",
+            str(episode),
+            "--png",
+            str(tmp_path / "p.png"),
+            "--json",
+            str(js),
+        )
         out, line = json.loads(js.read_text()), r.stdout.splitlines()[0]
         ok = out["success"] if protocol == "paper" else out["field_success"]
         assert out["mission_success"] == ok and r.returncode == (0 if ok else 3), (r.returncode, line)
@@ -89,9 +102,13 @@ def test_bad_input_is_one_clear_line_and_nonzero():
 
 
 def test_a_missing_model_named_by_the_environment_says_so(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "usv_swarm", "sim", "--policy", "ddqn", "--png", str(tmp_path / "p.png")],
-                       capture_output=True, text=True, timeout=120,
-                       env={**os.environ, "USV_SWARM_MODEL": str(tmp_path / "gone.onnx")})  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "usv_swarm", "sim", "--policy", "ddqn", "--png", str(tmp_path / "p.png")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "USV_SWARM_MODEL": str(tmp_path / "gone.onnx")},
+    )
     line = _one_error(r, 2)
     assert "gone.onnx" in line and "$USV_SWARM_MODEL" in line, line
 
@@ -145,8 +162,15 @@ def test_world_with_no_agents_runs_nothing_and_keeps_the_last_result(tmp_path):
     out.mkdir()
     (out / "result.json").write_text('{"earlier": true}')
     cfg = tmp_path / "w.json"
-    cfg.write_text(json.dumps({"start_timeout": 1.0, "out": str(out),
-                               "net": {"mode": "router", "listen": [f"tcp/127.0.0.1:{free_port()}"]}}))  # fmt: skip
+    cfg.write_text(
+        json.dumps(
+            {
+                "start_timeout": 1.0,
+                "out": str(out),
+                "net": {"mode": "router", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+            }
+        )
+    )
     r = run("world", "--config", str(cfg))
     assert r.returncode == 1, r.stdout + r.stderr
     assert "no agent" in r.stdout and "step 0" not in r.stdout
@@ -183,8 +207,11 @@ def test_every_option_has_help_and_policy_is_a_choice():
 def test_json_dash_is_stdout_and_the_summary_goes_to_stderr(tmp_path):
     r = subprocess.run(
         [sys.executable, "-m", "usv_swarm", "sim", "--policy", "lawnmower", "--png", "p.png", "--json", "-"],
-        capture_output=True, text=True, cwd=tmp_path, timeout=120,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
     assert r.returncode in (0, 3), r.stderr
     assert json.loads(r.stdout)["policy"] == "lawnmower" and "episode 0" in r.stderr
     assert not (tmp_path / "-").exists()
@@ -217,8 +244,15 @@ def test_a_bridge_with_no_autopilot_yet_retries_then_fails_as_a_runtime_error(tm
     ``ready_timeout_s`` and exits 1 (a runtime failure, not bad input) with one error line and
     none of pymavlink's own retry chatter; a connection string it cannot open is bad input (2)."""
     cfg = tmp_path / "swarm.json"
-    cfg.write_text(json.dumps({"scenario": "small", "bridge": {"ready_timeout_s": 2, "retry_s": 0.5},
-                               "net": {"mode": "client", "connect": ["tcp/127.0.0.1:1"]}}))  # fmt: skip
+    cfg.write_text(
+        json.dumps(
+            {
+                "scenario": "small",
+                "bridge": {"ready_timeout_s": 2, "retry_s": 0.5},
+                "net": {"mode": "client", "connect": ["tcp/127.0.0.1:1"]},
+            }
+        )
+    )
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -237,8 +271,19 @@ def test_the_readmes_per_process_commands_run_a_mission_from_usv_swarm_config(tm
     started as the README says, finish the mission and exit 0."""
     port = free_port()
     cfg = tmp_path / "swarm.json"
-    r = run("config", "--scenario", "small", "--vehicles", "2", "--mission", "readme", "--connect",
-            f"tcp/127.0.0.1:{port}", "--out", str(cfg))  # fmt: skip
+    r = run(
+        "config",
+        "--scenario",
+        "small",
+        "--vehicles",
+        "2",
+        "--mission",
+        "readme",
+        "--connect",
+        f"tcp/127.0.0.1:{port}",
+        "--out",
+        str(cfg),
+    )
     assert r.returncode == 0 and cfg.is_file(), r.stderr
     data = json.loads(cfg.read_text())
     data["out"] = str(tmp_path / "out")
@@ -251,8 +296,12 @@ def test_the_readmes_per_process_commands_run_a_mission_from_usv_swarm_config(tm
     try:
         assert "router listening" in router.stdout.readline()
         world = subprocess.Popen([*cmd, "world", "--config", str(cfg)], stdout=subprocess.DEVNULL)
-        procs += [world] + [subprocess.Popen([*cmd, "agent", "--vehicle", str(i), "--config", str(cfg)],
-                                             stdout=subprocess.DEVNULL) for i in range(2)]  # fmt: skip
+        procs += [world] + [
+            subprocess.Popen(
+                [*cmd, "agent", "--vehicle", str(i), "--config", str(cfg)], stdout=subprocess.DEVNULL
+            )
+            for i in range(2)
+        ]
         codes = [p.wait(timeout=240) for p in procs[1:]]
     finally:
         for p in procs:

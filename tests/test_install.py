@@ -24,9 +24,22 @@ def test_the_runtime_install_leaves_torch_to_the_train_extra():
 def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
     r = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(out), str(ROOT)],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(out),
+            str(ROOT),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     if r.returncode != 0:
         pytest.fail(f"pip wheel failed: {r.stderr[-2000:]}")
     (whl,) = out.glob("usv_swarm-*.whl")
@@ -83,10 +96,25 @@ def test_the_demo_swarm_runs_where_torch_cannot_be_imported(tmp_path):
     (blocker / "__init__.py").write_text("raise ImportError('torch is not part of the runtime install')\n")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(blocker.parent), str(ROOT)])}
     r = subprocess.run(
-        [sys.executable, "-m", "usv_swarm", "swarm", "--scenario", "small", "--vehicles", "2", "--policy", "ddqn",
-         "--out", str(tmp_path / "demo")],
-        capture_output=True, text=True, timeout=300, env=env,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "usv_swarm",
+            "swarm",
+            "--scenario",
+            "small",
+            "--vehicles",
+            "2",
+            "--policy",
+            "ddqn",
+            "--out",
+            str(tmp_path / "demo"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
     logs = "".join(p.read_text() for p in (tmp_path / "demo").glob("*.log"))
     assert r.returncode in (0, 3), r.stderr + logs
     assert "torch" not in r.stderr + logs and (tmp_path / "demo" / "result.json").exists()

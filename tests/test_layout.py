@@ -59,16 +59,26 @@ def test_the_boats_image_copies_the_boats_part_only() -> None:
     text = (ROOT / "docker" / "Dockerfile").read_text()
     stage = text[text.index("AS build-boat") : text.index("FROM", text.index("AS build-boat"))]
     copied = {line.split()[1] for line in stage.splitlines() if line.startswith("COPY ")}
-    assert copied == {"docker/wheelhouse/", "pyproject.toml", "runtime", "sim_bridge/__init__.py",
-                      "sim_bridge/mavlink", "usv_swarm", "models"}  # fmt: skip
+    assert copied == {
+        "docker/wheelhouse/",
+        "pyproject.toml",
+        "runtime",
+        "sim_bridge/__init__.py",
+        "sim_bridge/mavlink",
+        "usv_swarm",
+        "models",
+    }
 
 
 def off_the_boat(name: str) -> bool:
     """An import the boat cannot make: a library it lacks, or a package of ours it does not hold."""
     top = name.split(".")[0]
     ours = top in {"runtime", "sim_bridge", "trainer", "usv_swarm"}
-    return top in NOT_ON_A_BOAT or (ours and not any(name == b or name.startswith(f"{b}.") for b in BOAT if b != "sim_bridge")
-                                    and name != "sim_bridge")  # fmt: skip
+    return top in NOT_ON_A_BOAT or (
+        ours
+        and not any(name == b or name.startswith(f"{b}.") for b in BOAT if b != "sim_bridge")
+        and name != "sim_bridge"
+    )
 
 
 @pytest.mark.parametrize("package", sorted(ABOVE))

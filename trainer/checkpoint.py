@@ -25,10 +25,15 @@ def save_checkpoint(
 ) -> None:
     """Write the run's config, both networks, the optimiser and the loop's counters to ``path``."""
     torch.save(
-        {"config": dataclasses.asdict(tc), "q": q.state_dict(), "target": target.state_dict(),
-         "optimizer": opt.state_dict(), "state": state},
+        {
+            "config": dataclasses.asdict(tc),
+            "q": q.state_dict(),
+            "target": target.state_dict(),
+            "optimizer": opt.state_dict(),
+            "state": state,
+        },
         path,
-    )  # fmt: skip
+    )
 
 
 def load_checkpoint(path: Path) -> tuple[TrainConfig, VehicleQ, dict]:

@@ -76,18 +76,28 @@ def sim(
         outcome.update(max_false=cfg.max_false, max_missed=cfg.max_missed)
     outcome["mission_success"] = outcome["success"] if cfg.protocol == "paper" else outcome["field_success"]
     err = to_stdout(json_path)
-    click.echo(f"{cfg.name} / {label(policy, outcome)} / {cfg.fusion} fusion / {cfg.protocol} protocol: "
-               f"episode {episode}: {outcome_line(outcome, cfg.protocol, cfg.max_false, cfg.max_missed)}", err=err)  # fmt: skip
+    click.echo(
+        f"{cfg.name} / {label(policy, outcome)} / {cfg.fusion} fusion / {cfg.protocol} protocol: "
+        f"episode {episode}: {outcome_line(outcome, cfg.protocol, cfg.max_false, cfg.max_missed)}",
+        err=err,
+    )
     verdict = "success" if outcome["mission_success"] else "failure"
-    when = (f"found in {outcome['search_time']} steps" if outcome["found"] else "not found") if cfg.protocol == "paper" \
-        else (f"done at step {outcome['field_time']}" if outcome["complete"] else "not done")  # fmt: skip
+    when = (
+        (f"found in {outcome['search_time']} steps" if outcome["found"] else "not found")
+        if cfg.protocol == "paper"
+        else (f"done at step {outcome['field_time']}" if outcome["complete"] else "not done")
+    )
     title = f"{cfg.name} / {policy}: episode {episode}, {cfg.protocol} protocol\n{when}: {verdict}"
     path = save(episode_figure(core, 0, title=title), png)
     click.echo(f"map and trajectories: {path}", err=err)
     if "risk_curve" in res:  # the completion test's two probabilities over the episode
         k = int(outcome["steps"]) + 1
-        fig = risk_figure(res["risk_curve"][0, :k], cfg.max_false, cfg.max_missed,
-                          f"{cfg.name} / {policy}: episode {episode}, field completion")  # fmt: skip
+        fig = risk_figure(
+            res["risk_curve"][0, :k],
+            cfg.max_false,
+            cfg.max_missed,
+            f"{cfg.name} / {policy}: episode {episode}, field completion",
+        )
         path = save(fig, png.with_name(png.stem + "-completion.png"))
         click.echo(f"completion test over time: {path}", err=err)
     write_json(json_path, outcome)
@@ -236,13 +246,19 @@ def compare(
     help="Comma-separated, of: " + ", ".join(POLICY_NAMES) + ".",
 )
 @click.option(
-    "--fusion", type=click.Choice(FUSION_MODES), default="consensus", show_default=True,
+    "--fusion",
+    type=click.Choice(FUSION_MODES),
+    default="consensus",
+    show_default=True,
     help="Fusion of every cell (a ddqn model must have been trained with it).",
-)  # fmt: skip
+)
 @click.option(
-    "--protocol", type=click.Choice(["paper", "field"]), default="paper", show_default=True,
+    "--protocol",
+    type=click.Choice(["paper", "field"]),
+    default="paper",
+    show_default=True,
     help="Termination: ground truth (paper) or the swarm's own belief (field).",
-)  # fmt: skip
+)
 @click.option("--workers", default=2, show_default=True, type=click.IntRange(min=1), help="Processes.")
 @click.option(
     "--out",

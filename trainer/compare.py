@@ -116,8 +116,10 @@ def _named(key: str, kw: dict) -> dict:
 
 def format_rows(rows: Sequence[dict[str, Any]], policy: str, against: str) -> str:
     """The comparison as a plain-text table, one line per scenario."""
-    head = (f"{'scenario':10s} {policy:>14s} {against:>14s}   {'difference ± s.e.':>18s} {'success %':>13s} "
-            f"{'same time':>9s}")  # fmt: skip
+    head = (
+        f"{'scenario':10s} {policy:>14s} {against:>14s}   {'difference ± s.e.':>18s} {'success %':>13s} "
+        f"{'same time':>9s}"
+    )
     lines = [head]
     for r in rows:
         lines.append(

@@ -323,12 +323,24 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
             next_obs, next_mask = vehicle_rows(core)
             ahead[c] = None if reset else (next_obs, next_mask)
             stepped = np.repeat(step_out.stepped, core.N)
-            timed_out = (core.t >= core.cfg.k_max) & (core.found_step < 0) & ~core.collided
+            timed_out = (core.steps >= core.cfg.k_max) & (core.found_step < 0) & ~core.collided
             terminal = np.repeat(terminal_ends(step_out.ended, timed_out, tc.timeout_terminal), core.N)
-            rb.add(open_rows[c].step(
-                obs, mask, step_out.taken.ravel(), ~step_out.overridden.ravel(), step_out.reward.ravel(),
-                stepped, next_obs, next_mask, np.repeat(step_out.ended, core.N), terminal, vid, shown,
-            ))  # fmt: skip
+            rb.add(
+                open_rows[c].step(
+                    obs,
+                    mask,
+                    step_out.taken.ravel(),
+                    ~step_out.overridden.ravel(),
+                    step_out.reward.ravel(),
+                    stepped,
+                    next_obs,
+                    next_mask,
+                    np.repeat(step_out.ended, core.N),
+                    terminal,
+                    vid,
+                    shown,
+                )
+            )
             returns[c] += step_out.reward
             ended = np.flatnonzero(step_out.ended)
             finished += returns[c][ended].mean(1).tolist()
@@ -345,8 +357,14 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
                 for _ in range(tc.gradient_steps):
                     b = rb.sample(tc.batch_size, rng)
                     with torch.no_grad():
-                        y = ddqn_target(q(b["next_obs"], b["vehicle"]), target(b["next_obs"], b["vehicle"]),
-                                        b["next_mask"], b["reward"], b["done"], b["discount"])  # fmt: skip
+                        y = ddqn_target(
+                            q(b["next_obs"], b["vehicle"]),
+                            target(b["next_obs"], b["vehicle"]),
+                            b["next_mask"],
+                            b["reward"],
+                            b["done"],
+                            b["discount"],
+                        )
                     q_all = q(b["obs"], b["vehicle"])
                     q_taken = q_all.gather(1, b["action"][:, None])[:, 0]
                     loss = F.smooth_l1_loss(q_taken, y)

@@ -20,10 +20,22 @@ from sim_bridge.bound import full_sweep, sweep_bound
 from sim_bridge.rollout import run_episodes
 
 SUMMARY_KEYS = (
-    "scenario", "policy", "fusion", "protocol", "episodes", "search_time_mean", "search_time_median",
-    "search_time_p90", "accuracy", "failures", "exact_rate", "collision_rate", "sweep_bound_mean",
-    "time_over_bound_mean", "full_sweep",
-)  # fmt: skip
+    "scenario",
+    "policy",
+    "fusion",
+    "protocol",
+    "episodes",
+    "search_time_mean",
+    "search_time_median",
+    "search_time_p90",
+    "accuracy",
+    "failures",
+    "exact_rate",
+    "collision_rate",
+    "sweep_bound_mean",
+    "time_over_bound_mean",
+    "full_sweep",
+)
 EPISODE_KEYS = (
     "episode",
     "search_time",

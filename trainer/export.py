@@ -91,9 +91,14 @@ def export(
     out.parent.mkdir(parents=True, exist_ok=True)
     batch = torch.export.Dim("batch")
     program = torch.onnx.export(
-        model, (ex_obs, ex_mask), input_names=["obs", "action_mask"], output_names=["q", "action"],
-        dynamic_shapes=({0: batch}, {0: batch}), dynamo=True, verbose=False,
-    )  # fmt: skip
+        model,
+        (ex_obs, ex_mask),
+        input_names=["obs", "action_mask"],
+        output_names=["q", "action"],
+        dynamic_shapes=({0: batch}, {0: batch}),
+        dynamo=True,
+        verbose=False,
+    )
     program.save(str(out), external_data=False)
     proto = onnx.load(str(out))
     meta = metadata(dataclasses.asdict(tc), cfg.obs, cfg.sensor, tc.fusion)

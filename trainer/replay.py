@@ -127,9 +127,14 @@ class Transitions:
         self.open[close] = False
         r = np.nonzero(close)[0]
         return {
-            "obs": self.obs[close], "mask": self.mask[close], "action": self.action[close],
-            "reward": self.reward[close].astype(np.float32), "next_obs": next_obs[r],
-            "next_mask": next_mask[r], "done": terminal[r].astype(np.float32),
-            "discount": self.discount[close].astype(np.float32), "vehicle": vehicle[r],
+            "obs": self.obs[close],
+            "mask": self.mask[close],
+            "action": self.action[close],
+            "reward": self.reward[close].astype(np.float32),
+            "next_obs": next_obs[r],
+            "next_mask": next_mask[r],
+            "done": terminal[r].astype(np.float32),
+            "discount": self.discount[close].astype(np.float32),
+            "vehicle": vehicle[r],
             "demo": self.demo[close].astype(np.float32),
-        }  # fmt: skip
+        }

@@ -31,9 +31,13 @@ PAPER_T2 = {
     "paper-c4": {"CSBDRL": (161, 99.7), "coverage": (265, 94.0), "random": (790, 67.2)},
 }
 PAPER_T1 = {
-    "paper-t1": (198, 99.2, 0.0), "paper-t2": (180, 99.3, 0.0), "paper-t3": (142, 99.5, 0.0),
-    "paper-t4": (155, 99.5, 0.0), "paper-t5": (159, 99.4, 0.0), "paper-t6": (166, 99.5, 0.2),
-}  # fmt: skip
+    "paper-t1": (198, 99.2, 0.0),
+    "paper-t2": (180, 99.3, 0.0),
+    "paper-t3": (142, 99.5, 0.0),
+    "paper-t4": (155, 99.5, 0.0),
+    "paper-t5": (159, 99.4, 0.0),
+    "paper-t6": (166, 99.5, 0.2),
+}
 RULE = "paper"  # the tables run the paper's collision rule (eq. 8-9), as the paper's did
 
 
@@ -187,9 +191,15 @@ def plot_episode(
 
 
 def reproduce(
-    table: int, policies: list[str], episodes: int, fusion: str, protocol: str, workers: int, out: Path,
+    table: int,
+    policies: list[str],
+    episodes: int,
+    fusion: str,
+    protocol: str,
+    workers: int,
+    out: Path,
     model: str | None = None,
-) -> str:  # fmt: skip
+) -> str:
     """Run a table; write table.md, results.json and the figures under ``out``; return the table."""
     table_policies(table, policies, fusion, protocol, model)  # before any episode or any file
     rows, curves = evaluate_table(table, policies, episodes, fusion, protocol, workers, model)

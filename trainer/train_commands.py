@@ -29,9 +29,12 @@ from runtime.policies.base import POLICY_NAMES
 )
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Run folder.")
 @click.option(
-    "--fusion", type=click.Choice(FUSION_MODES), default="evidence", show_default=True,
+    "--fusion",
+    type=click.Choice(FUSION_MODES),
+    default="evidence",
+    show_default=True,
     help="Fusion of the training missions (the model carries it; the runtime must match).",
-)  # fmt: skip
+)
 @click.option(
     "--global-summary/--no-global-summary",
     default=False,
@@ -64,21 +67,30 @@ from runtime.policies.base import POLICY_NAMES
     help="r_g on the drop the vehicle's own sensing makes, not what fusion brings (the paper's: fused).",
 )
 @click.option(
-    "--time-reward", default=0.01, show_default=True, type=click.FloatRange(min=0),
+    "--time-reward",
+    default=0.01,
+    show_default=True,
+    type=click.FloatRange(min=0),
     help="Weight of r_c, the end-of-mission reward for the steps left (the paper's 0.01).",
-)  # fmt: skip
+)
 @click.option(
     "--start-e", default=1.0, show_default=True, type=click.FloatRange(0, 1), help="Initial epsilon."
 )
 @click.option("--end-e", default=0.05, show_default=True, type=click.FloatRange(0, 1), help="Final epsilon.")
 @click.option(
-    "--exploration-fraction", default=0.4, show_default=True, type=click.FloatRange(0, 1),
+    "--exploration-fraction",
+    default=0.4,
+    show_default=True,
+    type=click.FloatRange(0, 1),
     help="Share of --steps over which epsilon falls linearly to --end-e.",
-)  # fmt: skip
+)
 @click.option(
-    "--gradient-steps", default=2, show_default=True, type=click.IntRange(min=1),
+    "--gradient-steps",
+    default=2,
+    show_default=True,
+    type=click.IntRange(min=1),
     help="Gradient steps of 256 transitions after each batched environment step.",
-)  # fmt: skip
+)
 @click.option(
     "--gamma",
     default=0.98,
@@ -97,21 +109,32 @@ from runtime.policies.base import POLICY_NAMES
     help="Learn from the steps with a choice only, each running to the vehicle's next choice (semi-MDP).",
 )
 @click.option(
-    "--n-step", default=1, show_default=True, type=click.IntRange(min=1),
+    "--n-step",
+    default=1,
+    show_default=True,
+    type=click.IntRange(min=1),
     help="Steps of reward per transition before it bootstraps (n-step returns).",
-)  # fmt: skip
+)
 @click.option(
-    "--demo-policy", type=click.Choice([n for n in POLICY_NAMES if n not in ("random", "ddqn")]), default=None,
+    "--demo-policy",
+    type=click.Choice([n for n in POLICY_NAMES if n not in ("random", "ddqn")]),
+    default=None,
     help="A hand rule that plays a share of the training episodes (demonstrations, DQfD).",
-)  # fmt: skip
+)
 @click.option(
-    "--demo-share", default=0.0, show_default=True, type=click.FloatRange(0, 1),
+    "--demo-share",
+    default=0.0,
+    show_default=True,
+    type=click.FloatRange(0, 1),
     help="Share of new episodes the demonstrator plays at first, falling to 0 with epsilon.",
-)  # fmt: skip
+)
 @click.option(
-    "--demo-margin", default=0.0, show_default=True, type=click.FloatRange(min=0),
+    "--demo-margin",
+    default=0.0,
+    show_default=True,
+    type=click.FloatRange(min=0),
     help="Weight of the large-margin loss pulling the demonstrated heading's Q above the others'.",
-)  # fmt: skip
+)
 @click.option(
     "--learning-starts",
     default=20_000,
@@ -129,29 +152,42 @@ from runtime.policies.base import POLICY_NAMES
 )
 @click.option("--per-vehicle", is_flag=True, help="One network per vehicle (paper Algorithm 1).")
 @click.option(
-    "--num-envs", default=16, show_default=True, type=click.IntRange(min=1),
+    "--num-envs",
+    default=16,
+    show_default=True,
+    type=click.IntRange(min=1),
     help="Episodes per scenario stepped at once.",
-)  # fmt: skip
+)
 @click.option("--seed", default=1, show_default=True, type=int, help="Seeds torch, exploration and episodes.")
 @click.option(
-    "--eval-every", default=200_000, show_default=True, type=click.IntRange(min=0),
+    "--eval-every",
+    default=200_000,
+    show_default=True,
+    type=click.IntRange(min=0),
     help="Transitions between held-out evaluations (0 = never).",
-)  # fmt: skip
+)
 @click.option(
-    "--eval-episodes", default=32, show_default=True, type=click.IntRange(min=1),
+    "--eval-episodes",
+    default=32,
+    show_default=True,
+    type=click.IntRange(min=1),
     help="Held-out episodes per evaluation.",
-)  # fmt: skip
+)
 @click.option(
-    "--checkpoint-every", default=None, type=click.IntRange(min=1),
+    "--checkpoint-every",
+    default=None,
+    type=click.IntRange(min=1),
     help="Transitions between checkpoints ckpt_<step>.pt (default: a quarter of --steps, at most 500000).",
-)  # fmt: skip
+)
 @click.option(
     "--threads", default=2, show_default=True, type=click.IntRange(min=1), help="torch CPU threads."
 )
 @click.option(
-    "--resume", type=click.Path(dir_okay=False, exists=True, path_type=Path), default=None,
+    "--resume",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    default=None,
     help="Continue from this checkpoint to --steps in all.",
-)  # fmt: skip
+)
 @clean_errors
 def train(
     scenarios: str,
@@ -198,15 +234,37 @@ def train(
     if resume is not None:
         tc = dataclasses.replace(load_checkpoint(resume)[0], total_steps=steps)
     else:
-        tc = TrainConfig(scenarios=names, total_steps=steps, fusion=fusion, global_summary=global_summary,
-                         multiscale=multiscale, true_target_reward=true_target_reward, uncertainty_reward=uncertainty_reward,
-                         own_uncertainty_reward=own_uncertainty_reward, time_reward=time_reward, start_e=start_e, end_e=end_e,
-                         exploration_fraction=exploration_fraction, gradient_steps=gradient_steps, gamma=gamma, decision_steps=decision_steps, n_step=n_step, timeout_terminal=timeout_terminal,
-                         demo_policy=demo_policy or "", demo_share=demo_share, demo_margin=demo_margin,
-                         learning_starts=learning_starts, train_frequency=train_frequency,
-                         shared=not per_vehicle, num_envs=num_envs, seed=seed, eval_every=eval_every,
-                         eval_episodes=eval_episodes, threads=threads,
-                         checkpoint_every=checkpoint_every or default_checkpoint_every(steps))  # fmt: skip
+        tc = TrainConfig(
+            scenarios=names,
+            total_steps=steps,
+            fusion=fusion,
+            global_summary=global_summary,
+            multiscale=multiscale,
+            true_target_reward=true_target_reward,
+            uncertainty_reward=uncertainty_reward,
+            own_uncertainty_reward=own_uncertainty_reward,
+            time_reward=time_reward,
+            start_e=start_e,
+            end_e=end_e,
+            exploration_fraction=exploration_fraction,
+            gradient_steps=gradient_steps,
+            gamma=gamma,
+            decision_steps=decision_steps,
+            n_step=n_step,
+            timeout_terminal=timeout_terminal,
+            demo_policy=demo_policy or "",
+            demo_share=demo_share,
+            demo_margin=demo_margin,
+            learning_starts=learning_starts,
+            train_frequency=train_frequency,
+            shared=not per_vehicle,
+            num_envs=num_envs,
+            seed=seed,
+            eval_every=eval_every,
+            eval_episodes=eval_episodes,
+            threads=threads,
+            checkpoint_every=checkpoint_every or default_checkpoint_every(steps),
+        )
     for n in tc.scenarios:
         tc.mission(n)  # unknown scenario names fail here
     final = run_training(tc, out, resume=resume)

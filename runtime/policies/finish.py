@@ -85,8 +85,10 @@ def need_goals(
     t = s.belief_p.reshape(v, -1)[rows[:, None, None], idx]
     n = (need(t, test) * in_strip[:, None, :]).astype(np.float32)
     gain = box_sum(n, max(1, r_s - 2))  # (R, h, span)
-    d = np.sqrt((cx[:, None, :] - s.pos[rows, 0, None, None]) ** 2
-                + (np.arange(h)[None, :, None] - s.pos[rows, 1, None, None]) ** 2)  # fmt: skip
+    d = np.sqrt(
+        (cx[:, None, :] - s.pos[rows, 0, None, None]) ** 2
+        + (np.arange(h)[None, :, None] - s.pos[rows, 1, None, None]) ** 2
+    )
     score = np.where(in_strip[:, None, :], gain / (1.0 + d / (reach * r_s)), -1.0).reshape(rows.size, -1)
     j = np.argmax(score, axis=1)
     best = gain.reshape(rows.size, -1)[np.arange(rows.size), j]

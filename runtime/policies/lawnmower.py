@@ -79,6 +79,24 @@ def strip_plan(
     return strip_passes(rank, n, start, shape, spacing, r_s)[0]
 
 
+def vehicle_plan(
+    me: int,
+    n: int,
+    cell: tuple[int, int],
+    starts: dict[int, tuple[int, int]],
+    shape: tuple[int, int],
+    r_s: int,
+) -> list[tuple[int, int]]:
+    """Vehicle ``me``'s whole lawnmower plan (every waypoint cell, both passes) from cell
+    ``cell``, on the strip ``strip_ranks`` gives it among the swarm's start cells ``starts``
+    (vehicle -> (x, y)); a vehicle whose start is not known keeps its own strip's middle, so it
+    ranks as by index."""
+    width = shape[0]
+    xs = np.array([starts[v][0] if v in starts else (2 * v + 1) * width // (2 * n) for v in range(n)])
+    plan, _ = strip_passes(int(strip_ranks(xs)[me]), n, np.array(cell), shape, r_s + r_s // 2, r_s)
+    return [(int(x), int(y)) for x, y in plan]
+
+
 def strip_passes(
     rank: int,
     n: int,

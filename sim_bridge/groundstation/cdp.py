@@ -34,11 +34,23 @@ class Browser:
         self.profile = tempfile.TemporaryDirectory(prefix="usv-chromium-")
         # --no-sandbox: CI runs as root, where chromium's sandbox refuses to start
         self.proc = subprocess.Popen(
-            [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--no-first-run",
-             "--no-default-browser-check", "--hide-scrollbars", f"--user-data-dir={self.profile.name}",
-             "--remote-debugging-port=0", f"--window-size={width},{height}", url],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        )  # fmt: skip
+            [
+                exe,
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-dev-shm-usage",
+                "--no-first-run",
+                "--no-default-browser-check",
+                "--hide-scrollbars",
+                f"--user-data-dir={self.profile.name}",
+                "--remote-debugging-port=0",
+                f"--window-size={width},{height}",
+                url,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         self.loop = asyncio.new_event_loop()
         self.ids = itertools.count(1)
         try:

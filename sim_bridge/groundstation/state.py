@@ -200,12 +200,15 @@ class StationState:
             t, seen = self.fused()
             # one byte per cell: 0 unseen, else 1 + P(target) in 254 steps
             level = np.where(seen, 1 + np.rint(probability(t) * 254), 0).astype(np.uint8)
-            self._map_cache = (version, {
-                "map": base64.b64encode(level.tobytes()).decode(),
-                "searched": float(seen.mean()),
-                "undecided": int((np.abs(t) < self.thr).sum()),
-                "completion": self._completion(t.ravel()),
-            })  # fmt: skip
+            self._map_cache = (
+                version,
+                {
+                    "map": base64.b64encode(level.tobytes()).decode(),
+                    "searched": float(seen.mean()),
+                    "undecided": int((np.abs(t) < self.thr).sum()),
+                    "completion": self._completion(t.ravel()),
+                },
+            )
         return self._map_cache[1]
 
     def _completion(self, t: np.ndarray) -> dict:
@@ -223,11 +226,16 @@ class StationState:
         if not self.risk_history or self.risk_history[-1][0] < step:
             self.risk_history.append((step, p_false, p_missed))
         return {
-            "max_false": c.max_false, "max_missed": c.max_missed, "p_false": p_false, "p_missed": p_missed,
+            "max_false": c.max_false,
+            "max_missed": c.max_missed,
+            "p_false": p_false,
+            "p_missed": p_missed,
             "complete": bool(is_complete(false_sum, missed_sum, c)),
-            "declared": np.flatnonzero(test_declared(t, c)).tolist(), "needed": needed.tolist(),
-            "open": int((n > 0).sum()), "history": [list(h) for h in self.risk_history],
-        }  # fmt: skip
+            "declared": np.flatnonzero(test_declared(t, c)).tolist(),
+            "needed": needed.tolist(),
+            "open": int((n > 0).sum()),
+            "history": [list(h) for h in self.risk_history],
+        }
 
     def snapshot(self) -> dict:
         """Everything the page shows, as plain JSON types."""
@@ -239,21 +247,39 @@ class StationState:
             w = dict(self.world)
             step = w["step"] if w["step"] >= 0 else max(v.pose_step for v in self.vehicles)
             elapsed = None if self.started is None else (self.ended or now) - self.started
-            station = {"received": self.world_counters.received + sum(v.counters.received for v in self.vehicles),
-                       "dropped": self._dropped_total()}  # fmt: skip
+            station = {
+                "received": self.world_counters.received + sum(v.counters.received for v in self.vehicles),
+                "dropped": self._dropped_total(),
+            }
             event_t = self.event_t
         mc = self.mc
         return {
-            "t": self.wall(), "event_t": event_t, "mission": self.cfg.mission, "scenario": mc.name,
-            "fusion": mc.fusion, "protocol": mc.protocol, "width": mc.width, "height": mc.height,
-            "n": self.n, "world": {"alive": w["alive"], "state": w["state"]},
-            "progress": {"step": step, "k_max": mc.k_max, "searched": view["searched"],
-                         "undecided": view["undecided"], "declared": len(declared), "elapsed": elapsed,
-                         "outcome": w["outcome"]},
+            "t": self.wall(),
+            "event_t": event_t,
+            "mission": self.cfg.mission,
+            "scenario": mc.name,
+            "fusion": mc.fusion,
+            "protocol": mc.protocol,
+            "width": mc.width,
+            "height": mc.height,
+            "n": self.n,
+            "world": {"alive": w["alive"], "state": w["state"]},
+            "progress": {
+                "step": step,
+                "k_max": mc.k_max,
+                "searched": view["searched"],
+                "undecided": view["undecided"],
+                "declared": len(declared),
+                "elapsed": elapsed,
+                "outcome": w["outcome"],
+            },
             "completion": view["completion"],
-            "map": view["map"], "declared": declared, "targets": w["targets"],
-            "vehicles": vehicles, "station": station,
-        }  # fmt: skip
+            "map": view["map"],
+            "declared": declared,
+            "targets": w["targets"],
+            "vehicles": vehicles,
+            "station": station,
+        }
 
     def _dropped_total(self) -> dict[str, int]:
         out = dict(self.world_counters.dropped)
@@ -275,12 +301,21 @@ class StationState:
                 latlon = list(self.geo.to_latlon(x, y))
         agent_dropped = (v.status or {}).get("dropped", {})
         return {
-            "id": i, "x": x, "y": y, "heading": h, "step": v.pose_step, "collided": v.collided,
-            "track": [list(p) for p in v.track], "map_step": v.map_step,
+            "id": i,
+            "x": x,
+            "y": y,
+            "heading": h,
+            "step": v.pose_step,
+            "collided": v.collided,
+            "track": [list(p) for p in v.track],
+            "map_step": v.map_step,
             "link": self._link(v),
             "age": None if v.heard is None else now - v.heard,
-            "received": v.counters.received, "dropped": dict(v.counters.dropped),
+            "received": v.counters.received,
+            "dropped": dict(v.counters.dropped),
             "agent_dropped": agent_dropped if isinstance(agent_dropped, dict) else {},
-            "policy": (v.status or {}).get("policy"), "declared": int(v.declared.size),
-            "bridge": bridge, "latlon": latlon,
-        }  # fmt: skip
+            "policy": (v.status or {}).get("policy"),
+            "declared": int(v.declared.size),
+            "bridge": bridge,
+            "latlon": latlon,
+        }

@@ -12,9 +12,8 @@ takes the boat's starting cell from its real position, and then
   docs/protocol.md, "Sensors") answers it with the step's scan. The next command is then sent
   while the boat is still moving (look-ahead), so it does not stop at every cell;
 * turns each agent command (``usv/<m>/<v>/cmd``) into the next cell's centre, checks it against
-  the mission area and the chart's obstacles (geofence) and sends it as SET_POSITION_TARGET_GLOBAL_INT; in ``mission``
-  mode it uploads the vehicle's whole lawnmower plan (the strip ``strip_ranks`` gives it among
-  the swarm's start cells, as the agents plan it) and lets the boat fly it in AUTO;
+  the area and the chart's obstacles (geofence) and sends it as SET_POSITION_TARGET_GLOBAL_INT;
+  in ``mission`` mode it uploads the vehicle's whole lawnmower plan and lets it fly in AUTO;
 * commands HOLD when its agent has not answered a step for ``agent_silence_s``, and GUIDED
   again when the agent speaks; keeps retrying a lost link, publishing the link state;
 * ends the mission by itself (``ending``: the field rule on every vehicle's scans, ``k_max``, a
@@ -22,9 +21,8 @@ takes the boat's starting cell from its real position, and then
   exits 0.
 
 It flies the boat and nothing else: it draws no scan and knows no target, only the mission's
-chart (``runtime.mission.charted_obstacles``). It never dies of a malformed or unexpected message. Its status (``usv/<m>/<v>/bridge``, JSON,
-once a second; ``state: done`` when it ends the mission) carries the link, the step, the autopilot's mode, armed state, fix and last
-error, and its counters.
+chart (``runtime.mission.charted_obstacles``). It never dies of a malformed or unexpected
+message. Its status (``usv/<m>/<v>/bridge``, JSON, once a second) is docs/protocol.md's.
 """
 
 from __future__ import annotations
@@ -54,18 +52,20 @@ from sim_bridge.mavlink.safety import area_polygon, arm_safely, stand_down
 
 class Bridge:
     def __init__(self, cfg: SwarmConfig, vehicle: int, url: str) -> None:
-        self.cfg, self.me, self.b = cfg, vehicle, cfg.bridge
+        self.cfg, self.me = cfg, vehicle
+        st = self.settings = cfg.bridge  # BridgeConfig
         self.mc = cfg.mission_config()
         if not 0 <= vehicle < self.mc.n_vehicles:
             raise ValueError(f"vehicle {vehicle} out of range for a swarm of {self.mc.n_vehicles}")
-        self.geo = Geo(self.b.origin_lat, self.b.origin_lon, self.b.cell_m, self.b.bearing_deg)
-        target_sys = self.b.target_system or vehicle + 1
-        self.link = Link(url, self.b.sysid or target_sys, self.b.compid, target_sys, self.b.ready_timeout_s,
-                         self.b.retry_s, self.log)  # fmt: skip
-        self.keeper = Keeper(self.link, self.b.retry_s, self.log)
+        self.geo = Geo(st.origin_lat, st.origin_lon, st.cell_m, st.bearing_deg)
+        target_sys = st.target_system or vehicle + 1
+        self.link = Link(
+            url, st.sysid or target_sys, st.compid, target_sys, st.ready_timeout_s, st.retry_s, self.log
+        )
+        self.keeper = Keeper(self.link, self.settings.retry_s, self.log)
         self.mid = codec.mission_id(cfg.mission)
         self.obstacles = charted_obstacles(self.mc, cfg.episode)  # fenced off like the area's edge
-        self.ending = MissionEnd(self.mc, self.b.time_limit_s)
+        self.ending = MissionEnd(self.mc, self.settings.time_limit_s)
         self.inbox: queue.Queue = queue.Queue()
         self.step, self.seq, self.cell, self.heading = 0, 0, None, 0
         self.target: tuple[int, int] | None = None
@@ -81,8 +81,9 @@ class Bridge:
         self.positions_seen = 0
         self.waypoints = 0  # mission mode: waypoints uploaded (1..N)
         self.timing: dict[str, float] = {}
-        self.stats = {"targets_sent": 0, "refused_outside": 0, "holds": 0, "link_lost": 0, "dropped": 0,
-                      "poses": 0}  # fmt: skip
+        self.stats = dict.fromkeys(
+            ("targets_sent", "refused_outside", "holds", "link_lost", "dropped", "poses"), 0
+        )
 
     def log(self, text: str) -> None:
         print(f"bridge {self.me}: {text}", file=sys.stderr, flush=True)
@@ -98,7 +99,7 @@ class Bridge:
         while those are in the area, so the boat passes through its target at speed instead of
         slowing down for it (look-ahead); the target itself at the edge of the area."""
         aim = cell
-        for _ in range(self.b.lead_cells):
+        for _ in range(self.settings.lead_cells):
             nxt = move(np.array(aim), np.array(self.heading))
             if not self.inside((int(nxt[0]), int(nxt[1]))):
                 break
@@ -117,7 +118,7 @@ class Bridge:
     def reached(self, pos: dict, cell: tuple[int, int]) -> bool:
         """The boat is in its target cell: within ``acceptance_m`` of the centre, or inside the
         cell's square (a boat steering beyond it may pass off-centre)."""
-        near = self.geo.distance_m(pos["lat"], pos["lon"], *cell) <= self.b.acceptance_m
+        near = self.geo.distance_m(pos["lat"], pos["lon"], *cell) <= self.settings.acceptance_m
         return near or self.geo.to_cell(pos["lat"], pos["lon"]) == cell
 
     # ------------------------------------------------------------ messages
@@ -183,11 +184,24 @@ class Bridge:
         self.seq += 1
         pos = self.link.position or {}
         body = {
-            "link": self.link_state, "step": self.step, "holding": self.holding,
-            "mode": mode_name(link.custom_mode), "armed": link.armed, "fix": link.fix,
-            "last_error": link.last_error, "lat": pos.get("lat"), "lon": pos.get("lon"), "malformed": link.malformed, "console_bytes": link.console_bytes, "completion": self.ending.completion(),
-            "ended": self.end_reason, "state": self.state, "cell": list(self.cell) if self.cell else None, **self.timing, **self.stats,
-        }  # fmt: skip
+            "link": self.link_state,
+            "step": self.step,
+            "holding": self.holding,
+            "mode": mode_name(link.custom_mode),
+            "armed": link.armed,
+            "fix": link.fix,
+            "last_error": link.last_error,
+            "lat": pos.get("lat"),
+            "lon": pos.get("lon"),
+            "malformed": link.malformed,
+            "console_bytes": link.console_bytes,
+            "completion": self.ending.completion(),
+            "ended": self.end_reason,
+            "state": self.state,
+            "cell": list(self.cell) if self.cell else None,
+            **self.timing,
+            **self.stats,
+        }
         pubs["status"].put(codec.encode_status(self.mid, self.me, self.seq, self.step, body))
 
     # --------------------------------------------------------------- loop
@@ -199,47 +213,72 @@ class Bridge:
         pos = self.link.position
         ok = upload(self.link, (pos["lat"], pos["lon"]), [self.geo.to_latlon(*c) for c in safe])
         return ok and self.link.set_mode(
-            "AUTO", timeout=self.b.arm_timeout_s, tries=int(self.b.arm_timeout_s / self.b.retry_s) or 1
+            "AUTO",
+            timeout=self.settings.arm_timeout_s,
+            tries=int(self.settings.arm_timeout_s / self.settings.retry_s) or 1,
         )
 
     def plan(self) -> list[tuple[int, int]]:
-        """Mission mode: this vehicle's whole lawnmower plan, on the strip ``strip_ranks`` gives
-        it among the swarm's start cells (the bridges' first poses, as the agents plan it)."""
-        from runtime.policies.lawnmower import strip_passes, strip_ranks
+        """Mission mode: this vehicle's whole lawnmower plan among the swarm's start cells (the
+        bridges' first poses, as the agents plan it: ``runtime.policies.lawnmower.vehicle_plan``)."""
+        from runtime.policies.lawnmower import vehicle_plan
 
-        n = self.mc.n_vehicles
-        missing = [v for v in range(n) if v not in self.starts]
-        if missing:  # unheard boats keep their own strip's middle, so they rank as by index
+        missing = [v for v in range(self.mc.n_vehicles) if v not in self.starts]
+        if missing:
             self.log(f"no start heard from vehicles {missing}; ranking them by index")
-        xs = np.array([self.starts[v][0] if v in self.starts else (2 * v + 1) * self.mc.width // (2 * n)
-                       for v in range(n)])  # fmt: skip
-        rank = int(strip_ranks(xs)[self.me])
-        r_s = self.mc.obs.r_s
-        plan, _ = strip_passes(
-            rank, n, np.array(self.cell), (self.mc.width, self.mc.height), r_s + r_s // 2, r_s
-        )
-        return [tuple(int(v) for v in c) for c in plan]
+        shape = (self.mc.width, self.mc.height)
+        return vehicle_plan(self.me, self.mc.n_vehicles, self.cell, self.starts, shape, self.mc.obs.r_s)
 
     def run(self) -> int:
         cfg, m, me = self.cfg, self.cfg.mission, self.me
         stop = {"now": False}
         signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
-        guided, b = self.b.mode == "guided", self.b
-        fence = area_polygon(self.geo, self.mc.width, self.mc.height, b.fence_buffer_m)
-        prepare = (lambda: arm_safely(self.link, fence, b.fence_action, b.failsafe_s, b.failsafe_action,
-                                      self.link.sysid, self.log)) if b.fence else None  # fmt: skip
-        self.timing = {k: round(v, 2) for k, v in bring_up(
-            self.link, "GUIDED" if guided else "HOLD", b.arm, b.ready_timeout_s, b.arm_timeout_s, b.retry_s,
-            b.position_hz, self.log, prepare).items()}  # fmt: skip
+        guided, st = self.settings.mode == "guided", self.settings
+        fence = area_polygon(self.geo, self.mc.width, self.mc.height, st.fence_buffer_m)
+        prepare = (
+            (
+                lambda: arm_safely(
+                    self.link,
+                    fence,
+                    st.fence_action,
+                    st.failsafe_s,
+                    st.failsafe_action,
+                    self.link.sysid,
+                    self.log,
+                )
+            )
+            if st.fence
+            else None
+        )
+        self.timing = {
+            k: round(v, 2)
+            for k, v in bring_up(
+                self.link,
+                "GUIDED" if guided else "HOLD",
+                st.arm,
+                st.ready_timeout_s,
+                st.arm_timeout_s,
+                st.retry_s,
+                st.position_hz,
+                self.log,
+                prepare,
+            ).items()
+        }
         self.link_state = "ok"
         with session(cfg.net, name=f"bridge-{me}") as s:
-            pubs = {t: s.declare_publisher(keys.vehicle_key(m, me, t), congestion_control=zenoh.CongestionControl.BLOCK)
-                    for t in ("pose", "bridge")}  # fmt: skip
+            pubs = {
+                t: s.declare_publisher(
+                    keys.vehicle_key(m, me, t), congestion_control=zenoh.CongestionControl.BLOCK
+                )
+                for t in ("pose", "bridge")
+            }
             pubs["status"] = pubs.pop("bridge")
-            subs = [s.declare_subscriber(keys.vehicle_key(m, me, "cmd"), self.on_sample),
-                    s.declare_subscriber(keys.vehicle_key(m, "*", "scan"), self.on_sample),
-                    s.declare_subscriber(keys.vehicle_key(m, "*", "bridge"), self.on_sample),
-                    s.declare_subscriber(keys.world_status(m), self.on_sample)]  # fmt: skip
+            subs = [
+                s.declare_subscriber(keys.vehicle_key(m, me, "cmd"), self.on_sample),
+                s.declare_subscriber(keys.vehicle_key(m, "*", "scan"), self.on_sample),
+                s.declare_subscriber(keys.vehicle_key(m, "*", "bridge"), self.on_sample),
+                s.declare_subscriber(keys.world_status(m), self.on_sample),
+            ]
             p = self.link.position
             cx, cy = self.geo.to_cell(p["lat"], p["lon"])
             self.cell = (min(max(cx, 0), self.mc.width - 1), min(max(cy, 0), self.mc.height - 1))
@@ -260,7 +299,7 @@ class Bridge:
                 self.link.heartbeat(now)
                 self.link.poll(0.01)
                 self._drain(now)
-                ok = self.link.link_ok(now, self.b.link_timeout_s)
+                ok = self.link.link_ok(now, self.settings.link_timeout_s)
                 if ok != (self.link_state == "ok"):
                     self.link_state = "ok" if ok else "lost"
                     self.stats["link_lost"] += not ok
@@ -275,7 +314,7 @@ class Bridge:
                 # 10 sends ten times the rate it was asked for)
                 if (
                     self.link.positions != self.positions_seen
-                    and now - self.pose_at >= 1.0 / self.b.position_hz
+                    and now - self.pose_at >= 1.0 / self.settings.position_hz
                 ):
                     self.positions_seen, self.pose_at = self.link.positions, now
                     self.pose(pubs)
@@ -286,18 +325,29 @@ class Bridge:
                     self.done, self.end_reason = True, reason
                     for _ in range(3):  # the end must reach everyone: repeat it
                         self.seq += 1
-                        pubs["status"].put(codec.encode_status(self.mid, me, self.seq, self.step,
-                                         {"state": "done", "reason": reason, "by": f"bridge {me}",
-                                          "completion": self.ending.completion()}))  # fmt: skip
+                        pubs["status"].put(
+                            codec.encode_status(
+                                self.mid,
+                                me,
+                                self.seq,
+                                self.step,
+                                {
+                                    "state": "done",
+                                    "reason": reason,
+                                    "by": f"bridge {me}",
+                                    "completion": self.ending.completion(),
+                                },
+                            )
+                        )
                         time.sleep(0.05)
                 if now - last_status > 1.0:
                     self.status(pubs)
                     last_status = now
             self.log(
-                f"mission over ({self.end_reason or 'stopped'}) at step {self.step}; leaving the boat in {self.b.end_mode}"
+                f"mission over ({self.end_reason or 'stopped'}) at step {self.step}; leaving the boat in {self.settings.end_mode}"
             )
-            self._leave(self.b.end_mode)
-            if self.b.fence:
+            self._leave(self.settings.end_mode)
+            if self.settings.fence:
                 stand_down(self.link, self.log)
             # stopped before the end: the boat has left the mission, and its agent leaves the
             # swarm (its token goes, the others take its strip) until a bridge flies it again
@@ -306,9 +356,12 @@ class Bridge:
                 self.status(pubs)
                 time.sleep(0.05)
             del subs
-        print(f"bridge {me}: done at step {self.step}; {self.stats}, malformed MAVLink {self.link.malformed} "
-              f"(console text {self.link.console_bytes} bytes); "
-              f"station map after {self.ending.scans} scans: {json.dumps(self.ending.completion())}", flush=True)  # fmt: skip
+        print(
+            f"bridge {me}: done at step {self.step}; {self.stats}, malformed MAVLink {self.link.malformed} "
+            f"(console text {self.link.console_bytes} bytes); "
+            f"station map after {self.ending.scans} scans: {json.dumps(self.ending.completion())}",
+            flush=True,
+        )
         return 0
 
     def _await_swarm(self, pubs: dict) -> None:
@@ -350,7 +403,7 @@ class Bridge:
                 self.holding = False
                 self.log(f"agent back at step {self.step + 1}; GUIDED again")
             if link_ok:
-                self.keeper.tick("GUIDED", self.b.arm, now)
+                self.keeper.tick("GUIDED", self.settings.arm, now)
             if link_ok and now - self.sent_at > 1.0:  # send, and resend once a second
                 if not self.send_target(self.target, now):
                     self.target = None  # refused by the geofence: wait for another command
@@ -364,13 +417,13 @@ class Bridge:
         elif self.holding:
             if link_ok:
                 self.keeper.tick("HOLD", False, now)
-        elif now - max(self.step_at, self.cmd_at) > self.b.agent_silence_s:
+        elif now - max(self.step_at, self.cmd_at) > self.settings.agent_silence_s:
             self.holding = True
             self.stats["holds"] += 1
-            self.log(f"no command for step {self.step + 1} in {self.b.agent_silence_s:.1f} s; HOLD")
+            self.log(f"no command for step {self.step + 1} in {self.settings.agent_silence_s:.1f} s; HOLD")
             self.keeper.tick("HOLD", False, now)
         elif link_ok:
-            self.keeper.tick("GUIDED", self.b.arm, now)
+            self.keeper.tick("GUIDED", self.settings.arm, now)
 
     def _follow_mission(self, pubs: dict, now: float) -> None:
         pos = self.link.position

@@ -84,9 +84,17 @@ def _wait(
     return time.monotonic() - t0
 
 
-def bring_up(link: Link, mode: str, arm: bool, ready_timeout_s: float, arm_timeout_s: float, retry_s: float,
-             position_hz: float, log: Callable[[str], None],
-             prepare: Callable[[], object] | None = None) -> dict[str, float]:  # fmt: skip
+def bring_up(
+    link: Link,
+    mode: str,
+    arm: bool,
+    ready_timeout_s: float,
+    arm_timeout_s: float,
+    retry_s: float,
+    position_hz: float,
+    log: Callable[[str], None],
+    prepare: Callable[[], object] | None = None,
+) -> dict[str, float]:
     """Heartbeat, ``prepare`` (the autopilot's own fence and failsafe), fix, then ``mode`` (and
     arming) held; the wall seconds each took from the start. Raises ``RuntimeError`` with the
     autopilot's state when a bound runs out, and what ``prepare`` raises."""

@@ -31,11 +31,15 @@ from pymavlink import mavutil
 
 mav = mavutil.mavlink
 POSITION_ONLY = (
-    mav.POSITION_TARGET_TYPEMASK_VX_IGNORE | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
-    | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mav.POSITION_TARGET_TYPEMASK_AX_IGNORE
-    | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-    | mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-)  # fmt: skip
+    mav.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)
 """3576: position only, as ArduPilot Rover expects in GUIDED."""
 HELD_BEATS = 3
 """Consecutive heartbeats that must report a mode (or the armed state) before it counts as held."""
@@ -74,9 +78,15 @@ class Link:
     """One autopilot over one pymavlink connection string."""
 
     def __init__(
-        self, url: str, sysid: int, compid: int, target_system: int, wait_s: float = 0.0, retry_s: float = 1.0,
+        self,
+        url: str,
+        sysid: int,
+        compid: int,
+        target_system: int,
+        wait_s: float = 0.0,
+        retry_s: float = 1.0,
         log: Callable[[str], None] | None = None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         """Open ``url``; an autopilot that refuses the connection (not up yet) is asked again
         every ``retry_s`` for ``wait_s`` seconds, then RuntimeError (a runtime failure, not bad
         input); a connection string pymavlink cannot open is ValueError."""
@@ -175,8 +185,13 @@ class Link:
                 self.no_fix_positions += 1
                 return
             self.positions += 1
-            self.position = {"lat": msg.lat / 1e7, "lon": msg.lon / 1e7, "vx": msg.vx / 100.0, "vy": msg.vy / 100.0,
-                             "hdg": msg.hdg / 100.0 if msg.hdg != 65535 else None}  # fmt: skip
+            self.position = {
+                "lat": msg.lat / 1e7,
+                "lon": msg.lon / 1e7,
+                "vx": msg.vx / 100.0,
+                "vy": msg.vy / 100.0,
+                "hdg": msg.hdg / 100.0 if msg.hdg != 65535 else None,
+            }
         elif t == "STATUSTEXT" and msg.severity <= mav.MAV_SEVERITY_WARNING:
             self._text, self._text_at = str(msg.text).strip("\x00 "), time.monotonic()
             self.last_error = self._text
@@ -208,8 +223,11 @@ class Link:
     def request_rates(self, position_hz: float) -> None:
         """Ask for GLOBAL_POSITION_INT at ``position_hz`` and the fix reports at 2 Hz
         (MAV_CMD_SET_MESSAGE_INTERVAL; an autopilot that refuses keeps its own rates)."""
-        for msg_id, hz in ((mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, position_hz),
-                           (mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 2.0), (mav.MAVLINK_MSG_ID_GPS_RAW_INT, 2.0)):  # fmt: skip
+        for msg_id, hz in (
+            (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, position_hz),
+            (mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 2.0),
+            (mav.MAVLINK_MSG_ID_GPS_RAW_INT, 2.0),
+        ):
             self.command_long(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
 
     def wait_heartbeat(self, timeout: float) -> bool:
@@ -260,6 +278,20 @@ class Link:
     def goto(self, lat: float, lon: float) -> None:
         """SET_POSITION_TARGET_GLOBAL_INT, frame GLOBAL_INT, position only (type mask 3576)."""
         self.conn.mav.set_position_target_global_int_send(
-            0, self.target_system, self.target_component, mav.MAV_FRAME_GLOBAL_INT, POSITION_ONLY,
-            round(lat * 1e7), round(lon * 1e7), 0.0, 0, 0, 0, 0, 0, 0, 0, 0,
-        )  # fmt: skip
+            0,
+            self.target_system,
+            self.target_component,
+            mav.MAV_FRAME_GLOBAL_INT,
+            POSITION_ONLY,
+            round(lat * 1e7),
+            round(lon * 1e7),
+            0.0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )

@@ -20,14 +20,32 @@ from sim_bridge.mavlink.link import Link, mav
 
 def _item(link: Link, seq: int, lat: float, lon: float) -> None:
     link.conn.mav.mission_item_int_send(
-        link.target_system, link.target_component, seq, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-        mav.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 0.0,
+        link.target_system,
+        link.target_component,
+        seq,
+        mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        mav.MAV_CMD_NAV_WAYPOINT,
+        0,
+        1,
+        0,
+        0,
+        0,
+        0,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        0.0,
         mav.MAV_MISSION_TYPE_MISSION,
-    )  # fmt: skip
+    )
 
 
-def send_items(link: Link, count: int, send: Callable[[int], None], mission_type: int, item_timeout: float = 1.0,
-               retries: int = 5) -> bool:  # fmt: skip
+def send_items(
+    link: Link,
+    count: int,
+    send: Callable[[int], None],
+    mission_type: int,
+    item_timeout: float = 1.0,
+    retries: int = 5,
+) -> bool:
     """Upload ``count`` items, item ``s`` sent by ``send(s)``; True when the autopilot accepts."""
     link.conn.mav.mission_count_send(link.target_system, link.target_component, count, mission_type)
     misses, heard = 0, time.monotonic()
@@ -50,12 +68,23 @@ def send_items(link: Link, count: int, send: Callable[[int], None], mission_type
             heard = time.monotonic()
 
 
-def upload(link: Link, home: tuple[float, float], points: list[tuple[float, float]], item_timeout: float = 1.0,
-           retries: int = 5) -> bool:  # fmt: skip
+def upload(
+    link: Link,
+    home: tuple[float, float],
+    points: list[tuple[float, float]],
+    item_timeout: float = 1.0,
+    retries: int = 5,
+) -> bool:
     """Upload ``points`` (lat, lon) after ``home``; True when the autopilot accepts the mission."""
     items = [home, *points]
-    return send_items(link, len(items), lambda s: _item(link, s, *items[s]), mav.MAV_MISSION_TYPE_MISSION,
-                      item_timeout, retries)  # fmt: skip
+    return send_items(
+        link,
+        len(items),
+        lambda s: _item(link, s, *items[s]),
+        mav.MAV_MISSION_TYPE_MISSION,
+        item_timeout,
+        retries,
+    )
 
 
 def download(link: Link, mission_type: int, item_timeout: float = 1.0, retries: int = 5) -> list | None:

@@ -65,8 +65,15 @@ def _set_param(link: Link, name: str, value: float) -> None:
     )
 
 
-def arm_safely(link: Link, polygon: list[tuple[int, int]], fence_action: str, failsafe_s: float,
-               failsafe_action: str, gcs_sysid: int, log: Callable[[str], None]) -> float:  # fmt: skip
+def arm_safely(
+    link: Link,
+    polygon: list[tuple[int, int]],
+    fence_action: str,
+    failsafe_s: float,
+    failsafe_action: str,
+    gcs_sysid: int,
+    log: Callable[[str], None],
+) -> float:
     """Fence and failsafe on the autopilot, checked; the seconds it took. Raises
     ``RuntimeError`` with what did not take."""
     t0 = time.monotonic()
@@ -74,16 +81,34 @@ def arm_safely(link: Link, polygon: list[tuple[int, int]], fence_action: str, fa
     def vertex(s: int) -> None:
         lat, lon = polygon[s]
         link.conn.mav.mission_item_int_send(
-            link.target_system, link.target_component, s, mav.MAV_FRAME_GLOBAL,
-            mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, 0, 1, len(polygon), 0, 0, 0, lat, lon, 0.0,
+            link.target_system,
+            link.target_component,
+            s,
+            mav.MAV_FRAME_GLOBAL,
+            mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+            0,
+            1,
+            len(polygon),
+            0,
+            0,
+            0,
+            lat,
+            lon,
+            0.0,
             mav.MAV_MISSION_TYPE_FENCE,
-        )  # fmt: skip
+        )
 
     if not send_items(link, len(polygon), vertex, mav.MAV_MISSION_TYPE_FENCE):
         raise RuntimeError(f"the autopilot refused the fence upload: {link.last_error or 'no reason given'}")
-    want = {"FENCE_TYPE": FENCE_TYPE_POLYGON, "FENCE_ACTION": ACTIONS["fence"][fence_action],
-            "FENCE_ENABLE": 1, "MAV_GCS_SYSID": gcs_sysid, "FS_GCS_TIMEOUT": failsafe_s,
-            "FS_ACTION": ACTIONS["failsafe"][failsafe_action], "FS_GCS_ENABLE": 1}  # fmt: skip
+    want = {
+        "FENCE_TYPE": FENCE_TYPE_POLYGON,
+        "FENCE_ACTION": ACTIONS["fence"][fence_action],
+        "FENCE_ENABLE": 1,
+        "MAV_GCS_SYSID": gcs_sysid,
+        "FS_GCS_TIMEOUT": failsafe_s,
+        "FS_ACTION": ACTIONS["failsafe"][failsafe_action],
+        "FS_GCS_ENABLE": 1,
+    }
     for name, value in want.items():
         _set_param(link, name, value)
     for name, value in want.items():
@@ -96,8 +121,10 @@ def arm_safely(link: Link, polygon: list[tuple[int, int]], fence_action: str, fa
     if held != sent:
         raise RuntimeError(f"the autopilot holds fence {held}, not the area {sent}: refusing to arm")
     took = time.monotonic() - t0
-    log(f"fence ({len(polygon)} vertices, {fence_action} on breach) and failsafe ({failsafe_action} after "
-        f"{failsafe_s:g} s of silence) read back from the autopilot after {took:.1f} s")  # fmt: skip
+    log(
+        f"fence ({len(polygon)} vertices, {fence_action} on breach) and failsafe ({failsafe_action} after "
+        f"{failsafe_s:g} s of silence) read back from the autopilot after {took:.1f} s"
+    )
     return took
 
 

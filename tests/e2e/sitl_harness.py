@@ -94,12 +94,24 @@ class Sitl:
         return f"tcp:127.0.0.1:{5762 + 10 * self.instance}"
 
     @classmethod
-    def start(cls, folder: Path, instance: int, speedup: int, home: tuple[float, float, float], sysid: int,
-              workdir: Path) -> Sitl:  # fmt: skip
-        env = {**os.environ, "HOME_LOC": home_loc(home), "SYSID": str(sysid),
-               "SITL_WORKDIR": str(workdir)}  # fmt: skip
-        out = subprocess.run([str(folder / "start.sh"), str(instance), str(speedup)], env=env, capture_output=True,
-                             text=True, timeout=30, check=True).stdout.split()  # fmt: skip
+    def start(
+        cls,
+        folder: Path,
+        instance: int,
+        speedup: int,
+        home: tuple[float, float, float],
+        sysid: int,
+        workdir: Path,
+    ) -> Sitl:
+        env = {**os.environ, "HOME_LOC": home_loc(home), "SYSID": str(sysid), "SITL_WORKDIR": str(workdir)}
+        out = subprocess.run(
+            [str(folder / "start.sh"), str(instance), str(speedup)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=30,
+            check=True,
+        ).stdout.split()
         pid = int(out[out.index("pid") + 1])
         keeper = int(Path(f"/proc/{pid}/stat").read_text().split()[3])
         return cls(instance, pid, keeper, workdir)
@@ -235,13 +247,28 @@ def sitl_config(
 ) -> SwarmConfig:
     """The swarm config of docs/sitl.md for ``n`` boats on the small scenario (``overrides``: more
     scenario fields)."""
-    b = {"agent_silence_s": 3.0, "retry_s": 1.0, "ready_timeout_s": 90.0,
-         "arm_timeout_s": 90.0, "time_limit_s": 240.0, "failsafe_s": 30.0, **bridge}  # fmt: skip
+    b = {
+        "agent_silence_s": 3.0,
+        "retry_s": 1.0,
+        "ready_timeout_s": 90.0,
+        "arm_timeout_s": 90.0,
+        "time_limit_s": 240.0,
+        "failsafe_s": 30.0,
+        **bridge,
+    }
     return SwarmConfig(
-        mission=f"sitl{n}", scenario="small", vehicles=n, policy="lawnmower", lockstep=False, episode=episode,
-        world_timeout=60.0, start_timeout=60.0, overrides={"fusion": "evidence", **(overrides or {})},
-        net=NetConfig(mode="client", connect=[router], lease_ms=1000), bridge=BridgeConfig(**b),
-    )  # fmt: skip
+        mission=f"sitl{n}",
+        scenario="small",
+        vehicles=n,
+        policy="lawnmower",
+        lockstep=False,
+        episode=episode,
+        world_timeout=60.0,
+        start_timeout=60.0,
+        overrides={"fusion": "evidence", **(overrides or {})},
+        net=NetConfig(mode="client", connect=[router], lease_ms=1000),
+        bridge=BridgeConfig(**b),
+    )
 
 
 def rogue_target(url: str, sysid: int, lat: float, lon: float, seconds: float) -> float | None:
@@ -261,9 +288,24 @@ def rogue_target(url: str, sysid: int, lat: float, lon: float, seconds: float) -
                 conn.mav.command_long_send(
                     sysid, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, MODES["GUIDED"], 0, 0, 0, 0, 0
                 )
-            conn.mav.set_position_target_global_int_send(0, sysid, 1, mav.MAV_FRAME_GLOBAL_INT, 3576,
-                                                         round(lat * 1e7), round(lon * 1e7), 0, 0, 0, 0, 0, 0,
-                                                         0, 0, 0)  # fmt: skip
+            conn.mav.set_position_target_global_int_send(
+                0,
+                sysid,
+                1,
+                mav.MAV_FRAME_GLOBAL_INT,
+                3576,
+                round(lat * 1e7),
+                round(lon * 1e7),
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
             last_ask = now
         m = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.05)
         if (
@@ -301,10 +343,21 @@ def set_sim_params(url: str, sysid: int, params: dict[str, float], timeout: floa
     return got
 
 
-def run_mission(folder: Path, n: int, tmp: Path, speedup: int = 10, episode: int = 0, kill_at: int = 0,
-                timeout: float = 240.0, overrides: dict | None = None, kill_bridge_at: int = 0,
-                sim_params: dict | None = None, watch_after_s: float = 0.0, stop_bridge_at: int = 0,
-                **bridge) -> Run:  # fmt: skip
+def run_mission(
+    folder: Path,
+    n: int,
+    tmp: Path,
+    speedup: int = 10,
+    episode: int = 0,
+    kill_at: int = 0,
+    timeout: float = 240.0,
+    overrides: dict | None = None,
+    kill_bridge_at: int = 0,
+    sim_params: dict | None = None,
+    watch_after_s: float = 0.0,
+    stop_bridge_at: int = 0,
+    **bridge,
+) -> Run:
     """One mission on ``n`` cold SITL boats, to its end; with ``kill_at`` > 0 vehicle 1's agent is
     killed (SIGKILL) at that step, restarted once its boat holds, and the times recorded. With
     ``kill_bridge_at`` > 0 vehicle 1's bridge is killed at that step instead; once its boat
@@ -315,8 +368,9 @@ def run_mission(folder: Path, n: int, tmp: Path, speedup: int = 10, episode: int
     With ``stop_bridge_at`` > 0 vehicle 1's bridge is stopped (SIGTERM) at that step and, 2 s
     after it exits, started again."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = subprocess.Popen([*CMD, "router", "--listen", endpoint], stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)  # fmt: skip
+    router = subprocess.Popen(
+        [*CMD, "router", "--listen", endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     cfg = sitl_config(n, endpoint, episode, overrides, **bridge)
     mc = cfg.mission_config()
     truth = episode_truth(cfg)
@@ -371,8 +425,10 @@ def run_mission(folder: Path, n: int, tmp: Path, speedup: int = 10, episode: int
             run.watchers.append(Watcher(s.serial1))
             run.watchers[-1].start()
         with session(NetConfig(mode="client", connect=[endpoint])) as zs:
-            subs = [zs.declare_subscriber(keys.vehicle_key(cfg.mission, "*", "cmd"), on_cmd),
-                    zs.declare_subscriber(keys.vehicle_key(cfg.mission, "*", "bridge"), on_status)]  # fmt: skip
+            subs = [
+                zs.declare_subscriber(keys.vehicle_key(cfg.mission, "*", "cmd"), on_cmd),
+                zs.declare_subscriber(keys.vehicle_key(cfg.mission, "*", "bridge"), on_status),
+            ]
             run.started = time.monotonic()
             for i, s in enumerate(run.sitls):
                 spawn(f"bridge{i}", ["bridge", "--vehicle", str(i), "--mavlink", s.serial0])

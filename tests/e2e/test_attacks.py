@@ -114,14 +114,26 @@ class Attacker:
                     codec.encode_pose(self.mid, 2, seq, k, 0, 0, 0, False),
                 )
                 r_s, r_o = self.mc.obs.r_s, self.mc.obs.r_o
-                scan = codec.encode_scan(self.mid, 2, seq, k, 0, 0, r_s, r_o, np.ones(n_disc, bool),
-                                         np.zeros((2 * r_o - 1) ** 2, bool))  # fmt: skip
+                scan = codec.encode_scan(
+                    self.mid,
+                    2,
+                    seq,
+                    k,
+                    0,
+                    0,
+                    r_s,
+                    r_o,
+                    np.ones(n_disc, bool),
+                    np.zeros((2 * r_o - 1) ** 2, bool),
+                )
                 s.put(keys.vehicle_key(MISSION, 2, "scan"), scan)
                 self.sent["pose"] += 1
                 # D: what a member on the rogue router would hear
                 for v in range(self.mc.n_vehicles):
-                    self.rogue.put(keys.vehicle_key(MISSION, v, "pose"),
-                                   codec.encode_pose(self.mid, v, seq, k, 1, 1, 0, False))  # fmt: skip
+                    self.rogue.put(
+                        keys.vehicle_key(MISSION, v, "pose"),
+                        codec.encode_pose(self.mid, v, seq, k, 1, 1, 0, False),
+                    )
                 done = {"state": "done", "reason": "forged"}
                 self.rogue.put(keys.world_status(MISSION), codec.encode_status(self.mid, 0, seq, k, done))
                 self.sent["rogue"] += 1
@@ -157,8 +169,13 @@ def test_a_captured_boat_changes_nothing_in_a_running_secure_swarm(tmp_path):
     # D: the attacker's own router (no access control) presents the stolen certificate, and
     # every member tries it first
     rogue_at = f"tls/127.0.0.1:{free_port()}"
-    rogue_net = NetConfig(mode="router", listen=[rogue_at], tls_ca=str(k / "ca.pem"),
-                          tls_cert=str(k / "usv-2.pem"), tls_key=str(k / "usv-2.key"))  # fmt: skip
+    rogue_net = NetConfig(
+        mode="router",
+        listen=[rogue_at],
+        tls_ca=str(k / "ca.pem"),
+        tls_cert=str(k / "usv-2.pem"),
+        tls_key=str(k / "usv-2.key"),
+    )
     with zenoh.open(zenoh_config(rogue_net)) as rogue:
         for path in (sw.agent_cfg, sw.world_cfg):
             c = json.loads(path.read_text())
@@ -193,8 +210,15 @@ def test_the_operator_revokes_a_captured_boat_in_a_running_swarm(tmp_path):
     SIGHUP: the router reopens under the new access control, the world and agents 0 and 1
     reconnect, vehicle 2 may neither write nor read, and the mission ends without it (its
     strip handed over, as for a lost boat)."""
-    cfg = SwarmConfig(mission="revoke", scenario="small", policy="lawnmower", episode=1, step_period=0.1,
-                      overrides={"fusion": "evidence", "protocol": "field"}, net=NetConfig(lease_ms=1000))  # fmt: skip
+    cfg = SwarmConfig(
+        mission="revoke",
+        scenario="small",
+        policy="lawnmower",
+        episode=1,
+        step_period=0.1,
+        overrides={"fusion": "evidence", "protocol": "field"},
+        net=NetConfig(lease_ms=1000),
+    )
     at = {}
     with LocalSwarm(cfg, tmp_path, secure=True) as sw:
         router = sw.procs[0]

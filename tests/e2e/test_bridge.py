@@ -68,15 +68,31 @@ def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, secure):
     router = f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
     net = dataclasses.replace(net, connect=[router])
     cfg = SwarmConfig(
-        mission="mav", scenario="small", policy="lawnmower", lockstep=False, world_timeout=30.0, episode=3,
-        overrides={"width": 20, "height": 20, "n_vehicles": n, "n_targets": 2, "n_obstacles": 0, "fusion": "evidence", "k_max": 120},
+        mission="mav",
+        scenario="small",
+        policy="lawnmower",
+        lockstep=False,
+        world_timeout=30.0,
+        episode=3,
+        overrides={
+            "width": 20,
+            "height": 20,
+            "n_vehicles": n,
+            "n_targets": 2,
+            "n_obstacles": 0,
+            "fusion": "evidence",
+            "k_max": 120,
+        },
         net=net,
         bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON, agent_silence_s=1.5, link_timeout_s=1.5),
-    )  # fmt: skip
+    )
     path = tmp_path / "swarm.json"
     path.write_text(cfg.to_json())
-    rp = subprocess.Popen([*CMD, "router", "--listen", router, "--config", str(path)],
-                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    rp = subprocess.Popen(
+        [*CMD, "router", "--listen", router, "--config", str(path)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     wait_listening(router, rp)
     truth, geo, doubles, ports = start(cfg, tmp_path, n)
     target_cells = {int(y) * 20 + int(x) for x, y in truth.targets}
@@ -100,9 +116,11 @@ def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, secure):
     procs, logs = [rp], []
     try:
         for i in range(n):
-            for role, args in (("bridge", ["bridge", "--vehicle", str(i), "--mavlink", f"udpout:127.0.0.1:{ports[i]}"]),
-                               ("sonar", ["sonar", "--vehicle", str(i)]),
-                               ("agent", ["agent", "--vehicle", str(i)])):  # fmt: skip
+            for role, args in (
+                ("bridge", ["bridge", "--vehicle", str(i), "--mavlink", f"udpout:127.0.0.1:{ports[i]}"]),
+                ("sonar", ["sonar", "--vehicle", str(i)]),
+                ("agent", ["agent", "--vehicle", str(i)]),
+            ):
                 log = (tmp_path / f"{role}{i}.log").open("w")
                 logs.append(log)
                 procs.append(
@@ -158,15 +176,31 @@ def test_agents_bridges_and_autopilots_finish_a_search(tmp_path, secure):
 
 def test_silent_agent_makes_the_bridge_hold(tmp_path, router):
     cfg = SwarmConfig(
-        mission="hold", scenario="small", policy="lawnmower", vehicles=1,
+        mission="hold",
+        scenario="small",
+        policy="lawnmower",
+        vehicles=1,
         net=NetConfig(mode="client", connect=[router], lease_ms=1000),
         bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON, agent_silence_s=1.0),
-    )  # fmt: skip
+    )
     path = tmp_path / "swarm.json"
     path.write_text(cfg.to_json())
     _, _, doubles, ports = start(cfg, tmp_path, 1)
-    p = subprocess.Popen([*CMD, "bridge", "--vehicle", "0", "--mavlink", f"udpout:127.0.0.1:{ports[0]}", "--config", str(path)],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    p = subprocess.Popen(
+        [
+            *CMD,
+            "bridge",
+            "--vehicle",
+            "0",
+            "--mavlink",
+            f"udpout:127.0.0.1:{ports[0]}",
+            "--config",
+            str(path),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 30
         holding = False
@@ -182,11 +216,23 @@ def test_silent_agent_makes_the_bridge_hold(tmp_path, router):
 
 def test_mission_mode_uploads_the_whole_plan_and_flies_it_in_auto(tmp_path, router):
     cfg = SwarmConfig(
-        mission="auto", scenario="small", policy="lawnmower", vehicles=1, lockstep=False, world_timeout=30.0,
-        overrides={"width": 12, "height": 12, "n_targets": 1, "n_obstacles": 0, "fusion": "evidence", "k_max": 300},
+        mission="auto",
+        scenario="small",
+        policy="lawnmower",
+        vehicles=1,
+        lockstep=False,
+        world_timeout=30.0,
+        overrides={
+            "width": 12,
+            "height": 12,
+            "n_targets": 1,
+            "n_obstacles": 0,
+            "fusion": "evidence",
+            "k_max": 300,
+        },
         net=NetConfig(mode="client", connect=[router], lease_ms=1000),
         bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON, mode="mission", retry_s=0.5),
-    )  # fmt: skip
+    )
     path = tmp_path / "swarm.json"
     path.write_text(cfg.to_json())
     _, geo, doubles, ports = start(cfg, tmp_path, 1)
@@ -197,8 +243,10 @@ def test_mission_mode_uploads_the_whole_plan_and_flies_it_in_auto(tmp_path, rout
         ["sonar", "--vehicle", "0"],
     ]
     logs = [(tmp_path / f"{a[0]}.log").open("w") for a in args]
-    procs = [subprocess.Popen([*CMD, *a, "--config", str(path)], stdout=f, stderr=subprocess.STDOUT)
-             for a, f in zip(args, logs, strict=True)]  # fmt: skip
+    procs = [
+        subprocess.Popen([*CMD, *a, "--config", str(path)], stdout=f, stderr=subprocess.STDOUT)
+        for a, f in zip(args, logs, strict=True)
+    ]
     try:
         codes = [p.wait(timeout=120) for p in procs]
     finally:

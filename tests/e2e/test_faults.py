@@ -61,8 +61,9 @@ def _is_the_simulators(cfg, out, result):
 def test_query_hammer_during_the_mission_crashes_no_agent(tmp_path):
     # two clients query every agent's queryables back to back while the mission runs: the
     # replies are encoded on Zenoh's threads while the main loops encode their own maps
-    cfg = SwarmConfig(mission="q1", scenario="small", policy="lawnmower", episode=3,
-                      overrides={"fusion": "evidence"})  # fmt: skip
+    cfg = SwarmConfig(
+        mission="q1", scenario="small", policy="lawnmower", episode=3, overrides={"fusion": "evidence"}
+    )
     tally = Tally()
     result = _beside(cfg, tmp_path, query_until, tally, threads=2)
     # the load lasts the whole mission whatever the machine's speed: replies decoded from its
@@ -82,8 +83,14 @@ def test_a_killed_vehicles_declared_target_is_still_found(tmp_path):
     # but, out of range, had not fused them; unless a lost vehicle's evidence keeps counting,
     # nobody declares that cell again before k_max (the strip's heir sees it 10/4 and leaves it
     # undecided: not found at 500 without that rule, found at 179 with it)
-    cfg = SwarmConfig(mission="d1", scenario="paper-c2", policy="lawnmower", episode=8,
-                      overrides={"fusion": "evidence"}, net=NetConfig(lease_ms=1000))  # fmt: skip
+    cfg = SwarmConfig(
+        mission="d1",
+        scenario="paper-c2",
+        policy="lawnmower",
+        episode=8,
+        overrides={"fusion": "evidence"},
+        net=NetConfig(lease_ms=1000),
+    )
     mid, mc = codec.mission_id(cfg.mission), cfg.mission_config()
     core = BatchCore(mc, 1)
     core.reset([episode_seed(mc.name, cfg.episode)], index=[0])
@@ -183,8 +190,14 @@ def _garbage(endpoint, cfg, stop):
 
 
 def test_garbage_publisher_is_dropped_counted_and_never_fused(tmp_path):
-    cfg = SwarmConfig(mission="g1", scenario="small", policy="lawnmower", episode=4, step_period=0.02,
-                      overrides={"fusion": "evidence"})  # fmt: skip
+    cfg = SwarmConfig(
+        mission="g1",
+        scenario="small",
+        policy="lawnmower",
+        episode=4,
+        step_period=0.02,
+        overrides={"fusion": "evidence"},
+    )
     result = _beside(cfg, tmp_path, _garbage)
     _is_the_simulators(cfg, tmp_path, result)  # nothing of it was fused
     dropped = _drops(tmp_path, 3)
@@ -194,8 +207,14 @@ def test_garbage_publisher_is_dropped_counted_and_never_fused(tmp_path):
 
 def test_forged_wild_steps_are_dropped_counted_and_freeze_no_one(tmp_path):
     # episode 3 runs 35 steps: 30 of them under forgery, whatever the machine's speed
-    cfg = SwarmConfig(mission="f1", scenario="small", policy="lawnmower", episode=3, step_period=0.02,
-                      overrides={"fusion": "evidence"})  # fmt: skip
+    cfg = SwarmConfig(
+        mission="f1",
+        scenario="small",
+        policy="lawnmower",
+        episode=3,
+        step_period=0.02,
+        overrides={"fusion": "evidence"},
+    )
     result = _beside(cfg, tmp_path, _forge)
     _is_the_simulators(cfg, tmp_path, result)  # no vehicle froze, nothing forged was fused
     dropped = _drops(tmp_path, 3)
@@ -208,8 +227,14 @@ def test_stopped_agents_rejoin_and_the_world_does_not_wait_for_them(tmp_path):
     # tokens vanish, the sessions drop) and agent 2 its world_timeout of 10 s too. Each must
     # catch up with the world's current step (its missed scans are gone for good) and move
     # again; the world waits for neither while they are stalled
-    cfg = SwarmConfig(mission="s1", scenario="small", policy="lawnmower", episode=7, step_period=0.15,
-                      overrides={"fusion": "evidence", "width": 64, "height": 64, "k_max": 400})  # fmt: skip
+    cfg = SwarmConfig(
+        mission="s1",
+        scenario="small",
+        policy="lawnmower",
+        episode=7,
+        step_period=0.15,
+        overrides={"fusion": "evidence", "width": 64, "height": 64, "k_max": 400},
+    )
     sim, _ = simulate(cfg)
     undisturbed = int(sim["steps"][0]) * cfg.step_period
     at, events, timers = {"k": -1}, {}, []
@@ -259,8 +284,15 @@ def test_agents_hold_while_the_world_is_stopped_and_rejoin_when_it_returns(tmp_p
     # the world stops (SIGSTOP) for 6 s at step 10 (of 42), longer than the agents'
     # world_timeout of 3 s and the 3 s lease: every agent says it holds, none exits, and the
     # mission goes on to find both targets
-    cfg = SwarmConfig(mission="s2", scenario="small", policy="lawnmower", episode=2, step_period=0.05,
-                      world_timeout=3.0, overrides={"fusion": "evidence", "width": 64, "height": 64, "k_max": 400})  # fmt: skip
+    cfg = SwarmConfig(
+        mission="s2",
+        scenario="small",
+        policy="lawnmower",
+        episode=2,
+        step_period=0.05,
+        world_timeout=3.0,
+        overrides={"fusion": "evidence", "width": 64, "height": 64, "k_max": 400},
+    )
     events = {}
     with LocalSwarm(cfg, tmp_path) as sw:
 
@@ -305,8 +337,20 @@ def test_a_signal_to_the_launcher_leaves_no_process(tmp_path, sig):
     # a long mission (paper-c2, 3 boats): the launcher is signalled once the world and every
     # agent run; SIGTERM and SIGINT stop them in order, SIGKILL through the children's
     # parent-death signal
-    args = [sys.executable, "-m", "usv_swarm", "swarm", "--scenario", "paper-c2", "--vehicles", "3",
-            "--seed", "24", "--out", str(tmp_path)]  # fmt: skip
+    args = [
+        sys.executable,
+        "-m",
+        "usv_swarm",
+        "swarm",
+        "--scenario",
+        "paper-c2",
+        "--vehicles",
+        "3",
+        "--seed",
+        "24",
+        "--out",
+        str(tmp_path),
+    ]
     p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         line = p.stdout.readline()

@@ -48,8 +48,17 @@ def hosts():
 
 def test_cut_link_stops_fusion_and_expires_liveliness(hosts, tmp_path):
     world_ns, agent_ns, tag = hosts
-    base = SwarmConfig(mission="netns", scenario="small", policy="lawnmower", step_period=0.05, step_timeout=1.0,
-                       world_timeout=4.0, world_give_up=4.0, out=str(tmp_path), overrides={"fusion": "evidence", "protocol": "field", "k_max": 60})  # fmt: skip
+    base = SwarmConfig(
+        mission="netns",
+        scenario="small",
+        policy="lawnmower",
+        step_period=0.05,
+        step_timeout=1.0,
+        world_timeout=4.0,
+        world_give_up=4.0,
+        out=str(tmp_path),
+        overrides={"fusion": "evidence", "protocol": "field", "k_max": 60},
+    )
     wcfg = tmp_path / "world.json"
     wcfg.write_text(
         json.dumps(
@@ -62,8 +71,13 @@ def test_cut_link_stops_fusion_and_expires_liveliness(hosts, tmp_path):
     procs = []
     cmd = [sys.executable, "-m", "usv_swarm"]
     try:
-        world = subprocess.Popen(["ip", "netns", "exec", world_ns, *cmd, "world", "--config", str(wcfg)],
-                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)  # fmt: skip
+        world = subprocess.Popen(
+            ["ip", "netns", "exec", world_ns, *cmd, "world", "--config", str(wcfg)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+        )
         procs.append(world)
         time.sleep(0.5)
         logs = []
@@ -73,8 +87,13 @@ def test_cut_link_stops_fusion_and_expires_liveliness(hosts, tmp_path):
             acfg.write_text(json.dumps({**json.loads(base.to_json()), "net": net.__dict__}))
             log = (tmp_path / f"agent{i}.log").open("w")
             logs.append(log)
-            procs.append(subprocess.Popen(["ip", "netns", "exec", ns, *cmd, "agent", "--vehicle", str(i), "--config", str(acfg)],
-                                          stdout=log, stderr=subprocess.STDOUT))  # fmt: skip
+            procs.append(
+                subprocess.Popen(
+                    ["ip", "netns", "exec", ns, *cmd, "agent", "--vehicle", str(i), "--config", str(acfg)],
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                )
+            )
         cut = None
         for line in world.stdout:
             if line.startswith("world: step 20") and cut is None:

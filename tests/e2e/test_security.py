@@ -38,13 +38,23 @@ def secure_router(tmp_path_factory):
     make_keys(tmp / "rogue", 3)  # a second, unrelated CA: the attacker's
     endpoint = f"tls/127.0.0.1:{free_port()}"
     k = tmp / "keys"
-    net = NetConfig(mode="client", connect=[endpoint], tls_ca=str(k / "ca.pem"), tls_cert=str(k / "{name}.pem"),
-                    tls_key=str(k / "{name}.key"), lease_ms=1000)  # fmt: skip
+    net = NetConfig(
+        mode="client",
+        connect=[endpoint],
+        tls_ca=str(k / "ca.pem"),
+        tls_cert=str(k / "{name}.pem"),
+        tls_key=str(k / "{name}.key"),
+        lease_ms=1000,
+    )
     cfg = SwarmConfig(mission=MISSION, scenario="small", net=net)
     path = tmp / "swarm.json"
     path.write_text(cfg.to_json())
-    p = subprocess.Popen([sys.executable, "-m", "usv_swarm", "router", "--listen", endpoint, "--config", str(path)],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    p = subprocess.Popen(
+        [sys.executable, "-m", "usv_swarm", "router", "--listen", endpoint, "--config", str(path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     assert "mTLS, access control" in p.stdout.readline()
     yield tmp, net
     stop([p])
@@ -63,16 +73,26 @@ def test_a_client_without_a_certificate_cannot_connect(secure_router):
     conf.insert_json5("connect/timeout_ms", "2000")
     with pytest.raises(zenoh.ZError):
         zenoh.open(conf)
-    rogue = NetConfig(mode="client", connect=net.connect, tls_ca=net.tls_ca,
-                      tls_cert=str(tmp / "rogue" / "{name}.pem"), tls_key=str(tmp / "rogue" / "{name}.key"))  # fmt: skip
+    rogue = NetConfig(
+        mode="client",
+        connect=net.connect,
+        tls_ca=net.tls_ca,
+        tls_cert=str(tmp / "rogue" / "{name}.pem"),
+        tls_key=str(tmp / "rogue" / "{name}.key"),
+    )
     with pytest.raises(zenoh.ZError):  # a certificate, but from another CA
         _open(rogue, "usv-0")
 
 
 def test_a_client_without_the_ca_cannot_read(secure_router):
     tmp, net = secure_router
-    blind = NetConfig(mode="client", connect=net.connect, tls_ca=str(tmp / "rogue" / "ca.pem"),
-                      tls_cert=net.tls_cert, tls_key=net.tls_key)  # fmt: skip
+    blind = NetConfig(
+        mode="client",
+        connect=net.connect,
+        tls_ca=str(tmp / "rogue" / "ca.pem"),
+        tls_cert=net.tls_cert,
+        tls_key=net.tls_key,
+    )
     with pytest.raises(zenoh.ZError):  # cannot verify the router, so never gets a byte
         _open(blind, "usv-0")
 
@@ -116,16 +136,31 @@ def test_a_members_certificate_cannot_pass_for_the_router(tmp_path):
     k = tmp_path / "keys"
     for served, opens in (("usv-1", False), ("router", True)):
         endpoint = f"tls/127.0.0.1:{free_port()}"
-        net = NetConfig(mode="client", connect=[endpoint], tls_ca=str(k / "ca.pem"), tls_cert=str(k / f"{served}.pem"),
-                        tls_key=str(k / f"{served}.key"), lease_ms=1000)  # fmt: skip
+        net = NetConfig(
+            mode="client",
+            connect=[endpoint],
+            tls_ca=str(k / "ca.pem"),
+            tls_cert=str(k / f"{served}.pem"),
+            tls_key=str(k / f"{served}.key"),
+            lease_ms=1000,
+        )
         path = tmp_path / f"{served}.json"
         path.write_text(SwarmConfig(mission=MISSION, scenario="small", net=net).to_json())
-        p = subprocess.Popen([sys.executable, "-m", "usv_swarm", "router", "--listen", endpoint, "--config", str(path)],
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+        p = subprocess.Popen(
+            [sys.executable, "-m", "usv_swarm", "router", "--listen", endpoint, "--config", str(path)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         try:
             assert "mTLS, access control" in p.stdout.readline()
-            member = NetConfig(mode="client", connect=[endpoint], tls_ca=str(k / "ca.pem"),
-                               tls_cert=str(k / "{name}.pem"), tls_key=str(k / "{name}.key"))  # fmt: skip
+            member = NetConfig(
+                mode="client",
+                connect=[endpoint],
+                tls_ca=str(k / "ca.pem"),
+                tls_cert=str(k / "{name}.pem"),
+                tls_key=str(k / "{name}.key"),
+            )
             if opens:
                 _open(member, "usv-0").close()
             else:
@@ -142,19 +177,32 @@ def test_a_revoked_identity_may_neither_write_nor_read(tmp_path):
     make_keys(tmp_path / "keys", 3)
     k = tmp_path / "keys"
     endpoint = f"tls/127.0.0.1:{free_port()}"
-    net = NetConfig(mode="client", connect=[endpoint], tls_ca=str(k / "ca.pem"), tls_cert=str(k / "{name}.pem"),
-                    tls_key=str(k / "{name}.key"), lease_ms=1000, revoked=["usv-1"])  # fmt: skip
+    net = NetConfig(
+        mode="client",
+        connect=[endpoint],
+        tls_ca=str(k / "ca.pem"),
+        tls_cert=str(k / "{name}.pem"),
+        tls_key=str(k / "{name}.key"),
+        lease_ms=1000,
+        revoked=["usv-1"],
+    )
     path = tmp_path / "swarm.json"
     path.write_text(SwarmConfig(mission=MISSION, scenario="small", net=net).to_json())
-    p = subprocess.Popen([sys.executable, "-m", "usv_swarm", "router", "--listen", endpoint, "--config", str(path)],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    p = subprocess.Popen(
+        [sys.executable, "-m", "usv_swarm", "router", "--listen", endpoint, "--config", str(path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     got: dict[str, list[str]] = {"usv-1": [], "usv-2": []}
     mid = codec.mission_id(MISSION)
     try:
         assert "revoked: usv-1" in p.stdout.readline()
         with _open(net, "usv-1") as revoked, _open(net, "usv-2") as member, _open(net, "world") as world:
-            subs = [s.declare_subscriber(f"usv/{MISSION}/**", lambda smp, n=n: got[n].append(str(smp.key_expr)))
-                    for n, s in (("usv-1", revoked), ("usv-2", member))]  # fmt: skip
+            subs = [
+                s.declare_subscriber(f"usv/{MISSION}/**", lambda smp, n=n: got[n].append(str(smp.key_expr)))
+                for n, s in (("usv-1", revoked), ("usv-2", member))
+            ]
             time.sleep(1.0)
             blob = codec.encode_map(mid, 1, 1, 3, MapKind.COUNTS, np.ones((2, 32, 32), dtype=np.int64))
             revoked.put(keys.vehicle_key(MISSION, 1, "map"), blob)  # its own prefix, but revoked
@@ -211,11 +259,19 @@ def test_swarm_secure_runs_on_the_keys_it_is_given_and_says_which(tmp_path):
     k = tmp_path / "mine"
     run = [sys.executable, "-m", "usv_swarm"]
     subprocess.run([*run, "keys", "--out", str(k), "--vehicles", "3"], check=True, capture_output=True)
-    r = subprocess.run([*run, "swarm", "--secure", "--keys", str(k), "--scenario", "small", "--out", str(tmp_path / "o")],
-                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    r = subprocess.run(
+        [*run, "swarm", "--secure", "--keys", str(k), "--scenario", "small", "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode in (0, 3), r.stderr
     assert f"secure, with the keys in {k}" in r.stdout and not (tmp_path / "o" / "keys").exists()
     (k / "usv-2.key").unlink()
-    r = subprocess.run([*run, "swarm", "--secure", "--keys", str(k), "--out", str(tmp_path / "o")],
-                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [*run, "swarm", "--secure", "--keys", str(k), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and "lacks usv-2.key" in r.stderr, r.stderr

@@ -30,11 +30,23 @@ def test_the_scripted_sonar_speaks_only_the_documented_contract():
 
 def test_an_outside_sensor_process_drives_the_search_to_its_end(tmp_path, router):  # noqa: F811
     cfg = SwarmConfig(
-        mission="sonar", scenario="small", policy="lawnmower", vehicles=1, lockstep=False, world_timeout=30.0,
-        overrides={"width": 12, "height": 12, "n_targets": 2, "n_obstacles": 0, "fusion": "evidence", "k_max": 300},
+        mission="sonar",
+        scenario="small",
+        policy="lawnmower",
+        vehicles=1,
+        lockstep=False,
+        world_timeout=30.0,
+        overrides={
+            "width": 12,
+            "height": 12,
+            "n_targets": 2,
+            "n_obstacles": 0,
+            "fusion": "evidence",
+            "k_max": 300,
+        },
         net=NetConfig(mode="client", connect=[router], lease_ms=1000),
         bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON, agent_silence_s=2.0, time_limit_s=150.0),
-    )  # fmt: skip
+    )
     path = tmp_path / "swarm.json"
     path.write_text(cfg.to_json())
     sim_targets = {(int(x), int(y)) for x, y in episode_truth(cfg).targets}
@@ -42,8 +54,16 @@ def test_an_outside_sensor_process_drives_the_search_to_its_end(tmp_path, router
     mc = cfg.mission_config()
     _, _, doubles, ports = start(cfg, tmp_path, 1)
     logs = {n: (tmp_path / f"{n}.log").open("w") for n in ("bridge", "agent", "sonar")}
-    sonar_args = [sys.executable, str(SCRIPT), router, cfg.mission, "0", str(mc.obs.r_s), str(mc.obs.r_o),
-                  ";".join(f"{x},{y}" for x, y in contacts)]  # fmt: skip
+    sonar_args = [
+        sys.executable,
+        str(SCRIPT),
+        router,
+        cfg.mission,
+        "0",
+        str(mc.obs.r_s),
+        str(mc.obs.r_o),
+        ";".join(f"{x},{y}" for x, y in contacts),
+    ]
     declared: list[set[int]] = []
     mid = codec.mission_id(cfg.mission)
 
@@ -55,12 +75,27 @@ def test_an_outside_sensor_process_drives_the_search_to_its_end(tmp_path, router
         with session(cfg.net, name="station") as s:
             sub = s.declare_subscriber(keys.vehicle_key(cfg.mission, 0, "cmd"), on_cmd)
             procs = [
-                subprocess.Popen([*CMD, "bridge", "--vehicle", "0", "--mavlink", f"udpout:127.0.0.1:{ports[0]}",
-                                  "--config", str(path)], stdout=logs["bridge"], stderr=subprocess.STDOUT),
-                subprocess.Popen([*CMD, "agent", "--vehicle", "0", "--config", str(path)], stdout=logs["agent"],
-                                 stderr=subprocess.STDOUT),
+                subprocess.Popen(
+                    [
+                        *CMD,
+                        "bridge",
+                        "--vehicle",
+                        "0",
+                        "--mavlink",
+                        f"udpout:127.0.0.1:{ports[0]}",
+                        "--config",
+                        str(path),
+                    ],
+                    stdout=logs["bridge"],
+                    stderr=subprocess.STDOUT,
+                ),
+                subprocess.Popen(
+                    [*CMD, "agent", "--vehicle", "0", "--config", str(path)],
+                    stdout=logs["agent"],
+                    stderr=subprocess.STDOUT,
+                ),
                 subprocess.Popen(sonar_args, stdout=logs["sonar"], stderr=subprocess.STDOUT),
-            ]  # fmt: skip
+            ]
             codes = [p.wait(timeout=200) for p in procs]
             del sub
     finally:

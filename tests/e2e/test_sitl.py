@@ -39,8 +39,11 @@ def check_common(run, skip: dict[int, tuple[float, float]] | None = None) -> Non
         # of the area, never a point outside (before the first, it holds where it was armed)
         first = run.steps[i][0][0] + 0.5
         t0, t1 = (skip or {}).get(i, (0.0, 0.0))
-        guided = [(lat, lon) for t, lat, lon in ws.targets
-                  if t > first and ws.mode_at(t) == MODES["GUIDED"] and not t0 <= t <= t1]  # fmt: skip
+        guided = [
+            (lat, lon)
+            for t, lat, lon in ws.targets
+            if t > first and ws.mode_at(t) == MODES["GUIDED"] and not t0 <= t <= t1
+        ]
         assert len(guided) > 10
         for lat, lon in guided:
             x, y = run.geo.to_grid(lat, lon)
@@ -62,7 +65,9 @@ def check_common(run, skip: dict[int, tuple[float, float]] | None = None) -> Non
         e["complete"] and e["p_false"] <= mc.max_false and e["p_missed"] <= mc.max_missed for e in ends
     )
     assert all(set(e["declared"]) == run.targets for i, e in enumerate(ends) if i not in (skip or {})), (
-        ends, run.targets)  # fmt: skip
+        ends,
+        run.targets,
+    )
 
 
 def test_three_cold_sitl_boats_search_to_the_end(tmp_path):
@@ -104,8 +109,16 @@ def test_the_autopilot_keeps_its_fence_and_holds_when_the_bridge_dies(tmp_path):
     failsafe's time, and a target far outside the area sent behind the bridge's back (another
     port of the autopilot) is stopped at the autopilot's fence."""
     speedup, failsafe_s, buffer_m = 10, 30.0, 10.0
-    run = run_mission(FOLDER, 2, tmp_path, speedup=speedup, kill_bridge_at=6, failsafe_s=failsafe_s,
-                      fence_buffer_m=buffer_m, timeout=150.0)  # fmt: skip
+    run = run_mission(
+        FOLDER,
+        2,
+        tmp_path,
+        speedup=speedup,
+        kill_bridge_at=6,
+        failsafe_s=failsafe_s,
+        fence_buffer_m=buffer_m,
+        timeout=150.0,
+    )
     logs = "\n".join(f"--- {k}\n{v[-1500:]}" for k, v in sorted(run.logs.items()))
     for i in range(2):  # each bridge read its fence and failsafe back before arming
         assert "fence (4 vertices, HOLD on breach) and failsafe (HOLD after 30 s" in run.logs[f"bridge{i}"], (

@@ -48,8 +48,13 @@ def free_run(n: int, first: int = 40) -> int:
 def test_the_pages_script_runs_a_search_on_sitl_boats_and_cleans_up(tmp_path):
     script = tmp_path / "sitl.sh"
     script.write_text(page_script())
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}", "USV_SITL_DIR": str(FOLDER),
-           "SITL_FIRST": str(free_run(3)), "ROUTER_PORT": str(free_port())}  # fmt: skip
+    env = {
+        **os.environ,
+        "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}",
+        "USV_SITL_DIR": str(FOLDER),
+        "SITL_FIRST": str(free_run(3)),
+        "ROUTER_PORT": str(free_port()),
+    }
     r = subprocess.run(
         ["bash", str(script)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=420
     )
@@ -60,8 +65,10 @@ def test_the_pages_script_runs_a_search_on_sitl_boats_and_cleans_up(tmp_path):
     assert r.stdout.count("mission over (field rule)") == 3, r.stdout
     # what the page says to compare: the declared cells against homes.txt's targets
     targets = {int(c) for c in (run / "homes.txt").read_text().split("targets:")[1].split()}
-    ends = [json.loads((run / f"bridge{i}.log").read_text().strip().splitlines()[-1].split("scans: ", 1)[1])
-            for i in range(3)]  # fmt: skip
+    ends = [
+        json.loads((run / f"bridge{i}.log").read_text().strip().splitlines()[-1].split("scans: ", 1)[1])
+        for i in range(3)
+    ]
     # the bridge that ended it holds the complete map; one that ended on its word may be a scan short
     assert any(e["complete"] and set(e["declared"]) == targets for e in ends), (ends, targets)
     # a cooperative search: every agent fused another's map

@@ -48,8 +48,15 @@ def non_blank(png: bytes, box: dict) -> tuple[int, float]:
 @needs_chromium
 def test_the_page_follows_a_live_swarm_and_shows_a_killed_agent_lost(tmp_path):
     lease_s = 1.5
-    cfg = SwarmConfig(mission="st1", scenario="small", policy="lawnmower", episode=1, step_period=0.15,
-                      overrides={"fusion": "evidence", "protocol": "field", "k_max": 250}, net=NetConfig(lease_ms=int(lease_s * 1000)))  # fmt: skip
+    cfg = SwarmConfig(
+        mission="st1",
+        scenario="small",
+        policy="lawnmower",
+        episode=1,
+        step_period=0.15,
+        overrides={"fusion": "evidence", "protocol": "field", "k_max": 250},
+        net=NetConfig(lease_ms=int(lease_s * 1000)),
+    )
     addr = f"127.0.0.1:{free_port()}"
     result: dict = {}
     with LocalSwarm(cfg, tmp_path, station=addr) as sw:
@@ -62,9 +69,9 @@ def test_the_page_follows_a_live_swarm_and_shows_a_killed_agent_lost(tmp_path):
                 "[...document.querySelectorAll('tr.vehicle')].every(r => r.cells[1].textContent.startsWith('('))",
                 30,
             ), b.evaluate("document.body.innerText")
-            assert sorted(b.evaluate("[...document.querySelectorAll('tr.vehicle')].map(r => r.dataset.vehicle)")) == [
-                "0", "1", "2"
-            ]  # fmt: skip
+            assert sorted(
+                b.evaluate("[...document.querySelectorAll('tr.vehicle')].map(r => r.dataset.vehicle)")
+            ) == ["0", "1", "2"]
             assert b.wait_for(f"{STEP} >= 5", 30)
             s1, f1 = b.evaluate(STEP), b.evaluate("window.station.frames")
             time.sleep(1.5)
@@ -105,8 +112,12 @@ def test_the_state_endpoint_and_the_page_work_with_no_outside_resources(tmp_path
     path = tmp_path / "swarm.json"
     path.write_text(cfg.to_json())
     addr = f"127.0.0.1:{free_port()}"
-    p = subprocess.Popen([sys.executable, "-m", "usv_swarm", "station", "--config", str(path), "--http", addr],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    p = subprocess.Popen(
+        [sys.executable, "-m", "usv_swarm", "station", "--config", str(path), "--http", addr],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         wait_listening(f"tcp/{addr}", p)
         state = json.loads(urllib.request.urlopen(f"http://{addr}/api/state", timeout=5).read())
@@ -125,19 +136,42 @@ def test_the_state_endpoint_and_the_page_work_with_no_outside_resources(tmp_path
 def test_a_bridged_boat_shows_its_fix_and_its_autopilot_mode(tmp_path, router):  # noqa: F811
     # one bridge to an autopilot double and no agent: the boat goes GUIDED, then HOLD when its
     # agent stays silent; the station shows both and the boat's own position
-    cfg = SwarmConfig(mission="stb", scenario="small", policy="lawnmower",
-                      net=NetConfig(mode="client", connect=[router], lease_ms=1000),
-                      bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON, agent_silence_s=1.0))  # fmt: skip
+    cfg = SwarmConfig(
+        mission="stb",
+        scenario="small",
+        policy="lawnmower",
+        net=NetConfig(mode="client", connect=[router], lease_ms=1000),
+        bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON, agent_silence_s=1.0),
+    )
     path = tmp_path / "swarm.json"
     path.write_text(cfg.to_json())
     truth, _, doubles, ports = start(cfg, tmp_path, 1)
     addr = f"127.0.0.1:{free_port()}"
-    procs = [subprocess.Popen([*CMD, "station", "--config", str(path), "--http", addr], stdout=subprocess.DEVNULL,
-                              stderr=subprocess.STDOUT)]  # fmt: skip
+    procs = [
+        subprocess.Popen(
+            [*CMD, "station", "--config", str(path), "--http", addr],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.STDOUT,
+        )
+    ]
     try:
         wait_listening(f"tcp/{addr}", procs[0])
-        procs.append(subprocess.Popen([*CMD, "bridge", "--vehicle", "0", "--mavlink", f"udpout:127.0.0.1:{ports[0]}",
-                                       "--config", str(path)], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT))  # fmt: skip
+        procs.append(
+            subprocess.Popen(
+                [
+                    *CMD,
+                    "bridge",
+                    "--vehicle",
+                    "0",
+                    "--mavlink",
+                    f"udpout:127.0.0.1:{ports[0]}",
+                    "--config",
+                    str(path),
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.STDOUT,
+            )
+        )
         modes: list = []
         deadline = time.monotonic() + 40
         while time.monotonic() < deadline and "HOLD" not in modes[-1:]:
@@ -158,8 +192,15 @@ def test_a_bridged_boat_shows_its_fix_and_its_autopilot_mode(tmp_path, router): 
 
 def test_a_station_started_mid_mission_asks_the_agents_for_their_maps(tmp_path):
     # keyframes so rare that none comes while the station runs: only its query can bring the maps
-    cfg = SwarmConfig(mission="st5", scenario="small", policy="lawnmower", episode=1, step_period=0.1,
-                      keyframe_every=1000, overrides={"fusion": "evidence", "protocol": "field"})  # fmt: skip
+    cfg = SwarmConfig(
+        mission="st5",
+        scenario="small",
+        policy="lawnmower",
+        episode=1,
+        step_period=0.1,
+        keyframe_every=1000,
+        overrides={"fusion": "evidence", "protocol": "field"},
+    )
     addr = f"127.0.0.1:{free_port()}"
     reached = threading.Event()
     with LocalSwarm(cfg, tmp_path) as sw:
@@ -233,8 +274,12 @@ def test_the_station_may_read_and_nothing_else(secure_router):  # noqa: F811 (th
         ]
         time.sleep(1.0)
         vehicle.put(keys.vehicle_key(MISSION, 1, "map"), honest)  # the station hears the swarm
-        for key in (keys.vehicle_key(MISSION, 0, "pose"), keys.vehicle_key(MISSION, 0, "cmd"),
-                    keys.world_status(MISSION), f"usv/{MISSION}/station/status"):  # fmt: skip
+        for key in (
+            keys.vehicle_key(MISSION, 0, "pose"),
+            keys.vehicle_key(MISSION, 0, "cmd"),
+            keys.world_status(MISSION),
+            f"usv/{MISSION}/station/status",
+        ):
             station.put(key, b"forged")  # ... and may say nothing
         token = station.liveliness().declare_token(keys.alive(MISSION, 0))
         time.sleep(1.0)

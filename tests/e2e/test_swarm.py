@@ -24,7 +24,7 @@ def simulate(cfg: SwarmConfig):
     mc, kwargs = for_policy(cfg.mission_config(), cfg.policy, cfg.model, True)
     core = BatchCore(mc, 1)
     res = run_batch(core, make_policy(cfg.policy, **kwargs), [cfg.episode])
-    return res, core.traj[0, : core.t[0] + 1]
+    return res, core.traj[0, : core.steps[0] + 1]
 
 
 def swarm_traj(out):
@@ -96,8 +96,15 @@ def _kill_agent_2(cfg, out, at, restart_at=None):
 def test_kill_minus_nine_and_restart(tmp_path):
     # episode 24: the lawnmower needs 269 steps, so the mission is still on when the restarted
     # agent is up (episode 0 ends at step 91, and under load the restart came after the end)
-    cfg = SwarmConfig(mission="k1", scenario="paper-c2", policy="lawnmower", episode=24, step_period=0.03,
-                      overrides={"fusion": "evidence"}, net=NetConfig(lease_ms=1000))  # fmt: skip
+    cfg = SwarmConfig(
+        mission="k1",
+        scenario="paper-c2",
+        policy="lawnmower",
+        episode=24,
+        step_period=0.03,
+        overrides={"fusion": "evidence"},
+        net=NetConfig(lease_ms=1000),
+    )
     result, events = _kill_agent_2(cfg, tmp_path, at=40, restart_at=80)
     assert events["killed"] and events["restarted"]
     # the others carried the mission on to its end without it (whether the targets are found in
@@ -123,10 +130,15 @@ def test_a_killed_agents_strip_is_handed_over_and_the_mission_finishes(tmp_path)
     # the middle strip at (28, 19) and (34, 19), out of reach of the other two strips' lanes and
     # pass backs (x <= 26 and x >= 38). Its boat (vehicle 2, the middle one by start x) loses its
     # agent at once: only a hand-over can find them.
-    cfg = SwarmConfig(mission="h2", scenario="small", policy="lawnmower", episode=2, step_period=0.02,
-                      overrides={"fusion": "evidence", "width": 60, "height": 40, "n_obstacles": 0,
-                                 "k_max": 400},
-                      net=NetConfig(lease_ms=1000))  # fmt: skip
+    cfg = SwarmConfig(
+        mission="h2",
+        scenario="small",
+        policy="lawnmower",
+        episode=2,
+        step_period=0.02,
+        overrides={"fusion": "evidence", "width": 60, "height": 40, "n_obstacles": 0, "k_max": 400},
+        net=NetConfig(lease_ms=1000),
+    )
     mc = cfg.mission_config()
     core = BatchCore(mc, 1)
     core.reset([episode_seed(mc.name, 2)], index=[0])
@@ -146,8 +158,16 @@ def test_a_killed_agents_strip_is_handed_over_and_the_mission_finishes(tmp_path)
 
 
 def test_agents_hold_and_exit_when_the_world_disappears(tmp_path):
-    cfg = SwarmConfig(mission="w1", scenario="paper-c2", policy="lawnmower", step_period=0.03, world_timeout=2.0,
-                      world_give_up=5.0, overrides={"fusion": "evidence"}, net=NetConfig(lease_ms=1000))  # fmt: skip
+    cfg = SwarmConfig(
+        mission="w1",
+        scenario="paper-c2",
+        policy="lawnmower",
+        step_period=0.03,
+        world_timeout=2.0,
+        world_give_up=5.0,
+        overrides={"fusion": "evidence"},
+        net=NetConfig(lease_ms=1000),
+    )
     with LocalSwarm(cfg, tmp_path) as sw:
         for line in sw.world.stdout:
             if line.startswith("world: step 20"):
@@ -169,8 +189,16 @@ def test_agents_wait_while_the_world_waits_for_a_late_agent(tmp_path):
     # world_timeout; the world's liveliness keeps them waiting, and the mission starts without it.
     # start_timeout leaves room for four agents to come up on a loaded 2-core machine: at 5 s one
     # CI run counted 3/5 (an agent still importing when the world stopped waiting)
-    cfg = SwarmConfig(mission="w2", scenario="paper-c2", policy="lawnmower", step_period=0.03, world_timeout=2.0,
-                      start_timeout=15.0, overrides={"fusion": "evidence"}, net=NetConfig(lease_ms=1000))  # fmt: skip
+    cfg = SwarmConfig(
+        mission="w2",
+        scenario="paper-c2",
+        policy="lawnmower",
+        step_period=0.03,
+        world_timeout=2.0,
+        start_timeout=15.0,
+        overrides={"fusion": "evidence"},
+        net=NetConfig(lease_ms=1000),
+    )
     with LocalSwarm(cfg, tmp_path) as sw:
         sw.agents[1].kill()
         for line in sw.world.stdout:
@@ -196,8 +224,12 @@ def test_bad_config_is_one_clear_error(tmp_path):
 
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"mission": "x", "speed_of_light": 3}))
-    r = subprocess.run([sys.executable, "-m", "usv_swarm", "agent", "--vehicle", "0", "--config", str(bad)],
-                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "usv_swarm", "agent", "--vehicle", "0", "--config", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and "speed_of_light: unknown key" in r.stderr and "Traceback" not in r.stderr
     bad.write_text("{not json")
     r = subprocess.run(
@@ -224,8 +256,25 @@ def test_swarm_refuses_a_model_that_does_not_match(tmp_path):
     from pathlib import Path
 
     model = Path(__file__).parents[2] / "models" / "ddqn-local.onnx"  # trained under consensus fusion
-    r = subprocess.run([sys.executable, "-m", "usv_swarm", "swarm", "--policy", "ddqn", "--model", str(model),
-                        "--fusion", "evidence", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "usv_swarm",
+            "swarm",
+            "--policy",
+            "ddqn",
+            "--model",
+            str(model),
+            "--fusion",
+            "evidence",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     # refused before any process starts (sim_bridge.swarm.validate): exit 2, no world log
     assert r.returncode == 2 and "fusion 'consensus' in the model, 'evidence' here" in r.stderr
     assert not (tmp_path / "world.log").exists()

@@ -15,8 +15,15 @@ u32 = st.integers(0, 2**32 - 1)
 
 
 @settings(max_examples=60, deadline=None)
-@given(v=st.integers(0, 20), seq=u32, step=u32, x=st.integers(-(2**31), 2**31 - 1), y=st.integers(-(2**31), 2**31 - 1),
-       h=st.integers(0, 7), hit=st.booleans())  # fmt: skip
+@given(
+    v=st.integers(0, 20),
+    seq=u32,
+    step=u32,
+    x=st.integers(-(2**31), 2**31 - 1),
+    y=st.integers(-(2**31), 2**31 - 1),
+    h=st.integers(0, 7),
+    hit=st.booleans(),
+)
 def test_pose_round_trip(v, seq, step, x, y, h, hit):
     m = codec.decode(codec.encode_pose(MID, v, seq, step, x, y, h, hit), mission=MID)
     assert (m.type, m.vehicle, m.seq, m.step) == (MsgType.POSE, v, seq, step)

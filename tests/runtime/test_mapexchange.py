@@ -111,8 +111,18 @@ def test_a_restarted_vehicle_is_a_new_epoch_that_adds_to_its_earlier_counts_once
     _sense(old, range(1, 6), rng)
     a.handle(keys.vehicle_key(cfg.mission, 1, "map"), old.maps.keyframe(5))
     np.testing.assert_array_equal(a.peers[1].evidence(), old.map.own)
-    late_old = codec.encode_delta(a.mid, 1, 99, 6, codec.MapKind.COUNTS, a.shape, 5, np.array([0]),
-                                  np.full((2, 1), 1), epoch=old.maps.epoch)  # fmt: skip
+    late_old = codec.encode_delta(
+        a.mid,
+        1,
+        99,
+        6,
+        codec.MapKind.COUNTS,
+        a.shape,
+        5,
+        np.array([0]),
+        np.full((2, 1), 1),
+        epoch=old.maps.epoch,
+    )
 
     new = Agent(cfg, 1)
     new.maps.epoch = old.maps.epoch  # restarted within the same millisecond: recovery must still move it on
@@ -159,10 +169,12 @@ def test_recovery_takes_no_reply_whose_header_is_not_about_the_vehicle_its_key_n
     counts[0] = 1
     fake_map = codec.encode_map(a.mid, 1, 1, 201, codec.MapKind.COUNTS, counts, 7)
     fake_own = codec.encode_map(a.mid, 0, 2, 201, codec.MapKind.COUNTS, counts, 7)
-    used = a.maps.recover_from([
-        (keys.vehicle_key(cfg.mission, 3, "map/latest"), fake_map, False),
-        (keys.vehicle_key(cfg.mission, 3, "copy/2"), fake_own, True),  # about 0, keyed as a copy of 2
-    ])  # fmt: skip
+    used = a.maps.recover_from(
+        [
+            (keys.vehicle_key(cfg.mission, 3, "map/latest"), fake_map, False),
+            (keys.vehicle_key(cfg.mission, 3, "copy/2"), fake_own, True),  # about 0, keyed as a copy of 2
+        ]
+    )
     assert used == 0 and a.counters.snapshot() == {"vehicle": 2}
     assert a.peers[1].map_step == -1 and a.peers[1].evidence() is None and not a.map.own.any()
     # keyed as a copy of vehicle 0 by its holder it is taken: nothing but a signature (secure
@@ -175,8 +187,9 @@ def _secure(tmp_path, n: int) -> SwarmConfig:
     make_keys(tmp_path / "keys", n)
     k = tmp_path / "keys"
     net = NetConfig(mode="client", **tls_paths(k))
-    return SwarmConfig(mission="signed", lockstep=True, net=net,
-                       overrides={**OVER, "n_vehicles": n, "fusion": "evidence"})  # fmt: skip
+    return SwarmConfig(
+        mission="signed", lockstep=True, net=net, overrides={**OVER, "n_vehicles": n, "fusion": "evidence"}
+    )
 
 
 def test_a_relayed_copy_is_the_vehicles_own_signed_word_and_nothing_else(tmp_path):

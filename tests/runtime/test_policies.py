@@ -91,7 +91,7 @@ def test_lawnmower_covers_its_strip():
     )
     core = BatchCore(cfg, 1)
     run_batch(core, make_policy("lawnmower"), [0])
-    steps = int(core.t[0])
+    steps = int(core.steps[0])
     # the field protocol runs until the station is sure: no cell may be left unseen by then
     assert bool(core.outcomes()["complete"][0]) and steps > 60
     yy, xx = np.mgrid[:30, :30]
@@ -111,7 +111,7 @@ def test_lawnmower_respects_turn_limit_through_the_core():
     core = BatchCore(cfg, 2)
     run_batch(core, make_policy("lawnmower"), [0, 1])
     for b in range(2):
-        tr = core.traj[b, : core.t[b] + 1].astype(np.int64)
+        tr = core.traj[b, : core.steps[b] + 1].astype(np.int64)
         d = np.diff(tr, axis=0)  # (T, N, 2) one move per step
         assert (np.abs(d).max(-1) == 1).all()
         ang = np.rint(np.arctan2(-d[..., 1], d[..., 0]) / (np.pi / 4)).astype(np.int64) % M
@@ -198,13 +198,22 @@ def _fly_three_with_one_lost(
     for k in range(steps):
         for i in (0, 2) if k >= lost_at else (0, 1, 2):
             alive = np.array([True, k < lost_at, True])
-            s = Situation(pos=pos[i : i + 1], heading=head[i : i + 1],
-                          mask=allowed_mask(pos[i : i + 1], head[i : i + 1], w, h), vehicle=np.array([i]),
-                          step=np.array([k]), swarm_pos=pos[None].copy(), swarm_known=np.ones((1, 3), dtype=bool),
-                          belief_p=pad_map(np.zeros((1, h, w), dtype=np.float32), spec.pad, 0.0),
-                          inside_p=pad_map(np.ones((h, w), dtype=bool), spec.pad, False), shape=(w, h), spec=spec,
-                          sensor=sensor, rngs=[np.random.default_rng(0)],
-                          swarm_alive=alive[None] if report_loss else None)  # fmt: skip
+            s = Situation(
+                pos=pos[i : i + 1],
+                heading=head[i : i + 1],
+                mask=allowed_mask(pos[i : i + 1], head[i : i + 1], w, h),
+                vehicle=np.array([i]),
+                step=np.array([k]),
+                swarm_pos=pos[None].copy(),
+                swarm_known=np.ones((1, 3), dtype=bool),
+                belief_p=pad_map(np.zeros((1, h, w), dtype=np.float32), spec.pad, 0.0),
+                inside_p=pad_map(np.ones((h, w), dtype=bool), spec.pad, False),
+                shape=(w, h),
+                spec=spec,
+                sensor=sensor,
+                rngs=[np.random.default_rng(0)],
+                swarm_alive=alive[None] if report_loss else None,
+            )
             head[i] = planners[i].act(s)[0]
             pos[i] += (DX[head[i]], DY[head[i]])
             tracks[i].append(pos[i].copy())

@@ -37,8 +37,15 @@ def test_a_bad_config_is_one_line_naming_the_key_and_what_it_expects(tmp_path, d
 
 
 def test_a_good_config_round_trips_and_nested_overrides_are_typed(tmp_path):
-    cfg = _load(tmp_path, {"vehicles": 4, "step_timeout": 3, "overrides": {"k_max": 200, "sensor": {"d": 0.9}},
-                           "net": {"mode": "client", "connect": ["tcp/127.0.0.1:7447"]}})  # fmt: skip
+    cfg = _load(
+        tmp_path,
+        {
+            "vehicles": 4,
+            "step_timeout": 3,
+            "overrides": {"k_max": 200, "sensor": {"d": 0.9}},
+            "net": {"mode": "client", "connect": ["tcp/127.0.0.1:7447"]},
+        },
+    )
     assert cfg.vehicles == 4 and cfg.step_timeout == 3.0 and isinstance(cfg.net, NetConfig)
     mc = cfg.mission_config()
     assert mc.k_max == 200 and mc.sensor.d == 0.9 and mc.n_vehicles == 4
@@ -62,10 +69,12 @@ def test_not_an_object_and_not_json_are_clear(tmp_path):
 
 
 def test_an_unknown_key_at_any_level_suggests_the_one_meant(tmp_path):
-    for data, said in (({"misson": "x"}, "misson: unknown key (did you mean 'mission'?)"),
-                       ({"net": {"mod": "peer"}}, "net.mod: unknown key (did you mean 'mode'?)"),
-                       ({"bridge": {"orign_lat": 1.0}}, "bridge.orign_lat: unknown key (did you mean 'origin_lat'?)"),
-                       ({"zzzz": 1}, "zzzz: unknown key")):  # fmt: skip
+    for data, said in (
+        ({"misson": "x"}, "misson: unknown key (did you mean 'mission'?)"),
+        ({"net": {"mod": "peer"}}, "net.mod: unknown key (did you mean 'mode'?)"),
+        ({"bridge": {"orign_lat": 1.0}}, "bridge.orign_lat: unknown key (did you mean 'origin_lat'?)"),
+        ({"zzzz": 1}, "zzzz: unknown key"),
+    ):
         with pytest.raises(ValueError) as err:
             _load(tmp_path, data)
         assert said in str(err.value) and "\n" not in str(err.value)

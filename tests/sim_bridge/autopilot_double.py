@@ -41,9 +41,19 @@ EKF_COLD = 0xA7
 
 
 class AutopilotDouble(threading.Thread):
-    def __init__(self, port: int, sysid: int, lat: float, lon: float, speed: float = 40.0, gpi_hz: float = 10.0,
-                 ekf_delay: float = 0.0, arm_failures: int = 1, lose_first_request: bool = True,
-                 ignore_params: tuple[str, ...] = ()) -> None:  # fmt: skip
+    def __init__(
+        self,
+        port: int,
+        sysid: int,
+        lat: float,
+        lon: float,
+        speed: float = 40.0,
+        gpi_hz: float = 10.0,
+        ekf_delay: float = 0.0,
+        arm_failures: int = 1,
+        lose_first_request: bool = True,
+        ignore_params: tuple[str, ...] = (),
+    ) -> None:
         super().__init__(daemon=True)
         self.conn = mavutil.mavlink_connection(
             f"udpin:127.0.0.1:{port}", source_system=sysid, source_component=1
@@ -63,9 +73,15 @@ class AutopilotDouble(threading.Thread):
         self.arm_failures = arm_failures
         self.lose_first_request = lose_first_request
         self.duplicated = False
-        self.params: dict[str, float] = {"FENCE_ENABLE": 0.0, "FENCE_TYPE": 6.0, "FENCE_ACTION": 1.0,
-                                         "FS_GCS_ENABLE": 0.0, "FS_GCS_TIMEOUT": 5.0, "FS_ACTION": 2.0,
-                                         "MAV_GCS_SYSID": 255.0}  # fmt: skip
+        self.params: dict[str, float] = {
+            "FENCE_ENABLE": 0.0,
+            "FENCE_TYPE": 6.0,
+            "FENCE_ACTION": 1.0,
+            "FS_GCS_ENABLE": 0.0,
+            "FS_GCS_TIMEOUT": 5.0,
+            "FS_ACTION": 2.0,
+            "MAV_GCS_SYSID": 255.0,
+        }
         self.ignore_params = ignore_params
         self.fence: dict[int, tuple[int, int, int]] = {}  # seq -> (command, lat, lon)
         self.fence_expected = 0
@@ -111,15 +127,17 @@ class AutopilotDouble(threading.Thread):
             self.targets.append((lat, lon, m.type_mask))
             if m.coordinate_frame == mav.MAV_FRAME_GLOBAL_INT and m.type_mask == 3576:
                 self.target = (lat, lon)
-                self.conn.mav.position_target_global_int_send(0, m.coordinate_frame, ECHOED_MASK, m.lat_int, m.lon_int,
-                                                              0, 0, 0, 0, 0, 0, 0, 0, 0)  # fmt: skip
+                self.conn.mav.position_target_global_int_send(
+                    0, m.coordinate_frame, ECHOED_MASK, m.lat_int, m.lon_int, 0, 0, 0, 0, 0, 0, 0, 0, 0
+                )
         elif t in ("PARAM_SET", "PARAM_REQUEST_READ"):
             name = m.param_id
             if t == "PARAM_SET" and name not in self.ignore_params:
                 self.params[name] = float(m.param_value)
             if name in self.params:
-                self.conn.mav.param_value_send(name.encode(), self.params[name], mav.MAV_PARAM_TYPE_REAL32,
-                                               len(self.params), 0)  # fmt: skip
+                self.conn.mav.param_value_send(
+                    name.encode(), self.params[name], mav.MAV_PARAM_TYPE_REAL32, len(self.params), 0
+                )
         elif t == "MISSION_COUNT" and m.mission_type == mav.MAV_MISSION_TYPE_FENCE:
             self.fence, self.fence_expected = {}, m.count
             self.conn.mav.mission_request_send(0, 0, 0, mav.MAV_MISSION_TYPE_FENCE)
@@ -137,8 +155,23 @@ class AutopilotDouble(threading.Thread):
             and m.seq in self.fence
         ):
             cmd, lat, lon = self.fence[m.seq]
-            self.conn.mav.mission_item_int_send(0, 0, m.seq, mav.MAV_FRAME_GLOBAL, cmd, 0, 1, len(self.fence), 0, 0, 0,
-                                                lat, lon, 0.0, mav.MAV_MISSION_TYPE_FENCE)  # fmt: skip
+            self.conn.mav.mission_item_int_send(
+                0,
+                0,
+                m.seq,
+                mav.MAV_FRAME_GLOBAL,
+                cmd,
+                0,
+                1,
+                len(self.fence),
+                0,
+                0,
+                0,
+                lat,
+                lon,
+                0.0,
+                mav.MAV_MISSION_TYPE_FENCE,
+            )
         elif t == "MISSION_ACK":
             pass
         elif t == "MISSION_COUNT":
@@ -242,8 +275,17 @@ class AutopilotDouble(threading.Thread):
                 ready = self.ready
                 lat, lon = (round(self.lat * 1e7), round(self.lon * 1e7)) if ready else (0, 0)
                 try:
-                    self.conn.mav.global_position_int_send(int(now * 1000) & 0xFFFFFFFF, lat, lon, 0, 0,
-                                                           round(self.vn * 100), round(self.ve * 100), 0, round(self.heading * 100) % 36000)  # fmt: skip
+                    self.conn.mav.global_position_int_send(
+                        int(now * 1000) & 0xFFFFFFFF,
+                        lat,
+                        lon,
+                        0,
+                        0,
+                        round(self.vn * 100),
+                        round(self.ve * 100),
+                        0,
+                        round(self.heading * 100) % 36000,
+                    )
                     self.conn.mav.ekf_status_report_send(EKF_READY if ready else EKF_COLD, 0, 0, 0, 0, 0)
                     self.conn.mav.gps_raw_int_send(
                         0, 6 if ready else 0, lat, lon, 0, 65535, 65535, 0, 65535, 10 if ready else 0

@@ -20,7 +20,7 @@ def random_steps(core, steps, seed=0):
 
 
 def decode(core, packed):
-    return (packed & 0xFFFF) * core.qh + (packed >> 16) * core.qm
+    return (packed & 0xFFFF) * core.beliefs.qh + (packed >> 16) * core.beliefs.qm
 
 
 @pytest.mark.parametrize("fusion", ["evidence", "consensus"])
@@ -30,18 +30,18 @@ def test_incremental_statistics_equal_full_recomputation(fusion):
     core.reset([episode_seed(cfg.name, e) for e in range(6)])
     random_steps(core, 60)
     inside = core.inside_p.ravel()
-    t = core.T[..., inside]
+    t = core.beliefs.logodds[..., inside]
     thr = cfg.sensor.threshold
-    assert np.array_equal(core.n_declared, (t <= -np.float32(thr)).sum(-1))
-    assert np.array_equal(core.n_unresolved, (np.abs(t) < np.float32(thr)).sum(-1))
-    assert np.allclose(core.eta_sum, uncertainty(t, cfg.sensor).sum(-1), rtol=1e-5)
-    assert not core.T[..., ~inside].any(), "cells outside the area must never change"
+    assert np.array_equal(core.beliefs.n_declared, (t <= -np.float32(thr)).sum(-1))
+    assert np.array_equal(core.beliefs.n_unresolved, (np.abs(t) < np.float32(thr)).sum(-1))
+    assert np.allclose(core.beliefs.eta_sum, uncertainty(t, cfg.sensor).sum(-1), rtol=1e-5)
+    assert not core.beliefs.logodds[..., ~inside].any(), "cells outside the area must never change"
     if fusion == "evidence":
-        assert np.array_equal(core.tot, core.cnt.sum(2))
-        assert np.allclose(core.T, decode(core, core.tot), atol=1e-5)
-        own = core.cnt[:, np.arange(4), np.arange(4)]  # (B, N, P)
+        assert np.array_equal(core.beliefs.tot, core.beliefs.cnt.sum(2))
+        assert np.allclose(core.beliefs.logodds, decode(core, core.beliefs.tot), atol=1e-5)
+        own = core.beliefs.cnt[:, np.arange(4), np.arange(4)]  # (B, N, P)
         for part in (lambda v: v & 0xFFFF, lambda v: v >> 16):
-            assert (part(core.cnt) <= part(own)[:, None, :, :]).all(), "a copy exceeds its source"
+            assert (part(core.beliefs.cnt) <= part(own)[:, None, :, :]).all(), "a copy exceeds its source"
 
 
 def test_evidence_fusion_equals_centralised_posterior_once_all_have_met():
@@ -55,7 +55,7 @@ def test_evidence_fusion_equals_centralised_posterior_once_all_have_met():
     core.head[0] = 2
     core._update_masks(np.array([0]))
     core.step(np.full((1, 3), 2))
-    steps = int(core.t[0])
+    steps = int(core.steps[0])
     # observations per cell from the trajectories alone: every cell within R_s, every step
     n_obs = np.zeros((cfg.height, cfg.width), dtype=np.int64)
     yy, xx = np.mgrid[: cfg.height, : cfg.width]
@@ -63,12 +63,12 @@ def test_evidence_fusion_equals_centralised_posterior_once_all_have_met():
         for x, y in core.traj[0, k]:
             n_obs += ((xx - x) ** 2 + (yy - y) ** 2) <= cfg.obs.r_s**2
     p = core.pad
-    tot = core.tot[0].reshape(3, core.Hp, core.Wp)[:, p:-p, p:-p]
+    tot = core.beliefs.tot[0].reshape(3, core.Hp, core.Wp)[:, p:-p, p:-p]
     for i in range(3):
         assert np.array_equal((tot[i] & 0xFFFF) + (tot[i] >> 16), n_obs)
-    central = decode(core, core.cnt[0, np.arange(3), np.arange(3)].sum(0))
+    central = decode(core, core.beliefs.cnt[0, np.arange(3), np.arange(3)].sum(0))
     for i in range(3):
-        assert np.allclose(core.T[0, i], central, atol=1e-5)
+        assert np.allclose(core.beliefs.logodds[0, i], central, atol=1e-5)
 
 
 def test_consensus_without_contact_keeps_maps_apart():
@@ -95,10 +95,12 @@ def test_crossed_counts_new_declarations():
     rng = np.random.default_rng(5)
     thr = np.float32(cfg.sensor.threshold)
     for _ in range(40):
-        before = core.T.copy()
+        before = core.beliefs.logodds.copy()
         core.step(np.argmax(rng.random(core.mask.shape) * core.mask, -1))
-        want = ((-thr >= core.T) & (before > -thr)).sum(-1)
-        assert np.array_equal(core.crossed[~core.done | (core.t > 0)], want[~core.done | (core.t > 0)])
+        want = ((-thr >= core.beliefs.logodds) & (before > -thr)).sum(-1)
+        assert np.array_equal(
+            core.beliefs.crossed[~core.done | (core.steps > 0)], want[~core.done | (core.steps > 0)]
+        )
 
 
 @pytest.mark.parametrize("fusion", ["evidence", "consensus"])
@@ -112,11 +114,11 @@ def test_true_target_reward_counts_only_declared_targets(fusion):
     rows = np.arange(4)[:, None, None], np.arange(core.N)[None, :, None], core.target_idx[:, None, :]
     false_alarms = 0
     for _ in range(60):
-        before = core.T.copy()
+        before = core.beliefs.logodds.copy()
         core.step(np.argmax(rng.random(core.mask.shape) * core.mask, -1))
         assert not core.done.any()
-        new = (-thr >= core.T) & (before > -thr)
-        assert np.array_equal(core.crossed, new[rows].sum(-1))
+        new = (-thr >= core.beliefs.logodds) & (before > -thr)
+        assert np.array_equal(core.beliefs.crossed, new[rows].sum(-1))
         false_alarms += int(new.sum() - new[rows].sum())
     assert false_alarms > 0  # the paper's r_t1 would have paid for these
 
@@ -133,7 +135,7 @@ def test_same_seed_same_episode_whatever_the_batch():
     run_batch(single, pol, [5])
     run_batch(batch, pol, list(range(8)))
     assert np.array_equal(single.traj[0], batch.traj[5])
-    assert np.array_equal(single.T[0], batch.T[5])
+    assert np.array_equal(single.beliefs.logodds[0], batch.beliefs.logodds[5])
 
 
 def test_found_means_every_target_declared_somewhere():
@@ -146,7 +148,7 @@ def test_found_means_every_target_declared_somewhere():
         tx, ty = core.targets[b].T
         if res["found"][b]:
             assert declared_any[ty, tx].all()
-            assert res["search_time"][b] == core.t[b]
+            assert res["search_time"][b] == core.steps[b]
         else:
             assert res["search_time"][b] == cfg.k_max
         assert res["exact"][b] <= res["found"][b]
@@ -154,18 +156,28 @@ def test_found_means_every_target_declared_somewhere():
 
 @pytest.mark.parametrize("rule", ["station", "resolved"])
 def test_field_protocol_completion_is_belief_only(rule):
-    cfg = scenario("small", width=10, height=10, n_vehicles=2, n_obstacles=0, protocol="field", fusion="evidence",
-                   k_max=400, field_rule=rule, field_tolerance=0.0)  # fmt: skip
+    cfg = scenario(
+        "small",
+        width=10,
+        height=10,
+        n_vehicles=2,
+        n_obstacles=0,
+        protocol="field",
+        fusion="evidence",
+        k_max=400,
+        field_rule=rule,
+        field_tolerance=0.0,
+    )
     core = BatchCore(cfg, 8)
     res = run_batch(core, make_policy("random"), list(range(8)))
     thr = cfg.sensor.threshold
     assert res["complete"].any()
     for b in np.flatnonzero(res["complete"]):
-        assert core.t[b] == res["field_time"][b]
+        assert core.steps[b] == res["field_time"][b]
         truth = {tuple(x) for x in core.targets[b]}
         if rule == "station":
             # the station map: every vehicle's own evidence summed
-            own = core.cnt[b, np.arange(2), np.arange(2)].sum(0)
+            own = core.beliefs.cnt[b, np.arange(2), np.arange(2)].sum(0)
             t = decode(core, own).reshape(core.Hp, core.Wp)[core.pad : -core.pad, core.pad : -core.pad]
             p_false, p_missed = risks(t.ravel(), cfg.completion)
             assert p_false <= cfg.max_false and p_missed <= cfg.max_missed

@@ -90,6 +90,6 @@ def test_trajectories_equal_the_batched_core(fusion, protocol):
             assert infos[a]["overridden"] == out.overridden[1, i]
             assert term[a] or trunc[a] if out.ended[1] else not (term[a] or trunc[a])
         assert np.array_equal(env.core.pos[0], core.pos[1])
-        assert np.array_equal(env.core.T[0], core.T[1])
-    assert steps == core.t[1]
+        assert np.array_equal(env.core.beliefs.logodds[0], core.beliefs.logodds[1])
+    assert steps == core.steps[1]
     assert next(iter(infos.values()))["outcome"] == {k: v[1].item() for k, v in core.outcomes().items()}

@@ -46,8 +46,10 @@ def test_the_fused_map_is_every_vehicles_evidence_summed_through_keyframes_and_d
     b2[:, 3, 4] += [2, 5]
     b2[:, 0, 31] += [1, 0]
     cells = np.array([31, 3 * W + 4])
-    s.handle(key(1, "map/delta"), codec.encode_delta(MID, 1, 2, 2, MapKind.COUNTS, (H, W), 1, cells,
-                                                       b2.reshape(2, -1)[:, cells]))  # fmt: skip
+    s.handle(
+        key(1, "map/delta"),
+        codec.encode_delta(MID, 1, 2, 2, MapKind.COUNTS, (H, W), 1, cells, b2.reshape(2, -1)[:, cells]),
+    )
     t, seen = s.fused()
     total = a + b2
     assert np.array_equal(t, from_counts(total[0], total[1], s.mc.sensor))
@@ -86,8 +88,10 @@ def test_bad_messages_are_dropped_and_counted_against_their_sender():
     for k, data, _ in bad:
         s.handle(k, data)
     snap = s.snapshot()
-    dropped = {r: snap["vehicles"][1]["dropped"].get(r, 0) + snap["vehicles"][2]["dropped"].get(r, 0)
-               for r in {r for *_, r in bad}}  # fmt: skip
+    dropped = {
+        r: snap["vehicles"][1]["dropped"].get(r, 0) + snap["vehicles"][2]["dropped"].get(r, 0)
+        for r in {r for *_, r in bad}
+    }
     expected: dict[str, int] = {}
     for *_, r in bad:
         expected[r] = expected.get(r, 0) + 1
@@ -178,9 +182,16 @@ def test_callbacks_on_many_threads_and_snapshots_at_once():
             prev = own.copy()
             own[1, v, k % W] += 1
             cells = np.flatnonzero((own != prev).any(0))
-            out.append((key(v, "map/delta"), codec.encode_delta(MID, v, k, k, MapKind.COUNTS, (H, W), k - 1, cells,
-                                                                own.reshape(2, -1)[:, cells])) if k > 1
-                       else (key(v, "map"), codec.encode_map(MID, v, k, k, MapKind.COUNTS, own)))  # fmt: skip
+            out.append(
+                (
+                    key(v, "map/delta"),
+                    codec.encode_delta(
+                        MID, v, k, k, MapKind.COUNTS, (H, W), k - 1, cells, own.reshape(2, -1)[:, cells]
+                    ),
+                )
+                if k > 1
+                else (key(v, "map"), codec.encode_map(MID, v, k, k, MapKind.COUNTS, own))
+            )
         return out
 
     def vehicle(msgs: list[tuple[str, bytes]]) -> None:

@@ -1,6 +1,7 @@
 """The compiled step (sim_bridge.kernel) against the numpy path it replaces, side by side."""
 
 import dataclasses
+from operator import attrgetter
 
 import numpy as np
 import pytest
@@ -12,10 +13,28 @@ from sim_bridge.batch import BatchCore
 
 pytestmark = pytest.mark.skipif(not kernel.ENABLED, reason="numba is not installed (or USV_SWARM_JIT=0)")
 
-STATE = ("pos", "head", "mask", "t", "traj", "T", "tot", "cnt", "crossed", "n_declared", "n_unresolved",
-         "decl_start", "contact_prev", "found_step", "exact", "collided", "done", "complete_step",
-         "field_success")  # fmt: skip
-STATS = ("eta_sum", "eta_blocks", "eta_prev", "eta_hist")
+STATE = (
+    "pos",
+    "head",
+    "mask",
+    "steps",
+    "traj",
+    "beliefs.logodds",
+    "beliefs.tot",
+    "beliefs.cnt",
+    "beliefs.crossed",
+    "beliefs.n_declared",
+    "beliefs.n_unresolved",
+    "beliefs.decl_start",
+    "beliefs.contact_prev",
+    "found_step",
+    "exact",
+    "collided",
+    "done",
+    "complete_step",
+    "field_success",
+)
+STATS = ("beliefs.eta_sum", "beliefs.eta_blocks", "eta_prev", "eta_hist")
 
 
 def _summary(cfg):
@@ -77,10 +96,10 @@ def test_the_compiled_core_steps_as_the_numpy_core(name):
     if name.startswith("crowded"):
         assert any(seen[3].any() for seen in ref_seen), "the collision rule never acted"
     for field in STATE:  # moves, counts and beliefs: the same integers and floats
-        np.testing.assert_array_equal(getattr(jit, field), getattr(ref, field), err_msg=field)
+        np.testing.assert_array_equal(attrgetter(field)(jit), attrgetter(field)(ref), err_msg=field)
     for field in STATS:  # sums in numpy's order: equal within rounding wherever they are read
         np.testing.assert_allclose(
-            getattr(jit, field), getattr(ref, field), rtol=1e-9, atol=1e-9, err_msg=field
+            attrgetter(field)(jit), attrgetter(field)(ref), rtol=1e-9, atol=1e-9, err_msg=field
         )
     assert ref.outcomes().keys() == jit.outcomes().keys()
     for key, v in ref.outcomes().items():

@@ -275,10 +275,15 @@ def test_mission_mode_plans_the_whole_strip_the_agents_plan():
 
 @pytest.mark.parametrize(
     ("field", "value", "message"),
-    [("end_mode", "LOITER", "end_mode must be HOLD or RTL"), ("retry_s", 0.0, "retry_s must be positive"),
-     ("acceptance_m", 10.0, "acceptance_m must be less than"), ("lead_cells", -1, "lead_cells must be >= 0"),
-     ("time_limit_s", -1.0, "time_limit_s must be >= 0"), ("ready_timeout_s", -5.0, "ready_timeout_s must be")],
-)  # fmt: skip
+    [
+        ("end_mode", "LOITER", "end_mode must be HOLD or RTL"),
+        ("retry_s", 0.0, "retry_s must be positive"),
+        ("acceptance_m", 10.0, "acceptance_m must be less than"),
+        ("lead_cells", -1, "lead_cells must be >= 0"),
+        ("time_limit_s", -1.0, "time_limit_s must be >= 0"),
+        ("ready_timeout_s", -5.0, "ready_timeout_s must be"),
+    ],
+)
 def test_bridge_config_refuses_bad_values_with_one_line(field, value, message):
     from runtime.swarm_config import BridgeConfig
 
@@ -296,8 +301,11 @@ def test_the_geofence_aims_beyond_the_target_only_inside_the_area():
     assert b.aim((5, 5)) == (6, 5) and b.aim((31, 5)) == (31, 5)  # at the east edge: the cell itself
     b.heading = 2  # -y
     assert b.aim((5, 0)) == (5, 0) and b.aim((5, 3)) == (5, 2)
-    assert Bridge(SwarmConfig(scenario="small", bridge=BridgeConfig(lead_cells=0)), 0,
-                  f"udpout:127.0.0.1:{free_udp_port()}").aim((5, 5)) == (5, 5)  # fmt: skip
+    assert Bridge(
+        SwarmConfig(scenario="small", bridge=BridgeConfig(lead_cells=0)),
+        0,
+        f"udpout:127.0.0.1:{free_udp_port()}",
+    ).aim((5, 5)) == (5, 5)
 
 
 def test_the_fence_and_the_failsafe_go_on_the_autopilot_and_are_read_back():
@@ -326,6 +334,15 @@ def test_the_bridge_refuses_to_arm_when_the_autopilot_does_not_take_its_safety(i
         assert link.wait_heartbeat(5.0)
         fence = area_polygon(Geo(LAT, LON), 8, 8, 0.0)
         with pytest.raises(RuntimeError, match=f"{ignored} reads 0.0, not 1: refusing to arm"):
-            bring_up(link, "GUIDED", True, 5.0, 5.0, 0.5, 10.0, print,
-                     lambda: arm_safely(link, fence, "HOLD", 5.0, "HOLD", 1, print))  # fmt: skip
+            bring_up(
+                link,
+                "GUIDED",
+                True,
+                5.0,
+                5.0,
+                0.5,
+                10.0,
+                print,
+                lambda: arm_safely(link, fence, "HOLD", 5.0, "HOLD", 1, print),
+            )
         assert not d.armed

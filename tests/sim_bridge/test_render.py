@@ -25,9 +25,15 @@ def test_the_picture_keys_every_vehicle_and_its_start_and_lists_only_what_it_sho
 def test_the_swarm_log_picture_shows_the_station_map():
     belief = np.zeros((6, 6))
     belief[2, 3] = -9.0
-    log = {"width": 6, "height": 6, "obstacles": [], "targets": [[3, 2]], "trajectories": [[[0, 0]], [[1, 0]]],
-           "station_belief": belief.tolist(),
-           "outcome": {"scenario": "s", "policy": "p", "found": True, "steps": 1}}  # fmt: skip
+    log = {
+        "width": 6,
+        "height": 6,
+        "obstacles": [],
+        "targets": [[3, 2]],
+        "trajectories": [[[0, 0]], [[1, 0]]],
+        "station_belief": belief.tolist(),
+        "outcome": {"scenario": "s", "policy": "p", "found": True, "steps": 1},
+    }
     fig = log_figure(log)
     assert "declared" in _labels(fig) and "obstacle" not in _labels(fig)
     assert "ground station" in fig.axes[1].get_ylabel()

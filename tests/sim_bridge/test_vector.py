@@ -45,7 +45,7 @@ def test_vector_env_equals_the_batched_core_through_autoresets(fusion):
             done = np.flatnonzero(out.ended)
             core.reset(seq.spawn(done.size), index=done)
             restarts += done.size
-            assert (core.t[done] == 0).all() and (env.core.t[done] == 0).all()
+            assert (core.steps[done] == 0).all() and (env.core.steps[done] == 0).all()
     assert restarts >= 4  # k_max = 40: every slot restarted at least once
 
 

@@ -82,10 +82,30 @@ def test_episodes_from_e_are_the_same_episodes_as_in_a_run_from_zero():
 def test_compare_cli_writes_rows_and_the_plot(tmp_path):
     js, png = tmp_path / "c.json", tmp_path / "c.png"
     r = subprocess.run(
-        [sys.executable, "-m", "usv_swarm", "compare", "--policy", "revisit", "--scenario", "small",
-         "--episodes", "4", "--first-episode", "20", "--workers", "1", "--json", str(js), "--plot", str(png)],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "usv_swarm",
+            "compare",
+            "--policy",
+            "revisit",
+            "--scenario",
+            "small",
+            "--episodes",
+            "4",
+            "--first-episode",
+            "20",
+            "--workers",
+            "1",
+            "--json",
+            str(js),
+            "--plot",
+            str(png),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     (row,) = json.loads(js.read_text())
     assert row["policy"] == "revisit" and row["against"] == "lawnmower"
@@ -95,6 +115,8 @@ def test_compare_cli_writes_rows_and_the_plot(tmp_path):
     assert png.stat().st_size > 1000
     bad = subprocess.run(
         [sys.executable, "-m", "usv_swarm", "compare", "--policy", "revisit", "--scenario", "nowhere"],
-        capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert bad.returncode != 0 and "Traceback" not in bad.stderr

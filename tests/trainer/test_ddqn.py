@@ -56,10 +56,18 @@ def test_masks_respected_in_choice_and_target():
 def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp("train")
     tc = TrainConfig(
-        scenarios=("small",), total_steps=24_000, num_envs=8, learning_starts=2_000, eval_every=0,
-        exploration_fraction=0.5, checkpoint_every=10_000, threads=1, seed=3, buffer_size=50_000,
+        scenarios=("small",),
+        total_steps=24_000,
+        num_envs=8,
+        learning_starts=2_000,
+        eval_every=0,
+        exploration_fraction=0.5,
+        checkpoint_every=10_000,
+        threads=1,
+        seed=3,
+        buffer_size=50_000,
         extra={"k_max": 200, "width": 40, "height": 40, "n_vehicles": 2},
-    )  # fmt: skip
+    )
     return tc, train(tc, out, progress=False), out
 
 
@@ -73,10 +81,20 @@ TINY = {"k_max": 120, "width": 16, "height": 16, "n_vehicles": 1, "n_targets": 3
 
 def _tiny_config(seed: int, **changes) -> TrainConfig:
     return TrainConfig(
-        scenarios=("small",), total_steps=8_000, num_envs=8, learning_starts=500, eval_every=0,
-        exploration_fraction=0.5, threads=1, seed=seed, buffer_size=20_000, hidden=64,
-        target_network_frequency=200, extra=TINY, **changes,
-    )  # fmt: skip
+        scenarios=("small",),
+        total_steps=8_000,
+        num_envs=8,
+        learning_starts=500,
+        eval_every=0,
+        exploration_fraction=0.5,
+        threads=1,
+        seed=seed,
+        buffer_size=20_000,
+        hidden=64,
+        target_network_frequency=200,
+        extra=TINY,
+        **changes,
+    )
 
 
 def _search_time(q, tc) -> float:
@@ -227,7 +245,7 @@ def test_the_time_reward_weight_reaches_the_final_reward_of_a_found_mission():
         while not (out := core.step(policy.act(core.situation()).reshape(1, -1))).ended.any():
             pass
         assert core.found_step[0] >= 0, "the test episode must end with the targets found"
-        last[weight] = (out.reward[0], core.t[0])
+        last[weight] = (out.reward[0], core.steps[0])
     (r1, k), (r2, _) = last[0.01], last[0.2]
     # the same moves, so only r_c differs at the end: (0.2 - 0.01) x its piecewise steps left
     per_weight = time_reward(np.array([k]), cfg.k_max, dataclasses.replace(cfg.rewards, beta_3=1.0))[0]
@@ -257,8 +275,10 @@ def _agreement(q: VehicleQ, tc: TrainConfig, rule: str) -> float:
         s = core.situation()
         move = pol.act(s)
         with torch.no_grad():
-            greedy = masked_argmax(q(torch.from_numpy(s.policy_input()), torch.zeros(len(move), dtype=torch.int64)),
-                                   torch.from_numpy(s.mask)).numpy()  # fmt: skip
+            greedy = masked_argmax(
+                q(torch.from_numpy(s.policy_input()), torch.zeros(len(move), dtype=torch.int64)),
+                torch.from_numpy(s.mask),
+            ).numpy()
         live = np.repeat(~core.done, core.N) & (s.mask.sum(1) >= 2)
         same, n = same + int((greedy == move)[live].sum()), n + int(live.sum())
         core.step(move.reshape(core.B, core.N))
@@ -271,8 +291,10 @@ def test_demonstrations_teach_the_network_the_demonstrators_moves(tmp_path):
     # seeds 1..3, against 0.38-0.41 without demonstrations (AMD EPYC); 0.65 and +0.2 leave room
     plain = _tiny_config(2)
     shown = _tiny_config(2, demo_policy="lawnmower", demo_share=1.0, demo_margin=1.0)
-    a = [_agreement(load_checkpoint(train(tc, tmp_path / n, progress=False))[1], tc, "lawnmower")
-         for tc, n in ((plain, "plain"), (shown, "shown"))]  # fmt: skip
+    a = [
+        _agreement(load_checkpoint(train(tc, tmp_path / n, progress=False))[1], tc, "lawnmower")
+        for tc, n in ((plain, "plain"), (shown, "shown"))
+    ]
     assert a[1] > 0.65 and a[1] > a[0] + 0.2, a
     with pytest.raises(ValueError, match="demo_share"):
         TrainConfig(demo_policy="lawnmower")
@@ -290,9 +312,18 @@ def test_gamma_and_the_multiscale_view_reach_the_missions_and_bad_values_are_ref
 
 def test_a_multiscale_model_exports_and_plays_the_same_moves_under_onnxruntime(tmp_path):
     tc = TrainConfig(
-        scenarios=("small",), total_steps=3_000, num_envs=4, learning_starts=1_000, eval_every=0,
-        threads=1, seed=4, buffer_size=10_000, multiscale=True, fusion="evidence", extra=SMALL,
-    )  # fmt: skip
+        scenarios=("small",),
+        total_steps=3_000,
+        num_envs=4,
+        learning_starts=1_000,
+        eval_every=0,
+        threads=1,
+        seed=4,
+        buffer_size=10_000,
+        multiscale=True,
+        fusion="evidence",
+        extra=SMALL,
+    )
     final = train(tc, tmp_path / "run", progress=False)
     path = tmp_path / "p.onnx"
     export(final, path)
@@ -371,9 +402,18 @@ def test_a_run_shorter_than_learning_starts_warns_learns_and_checkpoints(tmp_pat
 
     assert default_checkpoint_every(5_000) == 1_250 and default_checkpoint_every(10_000_000) == 500_000
     tc = TrainConfig(
-        scenarios=("small",), total_steps=1_200, num_envs=4, learning_starts=20_000, eval_every=0, threads=1,
-        batch_size=64, buffer_size=5_000, hidden=32, extra=SMALL, checkpoint_every=default_checkpoint_every(1_200),
-    )  # fmt: skip
+        scenarios=("small",),
+        total_steps=1_200,
+        num_envs=4,
+        learning_starts=20_000,
+        eval_every=0,
+        threads=1,
+        batch_size=64,
+        buffer_size=5_000,
+        hidden=32,
+        extra=SMALL,
+        checkpoint_every=default_checkpoint_every(1_200),
+    )
     assert learning_start(tc) == 300
     assert learning_start(dataclasses.replace(tc, learning_starts=100)) == 100
     final = train(tc, tmp_path, progress=False)

@@ -52,11 +52,30 @@ def test_same_seeds_same_table():
 def test_eval_cli_json_and_plots(tmp_path):
     js = tmp_path / "e.json"
     r = subprocess.run(
-        [sys.executable, "-m", "usv_swarm", "eval", "--scenario", "small", "--policy", "lawnmower",
-         "--episodes", "6", "--first-episode", "3", "--workers", "1", "--json", str(js),
-         "--plots", str(tmp_path / "p")],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "usv_swarm",
+            "eval",
+            "--scenario",
+            "small",
+            "--policy",
+            "lawnmower",
+            "--episodes",
+            "6",
+            "--first-episode",
+            "3",
+            "--workers",
+            "1",
+            "--json",
+            str(js),
+            "--plots",
+            str(tmp_path / "p"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     out = json.loads(js.read_text())
     assert set(SUMMARY_KEYS) <= set(out) and out["episodes"] == 6 and out["first_episode"] == 3
     assert "(3..8)" in r.stdout

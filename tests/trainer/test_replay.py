@@ -10,11 +10,18 @@ FORCED = np.array([True] + [False] * 7)  # one: the step is forced
 def _step(tr, t, mask, next_mask, reward, chosen=True, ended=False, terminal=False, taken=1):
     one = np.ones(1, dtype=bool)
     return tr.step(
-        obs=np.full((1, 2), t, dtype=np.float32), mask=mask[None], taken=np.array([taken]),
-        chosen=one & chosen, reward=np.array([reward]), stepped=one,
-        next_obs=np.full((1, 2), t + 1, dtype=np.float32), next_mask=next_mask[None],
-        ended=one & ended, terminal=np.array([float(terminal)]), vehicle=np.zeros(1, dtype=np.int64),
-    )  # fmt: skip
+        obs=np.full((1, 2), t, dtype=np.float32),
+        mask=mask[None],
+        taken=np.array([taken]),
+        chosen=one & chosen,
+        reward=np.array([reward]),
+        stepped=one,
+        next_obs=np.full((1, 2), t + 1, dtype=np.float32),
+        next_mask=next_mask[None],
+        ended=one & ended,
+        terminal=np.array([float(terminal)]),
+        vehicle=np.zeros(1, dtype=np.int64),
+    )
 
 
 def test_decision_steps_run_from_choice_to_choice():
@@ -93,12 +100,18 @@ def test_n_step_rows_are_independent_and_match_a_direct_sum():
     got = []
     for t in range(steps):
         out = tr.step(
-            obs=np.full((rows, 1), t, dtype=np.float32), mask=np.tile(CHOICE, (rows, 1)),
-            taken=np.zeros(rows, dtype=np.int64), chosen=np.ones(rows, dtype=bool), reward=rewards[t],
-            stepped=np.ones(rows, dtype=bool), next_obs=np.full((rows, 1), t + 1, dtype=np.float32),
-            next_mask=np.tile(CHOICE, (rows, 1)), ended=ends[t], terminal=ends[t].astype(np.float32),
+            obs=np.full((rows, 1), t, dtype=np.float32),
+            mask=np.tile(CHOICE, (rows, 1)),
+            taken=np.zeros(rows, dtype=np.int64),
+            chosen=np.ones(rows, dtype=bool),
+            reward=rewards[t],
+            stepped=np.ones(rows, dtype=bool),
+            next_obs=np.full((rows, 1), t + 1, dtype=np.float32),
+            next_mask=np.tile(CHOICE, (rows, 1)),
+            ended=ends[t],
+            terminal=ends[t].astype(np.float32),
             vehicle=np.arange(rows),
-        )  # fmt: skip
+        )
         got += [
             (int(v), int(o), float(r))
             for v, o, r in zip(out["vehicle"], out["obs"][:, 0], out["reward"], strict=True)
