@@ -63,7 +63,7 @@ def bench_core(fusion: str, batch: int, steps: int, with_obs: bool) -> float:
     t0 = time.perf_counter()
     for _ in range(steps):
         if with_obs:
-            core.observe()
+            core.observations()
         a = np.argmax(rng.random(core.mask.shape) * core.mask, -1)
         out = core.step(a)
         done += int(out.stepped.sum()) * core.N

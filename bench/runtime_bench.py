@@ -76,8 +76,10 @@ def bench_tick(ticks: int) -> dict[str, list[float]]:
         head = np.array([h])
         mask = allowed_mask(pos, head, mc.width, mc.height)
         swarm = np.array([[x, y], [x + 3, y], [x, y + 4], [0, 0], [99, 99]])
-        belief_p = pad_map(vm.t[None], pad, 0.0)
-        block = block_uncertainty(vm.t[None], mc.sensor, mc.obs.blocks) if mc.obs.global_summary else None
+        belief_p = pad_map(vm.logodds[None], pad, 0.0)
+        block = (
+            block_uncertainty(vm.logodds[None], mc.sensor, mc.obs.blocks) if mc.obs.global_summary else None
+        )
         obs = observe(
             belief_p,
             inside_p,

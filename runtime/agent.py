@@ -131,14 +131,18 @@ class Agent:
         peer = self.peers[src]
         if msg.type == MsgType.POSE:
             self.world_heard = time.monotonic()
-            b = msg.body
-            if not (0 <= b["x"] < self.mc.width and 0 <= b["y"] < self.mc.height):
+            body = msg.body
+            if not (0 <= body["x"] < self.mc.width and 0 <= body["y"] < self.mc.height):
                 self.counters.drop("payload")
                 return
             ok = self._clock_accepts(msg.step) if src == self.me else self._plausible(msg.step, src)
             if not (ok and self._not_older(msg.step, peer.pose_step)):
                 return
-            peer.pose, peer.pose_step, peer.heard = (b["x"], b["y"], b["heading"]), msg.step, time.monotonic()
+            peer.pose, peer.pose_step, peer.heard = (
+                (body["x"], body["y"], body["heading"]),
+                msg.step,
+                time.monotonic(),
+            )
         elif msg.type == MsgType.SCAN and src == self.me:
             if msg.body["r_s"] != self.mc.obs.r_s or len(msg.body["z"]) != len(self.map.disc_dx):
                 self.counters.drop("shape")
@@ -308,7 +312,7 @@ class Agent:
             )
             for j in new:
                 self.peers[j].fused_map = self.peers[j].map_step
-            self.map.fuse_consensus({j: self.peers[j].t for j in new})
+            self.map.fuse_consensus({j: self.peers[j].logodds for j in new})
         heading = decide(
             self.mc, self.policy, self.me, self.view(k, now), self.map, self.inside_p, k, self.rng
         )

@@ -33,9 +33,8 @@ def agent(vehicle: int, config: Path) -> None:
 
     from runtime.agent import Agent
 
-    # SIGUSR1 writes every thread's stack to the log and carries on (LocalSwarm sends it to an
-    # agent still running when it stops the swarm): agents have hung at start-up, rarely, before
-    # they came up, and nothing said where
+    # SIGUSR1 writes every thread's stack to the log and carries on: LocalSwarm sends it to an
+    # agent still running when it stops the swarm, so a hang says where it is
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     sys.exit(Agent(load_config(config), vehicle).run())
 

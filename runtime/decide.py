@@ -54,11 +54,13 @@ def decide(
     obstacles = vmap.obstacles if mc.safety_filter else None
     mask = allowed_mask(pos, head, mc.width, mc.height, mc.turn_limit, obstacles)
     pad = mc.obs.pad
-    belief_p = pad_map(vmap.t[None], pad, 0.0)
+    belief_p = pad_map(vmap.logodds[None], pad, 0.0)
     others = view.known & (np.arange(mc.n_vehicles) != me)
 
     def observation() -> np.ndarray:
-        block = block_uncertainty(vmap.t[None], mc.sensor, mc.obs.blocks) if mc.obs.global_summary else None
+        block = (
+            block_uncertainty(vmap.logodds[None], mc.sensor, mc.obs.blocks) if mc.obs.global_summary else None
+        )
         return observe(
             belief_p,
             inside_p,

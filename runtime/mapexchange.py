@@ -87,7 +87,7 @@ class MapExchange:
     def keyframe(self, step: int) -> bytes:
         """This vehicle's map as a keyframe: its own counts of this epoch (evidence) or its belief
         (consensus)."""
-        values = self.map.stream() if self.mc.fusion == "evidence" else self.map.t
+        values = self.map.stream() if self.mc.fusion == "evidence" else self.map.logodds
         return self._signed(
             codec.encode_map(self.mid, self.me, self.seq(), step, self._map_kind(), values, self.epoch)
         )
@@ -98,7 +98,7 @@ class MapExchange:
         evidence = self.mc.fusion == "evidence"
         if self.published_step >= 0:
             return self.published_step, self.published_own if evidence else self.published_t
-        return 0, self.map.stream() if evidence else self.map.t.copy()
+        return 0, self.map.stream() if evidence else self.map.logodds.copy()
 
     def serve(self) -> None:
         """Refresh what the queryables answer (main loop only)."""
@@ -147,8 +147,8 @@ class MapExchange:
                 changed = np.flatnonzero((stream != self.published_own).any(0))
                 vals = stream.reshape(2, -1)[:, changed]
             else:
-                changed = np.flatnonzero(self.map.t != self.published_t)
-                vals = self.map.t.ravel()[changed]
+                changed = np.flatnonzero(self.map.logodds != self.published_t)
+                vals = self.map.logodds.ravel()[changed]
             pub_delta.put(
                 self._signed(
                     codec.encode_delta(
@@ -166,11 +166,11 @@ class MapExchange:
                 )
             )
         self.published_own = self.map.stream()
-        self.published_t = self.map.t.copy()
+        self.published_t = self.map.logodds.copy()
         self.published_step = step
         # a late joiner follows the deltas from the map that map/latest answers, so that is this
-        # map from the moment it is out: serve() runs at the step's end, in lock-step most of a
-        # step later, and a reply of the step before would leave the asker with a gap again
+        # map from the moment it is out (serve() runs at the step's end, in lock-step most of a
+        # step later: a reply of the step before would leave the asker with a gap)
         self.served = Served(*self._latest(), self.served.copies, self.served.earlier)
 
     def seq(self) -> int:
@@ -270,8 +270,8 @@ class MapExchange:
                 {j: e for j, p in enumerate(self.peers) if (e := p.evidence()) is not None}
             )
         else:
-            maps = [p.t for j, p in enumerate(self.peers) if p.t is not None and j != self.me]
+            maps = [p.logodds for j, p in enumerate(self.peers) if p.logodds is not None and j != self.me]
             if maps:
-                self.map.t = np.mean(maps, axis=0).astype(np.float32)
+                self.map.logodds = np.mean(maps, axis=0).astype(np.float32)
         self.serve()
         return used

@@ -42,7 +42,7 @@ class VehicleMap:
         self.own = np.zeros((2, height, width), dtype=np.int64)
         self.earlier = np.zeros((2, height, width), dtype=np.int64)
         self.copies = np.zeros((n, 2, height, width), dtype=np.int64)
-        self.t = np.zeros((height, width), dtype=np.float32)
+        self.logodds = np.zeros((height, width), dtype=np.float32)
         self.obstacles = np.zeros((height, width), dtype=bool)
         self.disc_dy, self.disc_dx = disc_cells(r_s)
 
@@ -61,7 +61,7 @@ class VehicleMap:
             self.own[0, ys, xs] += zz
             self.own[1, ys, xs] += ~zz
         else:
-            self.t[ys, xs] = self.t[ys, xs] + increment(zz, self.sensor)
+            self.logodds[ys, xs] = self.logodds[ys, xs] + increment(zz, self.sensor)
         oy, ox, ok = square_window(x, y, r_o, self.w, self.h)
         self.obstacles[oy[ok], ox[ok]] |= np.asarray(obstacles, dtype=bool).reshape(oy.shape)[ok]
         if self.fusion == "evidence":
@@ -84,15 +84,15 @@ class VehicleMap:
             return
         w_other = np.float32(1.0 / self.n)
         w_self = np.float32(1.0 - len(others) / self.n)
-        fused = w_self * self.t
+        fused = w_self * self.logodds
         for j in sorted(others):
             fused = fused + w_other * maps[j].astype(np.float32)
-        self.t = fused.astype(np.float32)
+        self.logodds = fused.astype(np.float32)
 
     def _refresh(self) -> None:
         held = self.copies.copy()
         held[self.me] = self.own  # what this holder knows of every source, itself included
-        self.t = evidence_belief(held[None], self.sensor)[0]
+        self.logodds = evidence_belief(held[None], self.sensor)[0]
 
     def recover_own(self, copies_of_me: list[np.ndarray]) -> None:
         """After a restart: the freshest copy of this vehicle's own evidence held by others,
@@ -109,11 +109,11 @@ class VehicleMap:
 
     # ------------------------------------------------------------------ views
     def declared_cells(self) -> np.ndarray:
-        return np.flatnonzero(declared(self.t, self.sensor))
+        return np.flatnonzero(declared(self.logodds, self.sensor))
 
     def complete(self, slack: int = 0) -> bool:
         """At most ``slack`` cells unresolved (the field protocol's belief-only completion)."""
-        return int((~resolved(self.t, self.sensor)).sum()) <= slack
+        return int((~resolved(self.logodds, self.sensor)).sum()) <= slack
 
 
 def apply_map(
@@ -125,24 +125,24 @@ def apply_map(
     ``held`` in place. Raises DecodeError ``payload`` for the other fusion's kind, ``sequence`` for
     an older map or counts that shrink (counts never do), ``gap`` for a delta on a map not held
     (it waits for the next keyframe)."""
-    b = msg.body
-    if (b["kind"] == MapKind.COUNTS) != evidence:
+    body = msg.body
+    if (body["kind"] == MapKind.COUNTS) != evidence:
         raise DecodeError("payload", "map kind of the other fusion")
     if msg.step < held_step:
         raise DecodeError("sequence")
     if msg.type == MsgType.MAP_KEY:
-        if evidence and held is not None and (b["values"] < held).any():
+        if evidence and held is not None and (body["values"] < held).any():
             raise DecodeError("sequence", "counts shrink")
-        return b["values"] if evidence else b["values"].astype(np.float32)
-    if held is None or held_step < 0 or b["base"] != held_step:
+        return body["values"] if evidence else body["values"].astype(np.float32)
+    if held is None or held_step < 0 or body["base"] != held_step:
         raise DecodeError("gap")
-    ys, xs = np.divmod(b["cells"], width)
+    ys, xs = np.divmod(body["cells"], width)
     if evidence:
-        if (b["values"] < held[:, ys, xs]).any():
+        if (body["values"] < held[:, ys, xs]).any():
             raise DecodeError("sequence", "counts shrink")
-        held[:, ys, xs] = b["values"]
+        held[:, ys, xs] = body["values"]
     else:
-        held[ys, xs] = b["values"]
+        held[ys, xs] = body["values"]
     return held
 
 
@@ -153,7 +153,7 @@ class HeldMap:
     counts: np.ndarray | None = None  # evidence: its own counts of its epoch, as reconstructed
     base: np.ndarray | None = None  # evidence: its counts of earlier epochs (before a restart)
     epoch: int | None = None  # the epoch of its stream held here
-    t: np.ndarray | None = None  # consensus: its map
+    logodds: np.ndarray | None = None  # consensus: its map (belief T)
     map_step: int = -1
 
     def evidence(self) -> np.ndarray | None:
@@ -180,9 +180,9 @@ def take_map(held: HeldMap, msg: Message, width: int, evidence: bool) -> None:
             v = msg.body["values"]
             held.base = v if held.base is None else np.maximum(held.base, v)
         return
-    got = apply_map(held.counts if evidence else held.t, held.map_step, msg, width, evidence)
+    got = apply_map(held.counts if evidence else held.logodds, held.map_step, msg, width, evidence)
     if evidence:
         held.counts = got
     else:
-        held.t = got
+        held.logodds = got
     held.map_step = msg.step

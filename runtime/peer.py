@@ -38,5 +38,7 @@ class Peer(HeldMap):
         """What a copy reply sends, in the order it was taken: each epoch's EARLIER keyframe, then
         its keyframe and deltas."""
         return tuple(
-            b for earlier, chain in self.relay.values() for b in (*((earlier,) if earlier else ()), *chain)
+            blob
+            for earlier, chain in self.relay.values()
+            for blob in (*((earlier,) if earlier else ()), *chain)
         )

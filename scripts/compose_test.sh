@@ -61,7 +61,7 @@ rm -f docker/wheelhouse/*.whl
 docker build -q -f docker/Dockerfile --build-arg BASE=usv-base:bookworm --target boat -t usv-swarm:latest . >/dev/null
 docker build -q -f docker/Dockerfile --build-arg BASE=usv-base:bookworm --target shore -t usv-swarm-shore:latest . >/dev/null
 # the image each earlier run built is left untagged; with the vfs driver every layer is a full
-# copy, and the runs of one week had filled 60 GB of $WORK
+# copy of it, so untagged images are pruned (a few runs fill tens of GB of $WORK)
 docker image prune -f >/dev/null
 docker builder prune -f >/dev/null 2>&1 || true
 for image in usv-swarm usv-swarm-shore; do

@@ -319,7 +319,7 @@ class BatchCore:
         self.mask[e] = mask_from_patterns(self.head[e], free, inside, self.cfg.turn_limit)
 
     # --------------------------------------------------------------- outputs
-    def observe(self, index: np.ndarray | None = None, clip: bool = False) -> np.ndarray:
+    def observations(self, index: np.ndarray | None = None, clip: bool = False) -> np.ndarray:
         """(B, N, obs_size) float32 policy inputs of every vehicle (see runtime.observe); with
         ``index`` (K,), those of episodes ``index`` only: (K, N, obs_size). ``clip``: at most 1
         (the observation space's bound; only the c-map's sums can pass it)."""
@@ -330,7 +330,7 @@ class BatchCore:
         pos = self.pos[ix]
         rel = pos[:, None, :, :] - pos[:, :, None, :]  # [b, i, j] = a_j - a_i
         if self.compiled is not None:
-            obs = self.compiled.observe(idx, clip).reshape(b * n, -1)
+            obs = self.compiled.observations(idx, clip).reshape(b * n, -1)
             if cfg.obs.multiscale:  # the kernel builds the windows; the view comes from its twin
                 obs = np.concatenate(
                     [obs, multiscale_rows(self, ix, pos.reshape(b * n, 2), rel.reshape(b * n, n, 2))], 1
@@ -375,7 +375,7 @@ class BatchCore:
             spec=cfg.obs,
             sensor=cfg.sensor,
             rngs=[rng for rng in self.policy_rngs for _ in range(n)],
-            observation=lambda: self.observe().reshape(b * n, -1),
+            observation=lambda: self.observations().reshape(b * n, -1),
             completion=cfg.completion,
         )
 

@@ -31,7 +31,7 @@ from sim_bridge.kernel_data import (
 
 
 @_jit
-def observe(idx, pos, head, T, inside_p, obst_p, thr, geo, eta_blocks, block_cells, out, clip):
+def observation_rows(idx, pos, head, T, inside_p, obst_p, thr, geo, eta_blocks, block_cells, out, clip):
     """``runtime.observe.observe`` for every vehicle of episodes ``idx``, rows ``k * N + i``;
     with ``clip``, the c-map's sums are clipped at 1 (the observation space's bound)."""
     pad, wp, w_off, o_off, gauss, blocks = geo.pad, geo.wp, geo.w_off, geo.o_off, geo.gauss, geo.blocks
@@ -243,12 +243,12 @@ class CompiledCore:
             step(e, acts, u, self.geo, self.st, self.motion, out_arrays, self.work)
             core._finish(e, ix, core.pos[ix], self.centre[ix], self.hit[ix], out)
 
-    def observe(self, index: np.ndarray, clip: bool = False) -> np.ndarray:
+    def observations(self, index: np.ndarray, clip: bool = False) -> np.ndarray:
         """(K, N, obs_size) float32 inputs of episodes ``index`` without the multi-scale part
-        (``BatchCore.observe`` appends it); ``clip``: at most 1."""
+        (``BatchCore.observations`` appends it); ``clip``: at most 1."""
         core = self.core
         out = np.empty((index.size * core.N, self.obs_size), dtype=np.float32)
-        observe(
+        observation_rows(
             index,
             core.pos,
             core.head,
@@ -322,7 +322,7 @@ def pyramid_compiled(
 def multiscale_rows(core, idx: np.ndarray | slice, pos: np.ndarray, rel: np.ndarray) -> np.ndarray:
     """(K * N, multiscale.SIZE) the multi-scale part of the observations of a BatchCore's
     episodes ``idx`` (indices, or a slice) on the compiled path (the numpy path has ``runtime.observe.observe`` build
-    it); ``pos`` (K * N, 2) and ``rel`` (K * N, N, 2) as ``BatchCore.observe`` has them, and
+    it); ``pos`` (K * N, 2) and ``rel`` (K * N, N, 2) as ``BatchCore.observations`` has them, and
     the neighbours ``observe`` would list: the others strictly within R_c."""
     cfg, n, p = core.cfg, core.N, core.pad
     near = core.others_rows[: len(pos)] & ((rel * rel).sum(-1) < cfg.obs.r_c**2)

@@ -41,7 +41,7 @@ def agent_observations(core: BatchCore, index: np.ndarray | None = None) -> tupl
     """Observations (K, N, obs_size) float32 and masks (K, N, 8) int8 of the core's episodes
     (``index``, or all): every part but the c-map already lies in [-1, 1] and the c-map is
     >= 0, so clipping from above is the observation space's clip."""
-    obs = core.observe(index, clip=True)
+    obs = core.observations(index, clip=True)
     mask = core.mask if index is None else core.mask[index]
     return obs, mask.astype(np.int8)
 

@@ -265,7 +265,7 @@ class LocalSwarm:
 
     def __exit__(self, *exc: object) -> None:
         # an agent still running here has its threads' stacks written to its log first (SIGUSR1,
-        # runtime/commands.py): agents have hung at start-up, rarely, and nothing said where
+        # runtime/commands.py), so a hang says where it is
         running = [p for p in self.agents if p is not None and p.poll() is None]
         for p in running:
             p.send_signal(signal.SIGUSR1)

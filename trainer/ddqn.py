@@ -217,7 +217,7 @@ def terminal_ends(ended: np.ndarray, timed_out: np.ndarray, timeout_terminal: bo
 def vehicle_rows(core: BatchCore) -> tuple[np.ndarray, np.ndarray]:
     """Every vehicle's observation (B*N, D) and action mask (B*N, 8) of a batched core, one row
     per vehicle, as the network and the replay buffer take them."""
-    return core.observe().reshape(core.B * core.N, -1), core.mask.reshape(-1, 8).copy()
+    return core.observations().reshape(core.B * core.N, -1), core.mask.reshape(-1, 8).copy()
 
 
 def linear_schedule(start_e: float, end_e: float, duration: float, t: int) -> float:

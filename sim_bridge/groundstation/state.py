@@ -138,12 +138,16 @@ class StationState:
         if msg.type == MsgType.POSE:  # from the world or the vehicle's bridge
             if msg.step < v.pose_step:
                 raise DecodeError("sequence")
-            b = msg.body
-            if not (0 <= b["x"] < self.mc.width and 0 <= b["y"] < self.mc.height):
+            body = msg.body
+            if not (0 <= body["x"] < self.mc.width and 0 <= body["y"] < self.mc.height):
                 raise DecodeError("payload", "pose outside the area")
             if msg.step > v.pose_step or not v.track:
-                v.track.append((b["x"], b["y"]))
-            v.pose, v.pose_step, v.collided = (b["x"], b["y"], b["heading"]), msg.step, b["collided"]
+                v.track.append((body["x"], body["y"]))
+            v.pose, v.pose_step, v.collided = (
+                (body["x"], body["y"], body["heading"]),
+                msg.step,
+                body["collided"],
+            )
             if self.started is None:
                 self.started = now
             return
@@ -185,7 +189,7 @@ class StationState:
     def fused(self) -> tuple[np.ndarray, np.ndarray]:
         """The fused log-odds map (H, W) and which cells have been looked at."""
         with self._lock:  # deltas change the held maps in place: add them up under the lock
-            held = [v.evidence() if self.evidence else v.t for v in self.vehicles]
+            held = [v.evidence() if self.evidence else v.logodds for v in self.vehicles]
             maps = [m for m in held if m is not None]
             if not maps:
                 return np.zeros(self.shape, dtype=np.float32), np.zeros(self.shape, dtype=bool)
@@ -292,9 +296,9 @@ class StationState:
         x, y, h = v.pose if v.pose is not None else (None, None, None)
         bridge, latlon = None, None
         if v.bridge is not None:
-            b = v.bridge
-            bridge = {k: b.get(k) for k in ("link", "mode", "armed", "holding", "step")}
-            lat, lon = b.get("lat"), b.get("lon")
+            reported = v.bridge
+            bridge = {k: reported.get(k) for k in ("link", "mode", "armed", "holding", "step")}
+            lat, lon = reported.get("lat"), reported.get("lon")
             if isinstance(lat, int | float) and isinstance(lon, int | float):
                 latlon = [float(lat), float(lon)]
             elif x is not None:  # a bridge that reports no fix: the centre of its cell

@@ -36,9 +36,9 @@ class Geo:
             raise ValueError("cell_m must be positive")
 
     def _axes(self) -> tuple[np.ndarray, np.ndarray]:
-        b = math.radians(self.bearing_deg)
-        ex = np.array([math.sin(b), math.cos(b)])  # (east, north) of grid x
-        ey = np.array([math.sin(b + math.pi / 2), math.cos(b + math.pi / 2)])  # grid y ("south")
+        bearing = math.radians(self.bearing_deg)
+        ex = np.array([math.sin(bearing), math.cos(bearing)])  # (east, north) of grid x
+        ey = np.array([math.sin(bearing + math.pi / 2), math.cos(bearing + math.pi / 2)])  # grid y ("south")
         return ex, ey
 
     def to_latlon(self, x: float, y: float) -> tuple[float, float]:

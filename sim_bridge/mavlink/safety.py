@@ -37,8 +37,13 @@ FENCE_TYPE_POLYGON = 4
 def area_polygon(geo: Geo, width: int, height: int, buffer_m: float) -> list[tuple[int, int]]:
     """The fence's vertices, (lat, lon) in 1e-7 degrees: the area's outer edge (cell centres
     are integers, so the edge lies half a cell out) widened by ``buffer_m``."""
-    b = 0.5 + buffer_m / geo.cell_m
-    corners = [(-b, -b), (width - 1 + b, -b), (width - 1 + b, height - 1 + b), (-b, height - 1 + b)]
+    half = 0.5 + buffer_m / geo.cell_m
+    corners = [
+        (-half, -half),
+        (width - 1 + half, -half),
+        (width - 1 + half, height - 1 + half),
+        (-half, height - 1 + half),
+    ]
     out = []
     for x, y in corners:
         lat, lon = geo.to_latlon(x, y)

@@ -25,15 +25,15 @@ def test_sense_counts_only_cells_inside_and_evidence_fusion_never_rolls_back():
     older = np.zeros((2, 20, 20), dtype=np.int64)
     vm.fuse_evidence({1: older})  # a stale copy must not undo what was heard
     assert vm.copies[1, 0, 5, 5] == 3
-    assert np.allclose(vm.t, from_counts(vm.own[0] + vm.copies[1, 0], vm.own[1] + vm.copies[1, 1], S))
+    assert np.allclose(vm.logodds, from_counts(vm.own[0] + vm.copies[1, 0], vm.own[1] + vm.copies[1, 1], S))
 
 
 def test_consensus_fusion_weights():
     vm = VehicleMap(0, 4, 5, 5, "consensus", S, 2)
-    vm.t[:] = 4.0
+    vm.logodds[:] = 4.0
     vm.fuse_consensus({1: np.zeros((5, 5)), 2: np.full((5, 5), 8.0)})
     # w_self = 1 - 2/4, w_other = 1/4
-    assert np.allclose(vm.t, 0.5 * 4 + 0.25 * 0 + 0.25 * 8)
+    assert np.allclose(vm.logodds, 0.5 * 4 + 0.25 * 0 + 0.25 * 8)
 
 
 def test_agent_drops_and_counts_what_it_cannot_trust():

@@ -74,7 +74,7 @@ def test_trajectories_equal_the_batched_core(fusion, protocol):
     rng = np.random.default_rng(2)
     steps = 0
     while env.agents:
-        want = core.observe()[1]
+        want = core.observations()[1]
         for i, a in enumerate(env.agents):
             assert np.array_equal(obs[a]["observation"], np.minimum(want[i], 1.0))
             assert np.array_equal(obs[a]["action_mask"], core.mask[1, i])

@@ -72,7 +72,7 @@ def _run(cfg, compiled, steps=150, batch=3):
     core.reset([episode_seed(cfg.name, e) for e in range(batch)])
     rng, nxt, seen = np.random.default_rng(7), batch, []
     for _ in range(steps):
-        obs = core.observe()
+        obs = core.observations()
         out = core.step(np.argmax(rng.random(core.mask.shape) * core.mask, -1))
         seen.append((obs, out.reward, out.taken, out.overridden, out.ended, out.stepped, core.mask.copy()))
         ended = np.flatnonzero(core.done)

@@ -24,7 +24,7 @@ def test_vector_env_equals_the_batched_core_through_autoresets(fusion):
     rng = np.random.default_rng(0)
     restarts = 0
     for _ in range(100):
-        want = np.minimum(core.observe(), 1.0).reshape(env.num_envs, -1)
+        want = np.minimum(core.observations(), 1.0).reshape(env.num_envs, -1)
         assert np.array_equal(obs["observation"], want)
         assert np.array_equal(obs["action_mask"], core.mask.reshape(env.num_envs, 8))
         assert env.observation_space.contains(obs)
@@ -37,7 +37,7 @@ def test_vector_env_equals_the_batched_core_through_autoresets(fusion):
         if out.ended.any():
             rows = infos["_final_obs"]
             assert np.array_equal(rows, np.repeat(out.ended, env.N))
-            final = np.minimum(core.observe(), 1.0).reshape(env.num_envs, -1)
+            final = np.minimum(core.observations(), 1.0).reshape(env.num_envs, -1)
             assert np.array_equal(infos["final_obs"]["observation"][rows], final[rows])
             outcome = core.outcomes()
             for key, val in infos["outcome"].items():
