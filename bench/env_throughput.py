@@ -4,13 +4,15 @@ One run measures, on one core (the process is pinned to CPU 0 where the OS allow
 threads set to 1), with random allowed headings and episodes restarted as they end:
 
 * ParallelEnv vs DSSE (``DroneSwarmSearch``, the PettingZoo drone-swarm search environment,
-  from the optional ``bench`` extra; skipped with a message where it is not installed) at the
-  same grid size and number of agents: 40 x 40 and 100 x 100, 5 agents, our evidence fusion,
-  DSSE with one person and a 500-step limit (our ``k_max``), uniformly random DSSE actions
-  (it has no mask: every action is allowed), each side's actions drawn in one call per step so
-  that the policy's own cost stays small beside the env's. The two alternate ``--repeats`` times; the
-  figures are medians and the ratio is the median of the per-repeat ratios, so a load that
-  changes during the run touches both sides alike.
+  from the optional ``bench`` extra, or another interpreter's: ``--dsse-python``; skipped with a
+  message where neither has it) at the same grid size and number of agents: 40 x 40 and
+  100 x 100, 5 agents, our evidence fusion, DSSE with one person and a 500-step limit (our
+  ``k_max``). Each side runs in a process of its own (``--side``), the two back to back,
+  ``--repeats`` times, each after a warm-up of its own (numba compiles both); both draw every
+  agent's action in one call per step, uniformly over the actions (``rng.integers``: our env
+  turns a forbidden heading into the nearest allowed one, DSSE has no mask). Figures are
+  medians; the ratio is the median of the per-repeat ratios, so a load that changes during
+  the run touches both sides alike.
 * the batched core (``paper-c2``, 100 x 100, 5 vehicles, ``--batch`` episodes): the step alone
   ("core") and with every vehicle's policy input built each step ("core+obs", as training
   does), for both fusion modes, and the vector env (``sim_bridge.vector``: step, observations,
@@ -21,6 +23,7 @@ The evidence-fusion step is the compiled one (``sim_bridge.kernel``) where numba
 on time.
 
     python bench/env_throughput.py [--steps 300] [--batch 128] [--repeats 3] [--json out.json]
+        [--dsse-python /path/to/python-with-dsse]
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ import contextlib  # noqa: E402
 import io  # noqa: E402
 import json  # noqa: E402
 import statistics  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -44,17 +48,17 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import machine  # noqa: E402
 
-from runtime.mission import episode_seed, scenario  # noqa: E402
-from sim_bridge import kernel  # noqa: E402
-from sim_bridge.batch import BatchCore  # noqa: E402
-from sim_bridge.env import parallel_env  # noqa: E402
-from sim_bridge.vector import vector_env  # noqa: E402
+# our package is imported inside the functions that use it: the DSSE side runs in an
+# interpreter of its own (``--dsse-python``), which has DSSE and not necessarily usv-swarm
 
 AGENTS = 5
 K_MAX = 500
 
 
 def bench_core(fusion: str, batch: int, steps: int, with_obs: bool) -> float:
+    from runtime.mission import episode_seed, scenario
+    from sim_bridge.batch import BatchCore
+
     cfg = scenario("paper-c2", fusion=fusion, k_max=10_000)  # no time-outs inside the window
     core = BatchCore(cfg, batch)
     core.reset([episode_seed(cfg.name, e) for e in range(batch)])
@@ -74,6 +78,8 @@ def bench_core(fusion: str, batch: int, steps: int, with_obs: bool) -> float:
 
 
 def bench_vector(batch: int, steps: int) -> float:
+    from sim_bridge.vector import vector_env
+
     env = vector_env("paper-c2", num_episodes=batch, fusion="evidence")
     obs, _ = env.reset(seed=0)
     rng = np.random.default_rng(0)
@@ -84,26 +90,27 @@ def bench_vector(batch: int, steps: int) -> float:
 
 
 class OursRunner:
-    """Our ParallelEnv on a size x size area, 5 agents, random allowed headings."""
+    """Our ParallelEnv on a size x size area, 5 agents, uniformly random headings."""
 
     def __init__(self, size: int) -> None:
+        from sim_bridge.env import parallel_env
+
         self.env = parallel_env("paper-c2", fusion="evidence", width=size, height=size, k_max=K_MAX)
-        self.obs, _ = self.env.reset(seed=0)
+        self.env.reset(seed=0)
         self.rng = np.random.default_rng(0)
+        self.run(200)  # the compiled step loads (or compiles) on first use
 
     def run(self, steps: int) -> float:
-        env, rng, obs = self.env, self.rng, self.obs
+        env, rng = self.env, self.rng
         done = 0
         t0 = time.perf_counter()
         for _ in range(steps):
             if not env.agents:
-                obs, _ = env.reset()
+                env.reset()
             agents = env.agents
-            masks = np.stack([obs[a]["action_mask"] for a in agents])
-            acts = dict(zip(agents, np.argmax(rng.random(masks.shape) * masks, -1).tolist(), strict=True))
-            obs, *_ = env.step(acts)
+            acts = dict(zip(agents, rng.integers(8, size=len(agents)).tolist(), strict=True))
+            env.step(acts)
             done += len(acts)
-        self.obs = obs
         return done / (time.perf_counter() - t0)
 
 
@@ -125,7 +132,7 @@ class DsseRunner:
             self.env.reset(seed=0)
         self.rng = np.random.default_rng(0)
         self.n_actions = int(self.env.action_space(self.env.possible_agents[0]).n)
-        self.run(50)  # numba compiles its probability update on first use
+        self.run(200)  # numba compiles its probability update on first use
 
     def run(self, steps: int) -> float:
         env, rng = self.env, self.rng
@@ -142,25 +149,34 @@ class DsseRunner:
             return done / (time.perf_counter() - t0)
 
 
-def dsse_version() -> str | None:
-    try:
-        from importlib.metadata import version
-
-        import DSSE  # noqa: F401
-    except ImportError:
-        return None
-    return version("dsse")
+def dsse_version(python: str) -> str | None:
+    """DSSE's version in interpreter ``python``, None where it is not installed there."""
+    probe = "from importlib.metadata import version; import DSSE; print(version('dsse'))"
+    r = subprocess.run([python, "-c", probe], capture_output=True, text=True)
+    return r.stdout.strip() if r.returncode == 0 else None
 
 
-def compare(size: int, steps: int, repeats: int, with_dsse: bool) -> dict:
-    ours = OursRunner(size)
-    ours.run(20)
-    dsse = DsseRunner(size) if with_dsse else None
+def side(name: str, size: int, steps: int) -> None:
+    """One side of the comparison, in this process: print its rate as JSON."""
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {0})
+    runner = OursRunner(size) if name == "ours" else DsseRunner(size)
+    print(json.dumps({"rate": runner.run(steps)}))
+
+
+def run_side(python: str, name: str, size: int, steps: int) -> float:
+    script = Path(__file__).resolve()
+    cmd = [python, str(script), "--side", name, "--size", str(size), "--env-steps", str(steps)]
+    r = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    return float(json.loads(r.stdout.strip().splitlines()[-1])["rate"])
+
+
+def compare(size: int, steps: int, repeats: int, dsse_python: str | None) -> dict:
     rows = []
-    for _ in range(repeats):
-        row = {"ours": ours.run(steps)}
-        if dsse is not None:
-            row["dsse"] = dsse.run(steps)
+    for _ in range(repeats):  # back to back, each in a fresh process
+        row = {"ours": run_side(sys.executable, "ours", size, steps)}
+        if dsse_python is not None:
+            row["dsse"] = run_side(dsse_python, "dsse", size, steps)
             row["ratio"] = row["ours"] / row["dsse"]
         rows.append(row)
     return {k: statistics.median(r[k] for r in rows) for k in rows[0]} | {"repeats": rows}
@@ -173,9 +189,17 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3, help="alternating ParallelEnv / DSSE repeats")
     ap.add_argument("--batch", type=int, default=128, help="episodes in the batched core")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--dsse-python", default=sys.executable, help="an interpreter with DSSE installed")
+    ap.add_argument("--side", choices=("ours", "dsse"), default=None, help="(internal) one side, then exit")
+    ap.add_argument("--size", type=int, default=40, help="(with --side) the grid's side")
     args = ap.parse_args()
+    if args.side:
+        side(args.side, args.size, args.env_steps)
+        return
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {0})
+    from sim_bridge import kernel
+
     print(f"machine: {machine()}")
     step_path = (
         f"compiled (numba {kernel.numba.__version__})"
@@ -183,25 +207,26 @@ def main() -> None:
         else "numpy (USV_SWARM_JIT=0 or no numba)"
     )
     print(f"evidence-fusion step: {step_path}")
-    dsse = dsse_version()
+    dsse = dsse_version(args.dsse_python)
     if dsse is None:
-        print("DSSE not installed (pip install '.[bench]' or pip install dsse): ParallelEnv alone")
+        print("DSSE not installed (pip install '.[bench]', or --dsse-python): ParallelEnv alone")
     result: dict = {
         "machine": machine(),
         "step_path": step_path,
         "dsse": dsse,
+        "dsse_python": args.dsse_python if dsse else None,
         "batch": args.batch,
         "compare": {},
         "core": [],
     }
 
     print(
-        f"\nParallelEnv (evidence) vs DSSE {dsse or '-'}: {AGENTS} agents, random allowed actions, "
-        f"{args.env_steps} env steps x {args.repeats} alternating repeats, medians"
+        f"\nParallelEnv (evidence) vs DSSE {dsse or '-'}: {AGENTS} agents, random actions, separate "
+        f"processes, {args.env_steps} env steps x {args.repeats} back-to-back repeats, medians"
     )
     print(f"{'grid':>9s} {'ParallelEnv':>14s} {'DSSE':>14s} {'ratio':>7s}   (vehicle-steps/s)")
     for size in (40, 100):
-        r = compare(size, args.env_steps, args.repeats, dsse is not None)
+        r = compare(size, args.env_steps, args.repeats, args.dsse_python if dsse else None)
         result["compare"][f"{size}x{size}"] = r
         dsse_col = f"{r['dsse']:14,.0f} {r['ratio']:7.2f}" if "dsse" in r else f"{'-':>14s} {'-':>7s}"
         print(f"{size:>4d}x{size:<4d} {r['ours']:14,.0f} {dsse_col}")

@@ -328,14 +328,15 @@ class BatchCore:
         ix = slice(None) if index is None else idx  # every episode: views of the maps, no copies
         b = idx.size
         pos = self.pos[ix]
-        rel = pos[:, None, :, :] - pos[:, :, None, :]  # [b, i, j] = a_j - a_i
         if self.compiled is not None:
             obs = self.compiled.observations(idx, clip).reshape(b * n, -1)
             if cfg.obs.multiscale:  # the kernel builds the windows; the view comes from its twin
+                rel = pos[:, None, :, :] - pos[:, :, None, :]  # [b, i, j] = a_j - a_i
                 obs = np.concatenate(
                     [obs, multiscale_rows(self, ix, pos.reshape(b * n, 2), rel.reshape(b * n, n, 2))], 1
                 )
         else:
+            rel = pos[:, None, :, :] - pos[:, :, None, :]
             block_eta = None
             if cfg.obs.global_summary:
                 g = cfg.obs.blocks

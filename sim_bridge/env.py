@@ -100,9 +100,8 @@ class USVSearchEnv(ParallelEnv):
 
     def step(self, actions: dict[str, int]) -> tuple[dict, dict, dict, dict, dict]:
         get = actions.get
-        act = np.fromiter((get(a, 0) for a in self.possible_agents), dtype=np.int64, count=self.N)
         core = self.core
-        out = core.step(act[None])
+        out = core.step(np.array([[get(a, 0) for a in self.possible_agents]], dtype=np.int64))
         agents = self.agents
         obs = self._observations()
         rewards = dict(zip(agents, out.reward[0].tolist(), strict=True))
