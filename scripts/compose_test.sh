@@ -79,7 +79,10 @@ print("compose-test: boat image packages:", " ".join(ours))
 banned = {"torch", "numba", "aiohttp", "matplotlib", "pettingzoo", "gymnasium", "tqdm"} & set(dists)
 assert not banned and ours == ["runtime", "sim_bridge", "sim_bridge.mavlink"], (banned, ours)
 listed = subprocess.run(["/opt/usv/bin/usv-swarm", "--help"], capture_output=True, text=True, check=True).stdout
-assert all(c in listed for c in ("agent", "router", "bridge")) and "world" not in listed, listed
+block = listed.split("Commands:\n", 1)[1].split("\n\n", 1)[0]  # up to the epilog
+commands = {line.split()[0] for line in block.splitlines() if line.strip()}
+print("compose-test: boat image commands:", " ".join(sorted(commands)))
+assert commands == {"agent", "router", "keys", "config", "bridge"}, listed
 BOATCHECK
 export USV_SHORE_IMAGE=usv-swarm-shore:latest
 docker compose -f docker/compose.yaml config -q

@@ -28,8 +28,14 @@ def main() -> None:
         "--protocol", default="field", help="The mission's protocol (field: the swarm decides when done)."
     )
     a = ap.parse_args()
-    cfg = SwarmConfig(mission="demo", scenario=a.scenario, policy=a.policy, episode=a.episode, step_period=0.1,
-                      overrides={"fusion": "evidence", "protocol": a.protocol})  # fmt: skip
+    cfg = SwarmConfig(
+        mission="demo",
+        scenario=a.scenario,
+        policy=a.policy,
+        episode=a.episode,
+        step_period=0.1,
+        overrides={"fusion": "evidence", "protocol": a.protocol},
+    )
     addr = f"127.0.0.1:{free_port()}"
     with tempfile.TemporaryDirectory() as tmp, LocalSwarm(cfg, Path(tmp), station=addr) as sw:
 

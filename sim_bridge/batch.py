@@ -60,6 +60,8 @@ class StepOut:
     """(B, N) headings actually taken."""
     overridden: np.ndarray
     """(B, N) the collision rule chose the heading, not the policy."""
+    observations: np.ndarray | None = None
+    """(B, N, obs_size) float32 every vehicle's input after the step, at most 1 (``observe``)."""
 
 
 def _as_seedseq(seed: int | np.random.SeedSequence) -> np.random.SeedSequence:
@@ -174,24 +176,42 @@ class BatchCore:
         self.free_pat[b] = move_patterns(cfg.width, cfg.height, obstacles if cfg.safety_filter else None)
 
     # -------------------------------------------------------------------- step
-    def step(self, actions: np.ndarray) -> StepOut:
-        """Advance every running episode by one step with requested headings (B, N)."""
-        cfg, n = self.cfg, self.N
-        out = StepOut(
-            reward=np.zeros((self.B, n)),
-            ended=np.zeros(self.B, dtype=bool),
+    def new_out(self) -> StepOut:
+        """Zeroed step outputs of this core's shape."""
+        b, n = self.B, self.N
+        return StepOut(
+            reward=np.zeros((b, n)),
+            ended=np.zeros(b, dtype=bool),
             stepped=~self.done,
-            taken=np.zeros((self.B, n), dtype=np.int64),
-            overridden=np.zeros((self.B, n), dtype=bool),
+            taken=np.zeros((b, n), dtype=np.int64),
+            overridden=np.zeros((b, n), dtype=bool),
         )
-        e = np.flatnonzero(~self.done)
-        if e.size == 0:
-            return out
+
+    def step(self, actions: np.ndarray, observe: bool = False, into: StepOut | None = None) -> StepOut:
+        """Advance every running episode by one step with requested headings (B, N). With
+        ``observe`` the outputs carry every vehicle's input after the step (``observations(clip=
+        True)``; on the compiled path made in the step's own call); ``into``: outputs to reuse
+        (overwritten, for a caller that reads them before the next step)."""
+        out = self.new_out() if into is None else into
+        if into is not None:
+            out.reward.fill(0.0), out.ended.fill(False), out.taken.fill(0), out.overridden.fill(False)
+            np.logical_not(self.done, out=out.stepped)
+        out.observations = None
+        running = out.stepped
+        every = running[0] if self.B == 1 else running.all()  # one episode (the ParallelEnv): no reduction
+        e = self.episodes_all if every else np.flatnonzero(running)
+        if e.size and self.compiled is not None:
+            self.compiled.step(e, slice(None) if e.size == self.B else e, actions, out, observe)
+        elif e.size:
+            self._step_numpy(e, actions, out)
+        if observe and out.observations is None:
+            out.observations = self.observations(clip=True)
+        return out
+
+    def _step_numpy(self, e: np.ndarray, actions: np.ndarray, out: StepOut) -> None:
+        cfg, n = self.cfg, self.N
         # every episode running (the usual case): slices, not copies of the per-episode maps
         ix = slice(None) if e.size == self.B else e
-        if self.compiled is not None:
-            self.compiled.step(e, ix, actions, out)
-            return out
         pos, head, mask = self.pos[ix].copy(), self.head[ix], self.mask[ix]
         a = nearest_allowed(np.asarray(actions)[ix], mask, head)
         near = np.flatnonzero(rule_applies(pos, cfg.obs.r_d, cfg.collision_rule)) if cfg.avoidance else []
@@ -227,9 +247,7 @@ class BatchCore:
         d = new[..., :, None, :] - new[..., None, :, :]  # integers: runtime.fusion.neighbours exactly
         contact = ((d * d).sum(-1) < cfg.obs.r_c**2) & self.others
         self.beliefs.sense(e, ix, veh, rows, cells, z, valid, new, contact)
-
         self._finish(e, ix, new, centre, hit, out)
-        return out
 
     def _finish(
         self,

@@ -16,6 +16,7 @@ from runtime.grid import _BITS, CIRC, DX, DY, _mask_table
 from runtime.mission import MissionConfig
 from runtime.multiscale import PLANES, SIDES, WINDOW, multiscale
 from runtime.observe import _gauss_patches, _offsets
+from sim_bridge import kernel
 from sim_bridge.kernel import ENABLED, LUT, _jit, advance, masks, step
 from sim_bridge.kernel_data import (
     BeliefArrays,
@@ -77,6 +78,73 @@ def observation_rows(idx, pos, head, T, inside_p, obst_p, thr, geo, eta_blocks, 
                 bx = pos[b, i, 0] * blocks // geo.width
                 by = pos[b, i, 1] * blocks // geo.height
                 row[base + g2 + by * blocks + bx] = 1.0
+
+
+@_jit
+def advance_observed(
+    e,
+    actions,
+    u,
+    geo,
+    st,
+    motion,
+    out,
+    work,
+    fin_geo,
+    fin,
+    idx,
+    inside_p,
+    obst_p,
+    obs_geo,
+    block_cells,
+    obs,
+    clip,
+):
+    """``advance``, then every vehicle's input (``observation_rows``): a step and its
+    observations in one call from Python."""
+    advance(e, actions, u, geo, st, motion, out, work, fin_geo, fin)
+    observation_rows(
+        idx,
+        motion.pos,
+        motion.head,
+        st.logodds,
+        inside_p,
+        obst_p,
+        st.thr,
+        obs_geo,
+        st.eta_blocks,
+        block_cells,
+        obs,
+        clip,
+    )
+
+
+class Bound:
+    """A compiled kernel called through the specialization its first call picks. numba types
+    every argument of every call to choose a specialization, which for these kernels' structures
+    is most of a call's cost: a do-nothing kernel with ``advance_observed``'s arguments takes 19 us
+    a call through the dispatcher and 3.7 us through the entry point, which only unboxes them
+    (the AMD VM). The entry point trusts the types it was compiled for, so the arguments that
+    change from call to call (the arrays that are not structures) are checked for the same
+    dtype, rank and C order, and any that differ take the dispatcher instead."""
+
+    def __init__(self, dispatcher) -> None:
+        self.dispatcher, self.entry, self.arrays = dispatcher, None, ()
+
+    def __call__(self, *args):
+        if self.entry is not None:
+            for k, dt, nd in self.arrays:
+                a = args[k]
+                if a.dtype != dt or a.ndim != nd or not a.flags.c_contiguous:
+                    break
+            else:
+                return self.entry(*args)
+        result = self.dispatcher(*args)  # compiles or loads it, typing the arguments
+        if self.entry is None and kernel.numba is not None:
+            sig = tuple(kernel.numba.typeof(a) for a in args)
+            self.entry = self.dispatcher.overloads[sig].entry_point
+            self.arrays = tuple((k, a.dtype, a.ndim) for k, a in enumerate(args) if isinstance(a, np.ndarray))
+        return result
 
 
 class CompiledCore:
@@ -192,6 +260,11 @@ class CompiledCore:
             height=cfg.height,
         )
         self.obs_size = sp.size - sp.parts.get("multiscale", 0)
+        self._out: tuple | None = None  # the last outputs' kernel views (``_outputs``)
+        self.calls = {f.__name__: Bound(f) for f in (advance, advance_observed, step, observation_rows)}
+        self.state = (self.geo, self.st, self.motion)  # the kernels' first structures, in order
+        self.obs_inputs = (core.episodes_all, inside, core.obst_p, self.obs_geo, core.beliefs.block_cells)
+        self.fused = not sp.multiscale  # the multi-scale view is numpy's: not in the step's call
         n, s, p = core.N, core.disc.size, core.P
         i64 = np.int64
         self.work = Work(
@@ -208,17 +281,47 @@ class CompiledCore:
             sink=np.empty(1, dtype=i64),
         )
 
-    def step(self, e: np.ndarray, ix, actions: np.ndarray, out) -> None:
-        core = self.core
-        size = core.N * core.disc.size
+    def step(self, e: np.ndarray, ix, actions: np.ndarray, out, observe: bool = False) -> None:
+        """One step of episodes ``e`` (rows ``ix``) into ``out``; with ``observe`` under the paper
+        protocol and without the multi-scale view, every vehicle's input after it, in the same
+        call (``out.observations``)."""
+        core, n = self.core, self.core.N
         if e.size == 1:
-            u = core.rngs[e[0]].random(size, dtype=np.float32)
+            u = core.rngs[e[0]].random(self.draws.shape[1], dtype=np.float32).reshape(1, n, -1)
         else:  # each episode's draws from its own Generator, straight into one buffer
             u, rngs = self.draws[: e.size], core.rngs
             for k, b in enumerate(e.tolist()):
-                rngs[b].random(size, dtype=np.float32, out=u[k])
-        acts = np.asarray(actions, dtype=np.int64).reshape(core.B, core.N)
-        u = u.reshape(e.size, core.N, -1)
+                rngs[b].random(u.shape[1], dtype=np.float32, out=u[k])
+            u = u.reshape(e.size, n, -1)
+        acts = np.ascontiguousarray(actions, dtype=np.int64).reshape(core.B, n)
+        outputs, fin = self._outputs(out)
+        if not self.paper:
+            self.calls["step"](e, acts, u, *self.state, outputs, self.work)
+            core._finish(e, ix, core.pos[ix], self.centre[ix], self.hit[ix], out)
+        elif observe and self.fused:
+            obs = np.empty((core.B, n, self.obs_size), dtype=np.float32)
+            self.calls["advance_observed"](
+                e,
+                acts,
+                u,
+                *self.state,
+                outputs,
+                self.work,
+                self.fin_geo,
+                fin,
+                *self.obs_inputs,
+                obs.reshape(core.B * n, -1),
+                True,
+            )
+            out.observations = obs
+        else:
+            self.calls["advance"](e, acts, u, *self.state, outputs, self.work, self.fin_geo, fin)
+
+    def _outputs(self, out) -> tuple[Outputs, Finish]:
+        """The kernels' views of ``out``, made once for outputs that a caller reuses."""
+        if self._out is not None and self._out[0] is out:
+            return self._out[1], self._out[2]
+        core = self.core
         out_arrays = Outputs(
             taken=out.taken,
             overridden=out.overridden,
@@ -226,30 +329,27 @@ class CompiledCore:
             centre=self.centre,
             eta_sensed=core.beliefs.eta_sensed,
         )
-        if self.paper:
-            fin = Finish(
-                eta_prev=core.eta_prev,
-                traj=core.traj,
-                eta_hist=core.eta_hist,
-                found_step=core.found_step,
-                exact=core.exact,
-                collided=core.collided,
-                done=core.done,
-                reward=out.reward,
-                ended=out.ended,
-            )
-            advance(e, acts, u, self.geo, self.st, self.motion, out_arrays, self.work, self.fin_geo, fin)
-        else:
-            step(e, acts, u, self.geo, self.st, self.motion, out_arrays, self.work)
-            core._finish(e, ix, core.pos[ix], self.centre[ix], self.hit[ix], out)
+        fin = Finish(
+            eta_prev=core.eta_prev,
+            traj=core.traj,
+            eta_hist=core.eta_hist,
+            found_step=core.found_step,
+            exact=core.exact,
+            collided=core.collided,
+            done=core.done,
+            reward=out.reward,
+            ended=out.ended,
+        )
+        self._out = (out, out_arrays, fin)
+        return out_arrays, fin
 
     def observations(self, index: np.ndarray, clip: bool = False) -> np.ndarray:
         """(K, N, obs_size) float32 inputs of episodes ``index`` without the multi-scale part
         (``BatchCore.observations`` appends it); ``clip``: at most 1."""
         core = self.core
         out = np.empty((index.size * core.N, self.obs_size), dtype=np.float32)
-        observation_rows(
-            index,
+        self.calls["observation_rows"](
+            np.ascontiguousarray(index, dtype=np.int64),
             core.pos,
             core.head,
             core.beliefs.logodds,

@@ -7,9 +7,9 @@ replaced by the nearest allowed heading, and the collision rule may override the
 agents end together: terminated on success, collision or field completion, truncated at
 ``k_max``.
 
-A step costs one batched-core step of one episode (compiled where numba is installed:
-``sim_bridge.compiled``): observations, masks, rewards and infos of all agents come from the
-core's arrays at once, and each agent's entries are rows of them. Training
+A step costs one batched-core step of one episode, its observations made in the same compiled
+call where numba is installed (``sim_bridge.compiled``): observations, masks, rewards and infos
+of all agents come from the core's arrays at once, and each agent's entries are rows of them. Training
 that wants many episodes per call uses :mod:`sim_bridge.vector` (the same core, B episodes).
 """
 
@@ -65,6 +65,7 @@ class USVSearchEnv(ParallelEnv):
         self.possible_agents = [f"usv_{i}" for i in range(cfg.n_vehicles)]
         self.agents: list[str] = []
         self.core = BatchCore(cfg, 1)
+        self._out = self.core.new_out()  # reused: each step's values are read out before the next
         self._seeder = np.random.default_rng()
         self._obs_space, self._act_space = agent_spaces(cfg)
 
@@ -76,9 +77,12 @@ class USVSearchEnv(ParallelEnv):
     def action_space(self, agent: str) -> gymnasium.spaces.Space:
         return self._act_space
 
-    def _observations(self) -> dict[str, dict[str, np.ndarray]]:
+    def _observations(self, obs: np.ndarray | None = None) -> dict[str, dict[str, np.ndarray]]:
         # each agent's entries are rows (views) of one fresh array per step
-        obs, mask = agent_observations(self.core)
+        if obs is None:
+            obs, mask = agent_observations(self.core)
+        else:
+            mask = self.core.mask.astype(np.int8)
         return {
             a: {"observation": o, "action_mask": m}
             for a, o, m in zip(self.agents, obs[0], mask[0], strict=True)
@@ -101,9 +105,11 @@ class USVSearchEnv(ParallelEnv):
     def step(self, actions: dict[str, int]) -> tuple[dict, dict, dict, dict, dict]:
         get = actions.get
         core = self.core
-        out = core.step(np.array([[get(a, 0) for a in self.possible_agents]], dtype=np.int64))
+        out = core.step(
+            np.array([[get(a, 0) for a in self.possible_agents]], dtype=np.int64), True, self._out
+        )
         agents = self.agents
-        obs = self._observations()
+        obs = self._observations(out.observations)
         rewards = dict(zip(agents, out.reward[0].tolist(), strict=True))
         ended = bool(out.ended[0])
         infos = {

@@ -157,3 +157,27 @@ def test_consensus_and_the_station_rule_stay_on_the_numpy_path():
     assert BatchCore(scenario("small", fusion="consensus"), 1).compiled is None
     assert BatchCore(scenario("small", fusion="evidence", protocol="field"), 1).compiled is None
     assert BatchCore(scenario("small", fusion="evidence"), 1).compiled is not None
+
+
+@pytest.mark.parametrize("name", ["paper-c2", "multi-scale view", "field, count rule"])
+def test_a_step_with_its_observations_is_the_step_then_the_observations(name):
+    """``step(observe=True)`` (on the paper protocol one compiled call for both) into reused
+    outputs gives what a fresh step followed by ``observations(clip=True)`` gives, on both paths."""
+    cfg = CASES[name]
+    cores = [BatchCore(cfg, 2, compiled=c) for c in (True, True, False)]
+    for core in cores:
+        core.reset([episode_seed(cfg.name, e) for e in range(2)])
+    reused = cores[0].new_out()
+    rng = np.random.default_rng(3)
+    for _ in range(60):
+        a = np.argmax(rng.random(cores[0].mask.shape) * cores[0].mask, -1)
+        fused = cores[0].step(a, observe=True, into=reused)
+        plain = cores[1].step(a)
+        ref = cores[2].step(a, observe=True)
+        want = cores[1].observations(clip=True)
+        np.testing.assert_array_equal(fused.observations, want)
+        np.testing.assert_allclose(ref.observations, want, rtol=0, atol=1e-6)
+        for f in ("reward", "ended", "stepped", "taken", "overridden"):
+            np.testing.assert_array_equal(getattr(fused, f), getattr(plain, f), err_msg=f)
+        if cores[0].done.all():
+            break
