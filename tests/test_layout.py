@@ -142,3 +142,37 @@ def test_modules_stay_small() -> None:
 def test_the_results_page_stays_a_page() -> None:
     text = (ROOT / "docs" / "results.md").read_text()
     assert len(text.splitlines()) <= 350 and text.index("## Summary") < text.index("\n## ", 12)
+
+
+def module_imports(path: Path) -> set[str]:
+    """Modules of ours a module imports when it loads (top level, outside ``TYPE_CHECKING``)."""
+    names: set[str] = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.Import):
+            names |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names |= {node.module} | {f"{node.module}.{a.name}" for a in node.names}
+    return {n for n in names if n.split(".")[0] in ABOVE or n.split(".")[0] == "usv_swarm"}
+
+
+def test_no_import_circles() -> None:
+    files = {
+        ".".join(p.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__"): p
+        for package in (*ABOVE, "usv_swarm")
+        for p in (ROOT / package).rglob("*.py")
+    }
+    graph = {m: {n for n in module_imports(p) if n in files and n != m} for m, p in files.items()}
+    state: dict[str, int] = {}  # 1 on the path, 2 done
+
+    def circle_from(m: str, path: list[str]) -> list[str] | None:
+        state[m] = 1
+        for n in sorted(graph[m]):
+            if state.get(n) == 1:
+                return [*path, m, n]
+            if n not in state and (found := circle_from(n, [*path, m])):
+                return found
+        state[m] = 2
+        return None
+
+    circles = [c for m in sorted(graph) if m not in state and (c := circle_from(m, []))]
+    assert circles == []
