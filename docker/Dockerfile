@@ -1,7 +1,7 @@
 # Two images from one file. `--target boat` (the default, what a vehicle's computer runs: agent,
 # router, keys, config, bridge): runtime/ and sim_bridge/mavlink/ only, with numpy,
-# eclipse-zenoh, onnxruntime, pymavlink and their few helpers -- no simulator, trainer or station,
-# no torch, numba or aiohttp. `--target shore`: the whole package with the station's extra, for
+# eclipse-zenoh, onnxruntime, pymavlink, their few helpers and cryptography (secure mode's
+# signatures) -- no simulator, trainer or station, no torch, numba or aiohttp. `--target shore`: the whole package with the station's extra, for
 # the simulated world and the ground station of the compose swarm. The base is a build argument (a
 # normal Python image by default); with a wheelhouse in docker/wheelhouse/ the installs are
 # offline (`pip install --no-index --find-links`). Build stages keep the wheelhouse and the
@@ -24,9 +24,9 @@ boat = tomllib.loads(t)['tool']['usv-swarm']['boat-packages']; \
 open(p, 'w').write(re.sub(r'(?m)^packages = .*$', 'packages = ' + repr(boat).replace(chr(39), chr(34)), t))" \
  && python3 -m venv /opt/usv \
  && if ls /wheelhouse/*.whl >/dev/null 2>&1; then \
-      /opt/usv/bin/pip install --no-cache-dir --no-compile --no-index --find-links /wheelhouse /src; \
+      /opt/usv/bin/pip install --no-cache-dir --no-compile --no-index --find-links /wheelhouse "/src[secure]"; \
     else \
-      /opt/usv/bin/pip install --no-cache-dir --no-compile /src; \
+      /opt/usv/bin/pip install --no-cache-dir --no-compile "/src[secure]"; \
     fi
 
 FROM ${BASE} AS build-shore

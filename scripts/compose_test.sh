@@ -57,7 +57,7 @@ fi
 # sources inside the build (offline), fetched on the host
 rm -f docker/wheelhouse/*.whl
 "$PY" -m pip download -q -d docker/wheelhouse --only-binary=:all: --python-version 3.11 \
-  numpy eclipse-zenoh onnxruntime pymavlink click zstandard pymap3d pyserial pydantic aiohttp 'setuptools>=77'
+  numpy eclipse-zenoh onnxruntime pymavlink click zstandard pymap3d pyserial pydantic aiohttp cryptography 'setuptools>=77'
 docker build -q -f docker/Dockerfile --build-arg BASE=usv-base:bookworm --target boat -t usv-swarm:latest . >/dev/null
 docker build -q -f docker/Dockerfile --build-arg BASE=usv-base:bookworm --target shore -t usv-swarm-shore:latest . >/dev/null
 # the image each earlier run built is left untagged; with the vfs driver every layer is a full
@@ -78,6 +78,16 @@ print("compose-test: boat image distributions:", " ".join(dists))
 print("compose-test: boat image packages:", " ".join(ours))
 banned = {"torch", "numba", "aiohttp", "matplotlib", "pettingzoo", "gymnasium", "tqdm"} & set(dists)
 assert not banned and ours == ["runtime", "sim_bridge", "sim_bridge.mavlink"], (banned, ours)
+# secure mode on the boat: its certificates made, and a signature made and checked, in the image
+import pathlib, tempfile
+keys = pathlib.Path(tempfile.mkdtemp())
+subprocess.run(["/opt/usv/bin/usv-swarm", "keys", "--out", str(keys), "--vehicles", "1"], check=True, capture_output=True)
+from runtime import codec
+from runtime.signing import Keyring, Signer
+blob = Signer((keys / "usv-0.key").read_bytes())(codec.encode_status(codec.mission_id("m"), 0, 1, 0, {}))
+ring = Keyring((keys / "ca.pem").read_bytes(), {0: (keys / "usv-0.pem").read_bytes()})
+assert ring.verify(0, blob) and not ring.verify(0, blob[:-1] + bytes([blob[-1] ^ 1])), "signatures"
+print("compose-test: boat image makes keys, signs and checks a signed message")
 listed = subprocess.run(["/opt/usv/bin/usv-swarm", "--help"], capture_output=True, text=True, check=True).stdout
 block = listed.split("Commands:\n", 1)[1].split("\n\n", 1)[0]  # up to the epilog
 commands = {line.split()[0] for line in block.splitlines() if line.strip()}
