@@ -194,12 +194,11 @@ class BatchCore:
         (overwritten, for a caller that reads them before the next step)."""
         out = self.new_out() if into is None else into
         if into is not None:
-            out.reward.fill(0.0), out.ended.fill(False), out.taken.fill(0), out.overridden.fill(False)
+            for a in (out.reward, out.ended, out.taken, out.overridden):
+                a.fill(0)
             np.logical_not(self.done, out=out.stepped)
         out.observations = None
-        running = out.stepped
-        every = running[0] if self.B == 1 else running.all()  # one episode (the ParallelEnv): no reduction
-        e = self.episodes_all if every else np.flatnonzero(running)
+        e = self.episodes_all if out.stepped.all() else np.flatnonzero(out.stepped)
         if e.size and self.compiled is not None:
             self.compiled.step(e, slice(None) if e.size == self.B else e, actions, out, observe)
         elif e.size:

@@ -34,8 +34,12 @@ class MissionEnd:
         self.station = Station(1, np.ones(mc.cells, dtype=bool), mc.sensor, mc.completion)
         self.dy, self.dx = disc_cells(mc.obs.r_s)
         self.time_limit_s = time_limit_s
-        self.scans = 0
         self.taken: set[tuple[int, int]] = set()  # (vehicle, step) of every scan in the map
+
+    @property
+    def scans(self) -> int:
+        """Scans in the map (each vehicle's step once)."""
+        return len(self.taken)
 
     def add(self, vehicle: int, step: int, x: int, y: int, z: np.ndarray) -> None:
         """Vehicle ``vehicle``'s scan of ``step`` at cell (x, y): ``z`` over the sensing disc
@@ -46,7 +50,6 @@ class MissionEnd:
         xs, ys = x + self.dx, y + self.dy
         inside = (xs >= 0) & (xs < self.w) & (ys >= 0) & (ys < self.h)
         self.station.add_scan(ys * self.w + xs, z, inside)
-        self.scans += 1
 
     def completion(self) -> dict:
         """The completion test's state: stated and achieved error probabilities, open cells."""
@@ -54,7 +57,7 @@ class MissionEnd:
 
     def reason(self, step: int, elapsed_s: float) -> str | None:
         """Why the mission is over, or None while it goes on."""
-        if self.scans and self.station.complete(0):
+        if self.station.complete(0):  # after at least one scan
             return "field rule"
         if step >= self.k_max:
             return "k_max"
