@@ -58,7 +58,7 @@ def bench_tick(ticks: int) -> dict[str, list[float]]:
     if use_onnx:  # the shipped model's observation layout (with or without the global summary)
         mc = mc.replace(obs=policy.spec)
     pad = mc.obs.pad
-    inside_p = pad_map(np.ones((mc.height, mc.width), dtype=bool), pad, False)
+    inside_p = pad_map(mc.water, pad, False)
     times: dict[str, list[float]] = collections.defaultdict(list)
     x, y, h = 50, 50, 0
     n_disc = len(vm.disc_dx)

@@ -50,7 +50,7 @@ class Agent:
             raise ValueError(f"vehicle {vehicle} out of range for a swarm of {self.mc.n_vehicles}")
         self.mid = codec.mission_id(cfg.mission)
         self.shape = (self.mc.height, self.mc.width)
-        self.inside_p = pad_map(np.ones(self.shape, dtype=bool), self.mc.obs.pad, False)
+        self.inside_p = pad_map(self.mc.water, self.mc.obs.pad, False)
         self.map = VehicleMap(
             vehicle,
             self.mc.n_vehicles,
@@ -322,7 +322,7 @@ class Agent:
             self.maps.seq(),
             k + 1,
             heading,
-            self.map.complete(int(self.mc.field_tolerance * self.mc.cells)),
+            self.map.complete(int(self.mc.field_tolerance * self.mc.cells), self.mc.water),
             self.map.declared_cells(),
         )
         pubs["cmd"].put(self.last_cmd)

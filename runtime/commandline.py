@@ -80,12 +80,24 @@ def to_stdout(path: Path | None) -> bool:
     return path is not None and str(path) == "-"
 
 
-def named_mission(
-    name: str, fusion: str | None, protocol: str | None, collision_rule: str | None = None
-) -> Any:
-    from runtime.mission import scenario
+MISSION_HELP = (
+    "A chart mission (GeoJSON, QGroundControl .plan or a compiled area; docs/missions.md) to search "
+    "instead of --scenario; it runs under the field protocol unless told otherwise."
+)
 
-    return scenario(name, **given(fusion=fusion, protocol=protocol, collision_rule=collision_rule))
+
+def named_mission(
+    name: str,
+    fusion: str | None,
+    protocol: str | None,
+    collision_rule: str | None = None,
+    area: str | None = None,
+) -> Any:
+    """The named scenario, or the chart mission of a compiled ``area``, with the given overrides."""
+    from runtime.mission import chart_mission, scenario
+
+    over = given(fusion=fusion, protocol=protocol, collision_rule=collision_rule)
+    return chart_mission(area, **over) if area else scenario(name, **over)
 
 
 def given(**overrides: object) -> dict[str, object]:

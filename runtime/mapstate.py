@@ -111,9 +111,11 @@ class VehicleMap:
     def declared_cells(self) -> np.ndarray:
         return np.flatnonzero(declared(self.logodds, self.sensor))
 
-    def complete(self, slack: int = 0) -> bool:
-        """At most ``slack`` cells unresolved (the field protocol's belief-only completion)."""
-        return int((~resolved(self.logodds, self.sensor)).sum()) <= slack
+    def complete(self, slack: int = 0, area: np.ndarray | None = None) -> bool:
+        """At most ``slack`` cells of ``area`` ((H, W) bool; default every cell) unresolved (the
+        field protocol's belief-only completion)."""
+        open_ = ~resolved(self.logodds, self.sensor)
+        return int((open_ if area is None else open_ & area.reshape(open_.shape)).sum()) <= slack
 
 
 def apply_map(

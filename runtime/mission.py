@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from runtime import area as areas
 from runtime.belief import SensorModel
 from runtime.completion import Completion
 from runtime.fusion import FUSION_MODES
@@ -66,6 +67,10 @@ class MissionConfig:
 
     name: str = "custom"
     """Scenario name; seeds its episodes."""
+    area: str = ""
+    """A compiled chart area (runtime/area.py; ``usv-swarm chart`` makes one from GeoJSON or a
+    QGroundControl .plan): its water cells are the area, everything else is charted obstacle,
+    and width and height must be its own. Empty: the whole width x height rectangle is water."""
     width: int = 100
     """Area width L in cells (x, east)."""
     height: int = 100
@@ -140,7 +145,7 @@ class MissionConfig:
             (0.0 < self.max_false < 0.5, f"max_false must lie in (0, 0.5), got {self.max_false}"),
             (0.0 < self.max_missed < 0.5, f"max_missed must lie in (0, 0.5), got {self.max_missed}"),
             (
-                0.0 <= self.expected_targets < self.width * self.height,
+                0.0 <= self.expected_targets < self.cells,
                 f"expected_targets must lie in [0, cells), got {self.expected_targets}",
             ),
             (self.fusion in FUSION_MODES, f"fusion must be one of {FUSION_MODES}, got {self.fusion!r}"),
@@ -161,10 +166,30 @@ class MissionConfig:
         for ok, msg in checks:
             if not ok:
                 raise ValueError(msg)
+        _ = self.chart  # a bad area file fails here, at the entry point
+
+    @functools.cached_property
+    def chart(self) -> areas.Area | None:
+        """The compiled chart area, or None for a rectangle mission."""
+        if not self.area:
+            return None
+        a = areas.load(self.area)
+        if (a.width, a.height) != (self.width, self.height):
+            raise ValueError(
+                f"{self.area}: the area is {a.width} x {a.height} cells, the mission {self.width} x {self.height}"
+            )
+        return a
+
+    @functools.cached_property
+    def water(self) -> np.ndarray:
+        """(H, W) bool: the cells of the area (all of the rectangle without a chart)."""
+        chart = self.chart
+        return np.ones((self.height, self.width), dtype=bool) if chart is None else chart.water
 
     @property
     def cells(self) -> int:
-        return self.width * self.height
+        """Cells of the area: what the completion test counts."""
+        return self.width * self.height if not self.area else int(self.water.sum())
 
     @functools.cached_property
     def completion(self) -> Completion:
@@ -214,6 +239,28 @@ def scenario(name: str, **overrides: object) -> MissionConfig:
     return base.replace(**overrides) if overrides else base
 
 
+CHART_STEPS = 1000
+"""A chart mission's step limit unless given: chart missions end by the field rule, which needs
+about twice a sweep (docs/results.md, "Field completion")."""
+
+
+def chart_mission(path: str, **overrides: object) -> MissionConfig:
+    """The mission of a compiled chart area (runtime/area.py): its size, name, boats and targets,
+    no random obstacles (the chart has its own), with field overrides."""
+    a = areas.load(str(path))
+    base = {
+        "name": a.name,
+        "area": str(path),
+        "width": a.width,
+        "height": a.height,
+        "n_vehicles": a.vehicles,
+        "n_targets": a.targets,
+        "n_obstacles": 0,
+        "k_max": CHART_STEPS,
+    }
+    return MissionConfig(**{**base, **overrides})
+
+
 def episode_seed(name: str, episode: int) -> np.random.SeedSequence:
     """The seed of episode ``episode`` of scenario ``name``: stable across runs and machines."""
     return np.random.SeedSequence([zlib.crc32(name.encode()), int(episode)])
@@ -228,9 +275,10 @@ def episode_generator(name: str, episode: int) -> np.random.Generator:
 def draw_obstacles(cfg: MissionConfig, rng: np.random.Generator) -> np.ndarray:
     """(H, W) bool: the episode's obstacles, axis-aligned rectangles of sides
     ``obstacle_min..obstacle_max`` fully inside the area (overlaps allowed). They are the first
-    draws of the episode's generator, so the chart of an episode is known without its targets."""
+    draws of the episode's generator, so the chart of an episode is known without its targets.
+    A chart mission's cells outside its water are obstacles too."""
     w, h = cfg.width, cfg.height
-    obstacles = np.zeros((h, w), dtype=bool)
+    obstacles = ~cfg.water
     for _ in range(cfg.n_obstacles):
         sx, sy = rng.integers(cfg.obstacle_min, cfg.obstacle_max + 1, size=2)
         sx, sy = min(sx, w), min(sy, h)

@@ -62,10 +62,12 @@ class Station:
 
     def add_scan(self, cells: np.ndarray, z: np.ndarray, inside: np.ndarray, b: int = 0) -> None:
         """One scan of episode ``b`` over flat ``cells`` (S,) with returns ``z`` (S,): only the
-        cells ``inside`` the area are fed. A placeholder index for the others would repeat a
+        cells ``inside`` the grid that are the station's area are fed. A placeholder index for the others would repeat a
         cell in ``add``'s one fancy assignment, and the last write would drop that cell's real
         increment (cell 0's, for a scan at the top-left corner)."""
-        inside = np.asarray(inside, dtype=bool)
+        cells = np.asarray(cells)
+        inside = np.asarray(inside, dtype=bool).copy()
+        inside[inside] = self.inside[cells[inside]]  # a chart's land is scanned, not searched
         n = int(inside.sum())
         self.add(
             np.array([b]),

@@ -166,7 +166,10 @@ class SwarmConfig:
     mission: str = "demo"
     """Mission name: the key-expression namespace and the mission id in every message."""
     scenario: str = "small"
-    """Named scenario of the simulated world."""
+    """Named scenario of the simulated world (unless ``area`` is set)."""
+    area: str = ""
+    """A compiled chart area (``usv-swarm chart``; docs/missions.md): the mission is the chart's
+    (its grid, boats and targets), and ``scenario`` is not used."""
     overrides: dict[str, Any] = field(default_factory=dict)
     """MissionConfig field overrides, e.g. {"fusion": "evidence", "k_max": 200}."""
     episode: int = 0
@@ -226,12 +229,12 @@ class SwarmConfig:
         self.overrides = check_overrides(self.overrides)
 
     def mission_config(self) -> Any:
-        from runtime.mission import scenario
+        from runtime.mission import chart_mission, scenario
 
         over = dict(self.overrides)
         if self.vehicles is not None:
             over["n_vehicles"] = self.vehicles
-        return scenario(self.scenario, **over)
+        return chart_mission(self.area, **over) if self.area else scenario(self.scenario, **over)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=2)

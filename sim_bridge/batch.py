@@ -81,7 +81,7 @@ class BatchCore:
         self.pad = p = sp.pad
         self.Hp, self.Wp = cfg.height + 2 * p, cfg.width + 2 * p
         self.P = self.Hp * self.Wp
-        self.inside_p = pad_map(np.ones((cfg.height, cfg.width), dtype=bool), p, False)
+        self.inside_p = pad_map(cfg.water, p, False)
         self.inside_cells = np.flatnonzero(self.inside_p)
         self.disc = disc_offsets(sp.r_s, self.Wp)
         self.o_off = window_offsets(sp.r_o, self.Wp)

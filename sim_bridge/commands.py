@@ -11,6 +11,7 @@ import click
 from runtime.commandline import (
     CONFIG_HELP,
     EXIT_MISSION,
+    MISSION_HELP,
     MODEL_HELP,
     POLICY,
     clean_errors,
@@ -68,6 +69,7 @@ def sonar(vehicle: int, config: Path) -> None:
     "--vehicles", default=None, type=click.IntRange(min=1), help="Swarm size (default: the scenario's)."
 )
 @click.option("--scenario", "scenario_name", default="small", show_default=True, help="Named scenario.")
+@click.option("--mission", type=click.Path(dir_okay=False, path_type=Path), default=None, help=MISSION_HELP)
 @click.option("--policy", type=POLICY, default="lawnmower", show_default=True, help="The vehicles' policy.")
 @click.option("--model", type=click.Path(dir_okay=False), default=None, help=MODEL_HELP)
 @click.option(
@@ -79,9 +81,8 @@ def sonar(vehicle: int, config: Path) -> None:
 @click.option(
     "--protocol",
     type=click.Choice(["paper", "field"]),
-    default="paper",
-    show_default=True,
-    help="Termination: ground truth (paper) or the swarm's own belief (field).",
+    default=None,
+    help="Termination: ground truth (paper; a scenario's default) or the swarm's own belief (field; a chart mission's).",
 )
 @click.option("--router", "use_router", is_flag=True, help="Start a separate Zenoh router process.")
 @click.option(
@@ -121,11 +122,12 @@ def sonar(vehicle: int, config: Path) -> None:
 def swarm(
     vehicles: int | None,
     scenario_name: str,
+    mission: Path | None,
     policy: str,
     model: str | None,
     episode: int,
     fusion: str,
-    protocol: str,
+    protocol: str | None,
     use_router: bool,
     step_period: float,
     secure: bool,
@@ -141,15 +143,21 @@ def swarm(
     from runtime.swarm_config import SwarmConfig
     from sim_bridge.swarm import launch
 
+    area = ""
+    if mission is not None:
+        from sim_bridge.chart import area_file
+
+        area = area_file(mission, out)
     cfg = SwarmConfig(
         mission=f"m{episode}",
         scenario=scenario_name,
+        area=area,
         vehicles=vehicles,
         policy=policy,
         model=model,
         episode=episode,
         step_period=step_period,
-        overrides={"fusion": fusion, "protocol": protocol},
+        overrides={"fusion": fusion, "protocol": protocol or ("field" if area else "paper")},
     )
     cfg.mission_config()
     if station is not None:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from runtime.mission import episode_generator
 from runtime.swarm_config import SwarmConfig
-from sim_bridge.mavlink.geo import Geo
+from sim_bridge.mavlink.geo import mission_geo
 from sim_bridge.world_model import sample_world
 
 
@@ -34,11 +34,11 @@ def homes(cfg: SwarmConfig) -> list[tuple[float, float, float]]:
     """(lat, lon, yaw degrees) of every vehicle's start cell in ``cfg``'s episode."""
     truth = episode_truth(cfg)
     b = cfg.bridge
-    geo = Geo(b.origin_lat, b.origin_lon, b.cell_m, b.bearing_deg)
+    geo = mission_geo(b, cfg.mission_config())
     out = []
     for (x, y), h in zip(truth.starts, truth.headings, strict=True):
         lat, lon = geo.to_latlon(int(x), int(y))
-        out.append((lat, lon, (b.bearing_deg - 45.0 * int(h)) % 360))  # grid heading 0 = +x, ccw
+        out.append((lat, lon, (geo.bearing_deg - 45.0 * int(h)) % 360))  # grid heading 0 = +x, ccw
     return out
 
 

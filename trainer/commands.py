@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 import click
 
 from runtime.commandline import (
     EXIT_MISSION,
+    MISSION_HELP,
     MODEL_HELP,
     POLICY,
     clean_errors,
@@ -26,8 +28,26 @@ from runtime.policies.base import POLICY_NAMES
 from runtime.policies.identity import model_identity
 
 
+def mission_of(
+    scenario_name: str,
+    mission: Path | None,
+    fusion: str | None,
+    protocol: str | None,
+    collision_rule: str | None,
+    out: Path,
+) -> Any:
+    """The mission a command runs: the named scenario, or the chart ``mission`` compiled into
+    ``out`` (under the field protocol unless ``protocol`` says otherwise)."""
+    if mission is None:
+        return named_mission(scenario_name, fusion, protocol, collision_rule)
+    from sim_bridge.chart import area_file
+
+    return named_mission(scenario_name, fusion, protocol or "field", collision_rule, area_file(mission, out))
+
+
 @click.command()
 @click.option("--scenario", "scenario_name", default="small", show_default=True, help="Named scenario.")
+@click.option("--mission", type=click.Path(dir_okay=False, path_type=Path), default=None, help=MISSION_HELP)
 @click.option("--policy", type=POLICY, default="random", show_default=True, help="The vehicles' policy.")
 @click.option(
     "--episode", default=0, show_default=True, type=click.IntRange(min=0), help="Episode index (seeds it)."
@@ -45,6 +65,7 @@ from runtime.policies.identity import model_identity
 @clean_errors
 def sim(
     scenario_name: str,
+    mission: Path | None,
     policy: str,
     episode: int,
     fusion: str | None,
@@ -62,9 +83,8 @@ def sim(
     from sim_bridge.rollout import run_batch
     from trainer.evaluate import for_policy
 
-    cfg, kwargs = for_policy(
-        named_mission(scenario_name, fusion, protocol, collision_rule), policy, model, fusion is not None
-    )
+    base = mission_of(scenario_name, mission, fusion, protocol, collision_rule, png.parent)
+    cfg, kwargs = for_policy(base, policy, model, fusion is not None)
     pol = make_policy(policy, **kwargs)
     core = BatchCore(cfg, 1)
     res = run_batch(core, pol, [episode])
@@ -107,6 +127,7 @@ def sim(
 
 @click.command(name="eval")
 @click.option("--scenario", "scenario_name", default="paper-c2", show_default=True, help="Named scenario.")
+@click.option("--mission", type=click.Path(dir_okay=False, path_type=Path), default=None, help=MISSION_HELP)
 @click.option("--policy", type=POLICY, default="coverage", show_default=True, help="The vehicles' policy.")
 @click.option(
     "--episodes", default=100, show_default=True, type=click.IntRange(min=1), help="K episodes to run."
@@ -128,6 +149,7 @@ def sim(
 @clean_errors
 def evaluate(
     scenario_name: str,
+    mission: Path | None,
     policy: str,
     episodes: int,
     first_episode: int,
@@ -143,9 +165,8 @@ def evaluate(
     collisions; exit status 3 when an episode failed)."""
     from trainer.evaluate import episode_rows, for_policy, format_summary, run, summarize
 
-    cfg, kwargs = for_policy(
-        named_mission(scenario_name, fusion, protocol, collision_rule), policy, model, fusion is not None
-    )
+    base = mission_of(scenario_name, mission, fusion, protocol, collision_rule, Path("out"))
+    cfg, kwargs = for_policy(base, policy, model, fusion is not None)
     res = run(
         cfg, policy, range(first_episode, first_episode + episodes), workers=workers, policy_kwargs=kwargs
     )

@@ -17,6 +17,7 @@ SUBCOMMANDS = {
     "runtime.commands": ("agent", "router", "keys", "config"),
     "sim_bridge.mavlink.commands": ("bridge",),
     "sim_bridge.commands": ("scenarios", "world", "sonar", "swarm", "station", "homes"),
+    "sim_bridge.chart_commands": ("chart",),
     "trainer.commands": ("sim", "eval", "compare", "reproduce"),
     "trainer.train_commands": ("train", "export"),
 }

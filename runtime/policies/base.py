@@ -63,6 +63,12 @@ class Situation:
         return np.ascontiguousarray(self.observation(), dtype=np.float32)
 
     @property
+    def water(self) -> np.ndarray:
+        """(H, W) bool: the area's cells (all True but on a chart area)."""
+        p = self.spec.pad
+        return self.inside_p[p : p + self.shape[1], p : p + self.shape[0]]
+
+    @property
     def n_vehicles(self) -> int:
         return self.swarm_pos.shape[1]
 

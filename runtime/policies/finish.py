@@ -83,13 +83,16 @@ def need_goals(
     read = np.minimum(cx, x1[:, None] - 1)
     idx = (np.arange(h)[None, :, None] + pad) * wp + read[:, None, :] + pad  # (R, h, span)
     t = s.belief_p.reshape(v, -1)[rows[:, None, None], idx]
-    n = (need(t, test) * in_strip[:, None, :]).astype(np.float32)
+    water = s.water[np.arange(h)[None, :, None], read[:, None, :]]  # (R, h, span)
+    n = (need(t, test) * (in_strip[:, None, :] & water)).astype(np.float32)
     gain = box_sum(n, max(1, r_s - 2))  # (R, h, span)
     d = np.sqrt(
         (cx[:, None, :] - s.pos[rows, 0, None, None]) ** 2
         + (np.arange(h)[None, :, None] - s.pos[rows, 1, None, None]) ** 2
     )
-    score = np.where(in_strip[:, None, :], gain / (1.0 + d / (reach * r_s)), -1.0).reshape(rows.size, -1)
+    # the land of a chart area is never looked at, needs nothing, and is no goal to sit on
+    ok = in_strip[:, None, :] & water
+    score = np.where(ok, gain / (1.0 + d / (reach * r_s)), -1.0).reshape(rows.size, -1)
     j = np.argmax(score, axis=1)
     best = gain.reshape(rows.size, -1)[np.arange(rows.size), j]
     found = best >= floor * test.max_missed
@@ -125,4 +128,4 @@ class FinishPolicy(LookAgainPolicy):
     def act(self, s: Situation) -> np.ndarray:
         heading = super().act(s)
         has, goal = need_goals(s, self, self.reach, self.floor)
-        return np.where(has, steer_towards(s.pos, s.heading, s.mask, goal), heading)
+        return np.where(has, steer_towards(s.pos, s.heading, s.mask, goal, s.water), heading)

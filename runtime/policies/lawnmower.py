@@ -50,6 +50,7 @@ import numpy as np
 
 from runtime.grid import CIRC, DX, DY, M
 from runtime.policies.base import Situation
+from runtime.route import water_distance
 
 LOST_AFTER = 5
 """Steps without a vehicle's liveliness token before its strip is handed over: the token already
@@ -86,14 +87,17 @@ def vehicle_plan(
     starts: dict[int, tuple[int, int]],
     shape: tuple[int, int],
     r_s: int,
+    water: np.ndarray | None = None,
 ) -> list[tuple[int, int]]:
     """Vehicle ``me``'s whole lawnmower plan (every waypoint cell, both passes) from cell
     ``cell``, on the strip ``strip_ranks`` gives it among the swarm's start cells ``starts``
     (vehicle -> (x, y)); a vehicle whose start is not known keeps its own strip's middle, so it
-    ranks as by index."""
+    ranks as by index. On a chart area (``water``) the waypoints lie on water (:func:`onto_water`)."""
     width = shape[0]
     xs = np.array([starts[v][0] if v in starts else (2 * v + 1) * width // (2 * n) for v in range(n)])
     plan, _ = strip_passes(int(strip_ranks(xs)[me]), n, np.array(cell), shape, r_s + r_s // 2, r_s)
+    if water is not None and not water.all():
+        plan = onto_water(plan, water)
     return [(int(x), int(y)) for x, y in plan]
 
 
@@ -164,6 +168,24 @@ def strip_passes(
     return np.rint(np.array(points)).astype(np.int64), first
 
 
+def onto_water(points: np.ndarray, water: np.ndarray) -> np.ndarray:
+    """(K, 2) ``points`` moved onto the water ((H, W) bool) of a chart area: a waypoint on land
+    or outside the area goes to the nearest water cell of its own lane (column), so a lane ends
+    at the shore; in a column without water, to the nearest water cell."""
+    out = points.copy()
+    wy, wx = np.nonzero(water)
+    for i, (x, y) in enumerate(points):
+        if water[y, x]:
+            continue
+        col = np.flatnonzero(water[:, x])
+        if col.size:
+            out[i] = (x, col[np.argmin(np.abs(col - y))])
+        else:
+            j = np.argmin((wx - x) ** 2 + (wy - y) ** 2)
+            out[i] = (wx[j], wy[j])
+    return out
+
+
 def _path_length(start: np.ndarray, points: list) -> float:
     """Steps along ``points`` from ``start`` (Chebyshev: a diagonal move is one step)."""
     p = np.vstack([np.asarray(start, dtype=float)[None], np.asarray(points, dtype=float)])
@@ -206,7 +228,11 @@ class LawnmowerPolicy:
         """:func:`strip_passes` of strip ``rank`` of ``n`` from ``start``, with this planner's
         lanes."""
         spacing = self.lane_spacing or s.spec.r_s + s.spec.r_s // 2
-        return strip_passes(rank, n, start, s.shape, spacing, s.spec.r_s, self.edge_lane, self.fewest_lanes)
+        points, first = strip_passes(
+            rank, n, start, s.shape, spacing, s.spec.r_s, self.edge_lane, self.fewest_lanes
+        )
+        water = s.water
+        return (points, first) if water.all() else (onto_water(points, water), first)
 
     def _replan(self, s: Situation, rows: np.ndarray) -> None:
         plans = []
@@ -303,24 +329,52 @@ class LawnmowerPolicy:
             self.index = np.where(advance, (self.index + 1) % self.length, self.index)
             self.best = np.where(advance, np.inf, self.best)
             self.since = np.where(advance, 0, self.since)
-        return steer_towards(s.pos, s.heading, s.mask, self.plan[rows, self.index])
+        return steer_towards(s.pos, s.heading, s.mask, self.plan[rows, self.index], s.water)
 
 
-def steer_towards(pos: np.ndarray, heading: np.ndarray, mask: np.ndarray, goal: np.ndarray) -> np.ndarray:
+def steer_towards(
+    pos: np.ndarray, heading: np.ndarray, mask: np.ndarray, goal: np.ndarray, water: np.ndarray | None = None
+) -> np.ndarray:
     """(V,) the allowed heading whose next cell is nearest ``goal`` (V, 2); ties: smaller turn,
     then lower index. When no allowed move gets nearer (the goal is behind), the allowed heading
     closest in angle to the goal's bearing instead: under the turn limit the nearest next cell
-    is then straight on, and the vehicle would run away from the goal until a stall skipped it."""
+    is then straight on, and the vehicle would run away from the goal until a stall skipped it.
+    On a chart area (``water`` (H, W) bool, not all water) "nearest" is over water, around the
+    land (:func:`runtime.route.water_distance`)."""
     step = np.stack([DX, DY], axis=-1)
     nxt = pos[:, None, :] + step[None]
-    d = np.sqrt(((nxt - goal[:, None, :]) ** 2).sum(-1))
-    key = np.where(mask, d + 1e-3 * CIRC[heading], np.inf)
+    open_water = water is None or water.all()
+    if open_water:
+        d, here, tie = (
+            np.sqrt(((nxt - goal[:, None, :]) ** 2).sum(-1)),
+            np.sqrt(((goal - pos) ** 2).sum(-1)),
+            0.0,
+        )
+    else:
+        h, w = water.shape
+        fields = [water_distance(water, (int(g[0]), int(g[1]))) for g in goal]
+        cx, cy = np.clip(nxt[..., 0], 0, w - 1), np.clip(nxt[..., 1], 0, h - 1)
+        d = np.stack([f[y, x] for f, y, x in zip(fields, cy, cx, strict=True)])
+        d = np.where((nxt[..., 0] == cx) & (nxt[..., 1] == cy), d, np.inf)
+        px, py = np.clip(pos[:, 0], 0, w - 1), np.clip(pos[:, 1], 0, h - 1)
+        here = np.array([f[y, x] for f, y, x in zip(fields, py, px, strict=True)])
+        # a step along a shortest path lowers the distance by its own length: count it, or every
+        # diagonal looks better than a straight step; of the many equally short water paths, the
+        # one nearest the straight line
+        to_goal = (goal - pos).astype(np.float64)
+        cos = (to_goal @ step.T) / np.maximum(
+            np.linalg.norm(to_goal, axis=-1)[:, None] * np.hypot(DX, DY)[None], 1e-9
+        )
+        tie = np.hypot(DX, DY)[None] + 1e-2 * (1.0 - cos)
+    key = np.where(mask, d + 1e-3 * CIRC[heading] + tie, np.inf)
     nearer = np.argmin(key, axis=-1).astype(np.int64) % M
-    here = np.sqrt(((goal - pos) ** 2).sum(-1))
     behind = ~(mask & (d < here[:, None] - 1e-9)).any(-1)
     if not behind.any():
         return nearer
-    to_goal = (goal - pos).astype(np.float64)
-    bearing = np.argmax(to_goal @ (step / np.linalg.norm(step, axis=1)[:, None]).T, axis=-1)
-    turn = np.where(mask, CIRC[bearing] + 1e-3 * d, np.inf)
+    if open_water:
+        to_goal = (goal - pos).astype(np.float64)
+        bearing = np.argmax(to_goal @ (step / np.linalg.norm(step, axis=1)[:, None]).T, axis=-1)
+    else:  # the way the water path leaves, whatever the turn limit allows now
+        bearing = np.argmin(d + tie, axis=-1)
+    turn = np.where(mask, CIRC[bearing] + 1e-3 * np.minimum(d, 1e6), np.inf)
     return np.where(behind, np.argmin(turn, axis=-1) % M, nearer).astype(np.int64)

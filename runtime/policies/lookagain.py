@@ -98,4 +98,4 @@ class LookAgainPolicy(LawnmowerPolicy):
     def act(self, s: Situation) -> np.ndarray:
         heading = super().act(s)
         has, cell, _ = leaving_cells(s, self, heading, self.tau, self.decided(s))
-        return np.where(has, steer_towards(s.pos, s.heading, s.mask, cell), heading)
+        return np.where(has, steer_towards(s.pos, s.heading, s.mask, cell, s.water), heading)

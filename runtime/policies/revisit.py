@@ -82,7 +82,7 @@ def suspect_cells(
     cx = np.broadcast_to(cx[:, None, :], (rows.size, h, span)).reshape(rows.size, -1)
     cy = np.repeat(np.arange(h), span)[None]
     t = s.belief_p.reshape(len(s.pos), -1)[rows[:, None], (cy + pad) * wp + cx + pad]
-    undecided = t > -s.sensor.threshold
+    undecided = (t > -s.sensor.threshold) & s.inside_p.ravel()[(cy + pad) * wp + cx + pad]
     strong = undecided & (t < -tau)
     cand = np.where(strong.any(axis=1, keepdims=True), strong, undecided & (t < weak))
     d = np.sqrt((cx - s.pos[rows, :1]) ** 2 + (cy - s.pos[rows, 1:]) ** 2)
@@ -123,4 +123,4 @@ class RevisitPolicy(LookAgainPolicy):
     def act(self, s: Situation) -> np.ndarray:
         heading = super().act(s)
         has, cell, _ = suspect_cells(s, self, self.revisit_tau, self.revisit_weak)
-        return np.where(has, steer_towards(s.pos, s.heading, s.mask, cell), heading)
+        return np.where(has, steer_towards(s.pos, s.heading, s.mask, cell, s.water), heading)

@@ -32,7 +32,7 @@ from runtime.completion import is_complete, need, probability_of, sums
 from runtime.mapstate import HeldMap, take_map
 from runtime.net import Counters
 from runtime.swarm_config import SwarmConfig
-from sim_bridge.mavlink.geo import Geo
+from sim_bridge.mavlink.geo import mission_geo
 
 NEEDED_P = 1e-3
 """An open cell is shown as still needed while its posterior of a target is at least this."""
@@ -71,9 +71,7 @@ class StationState:
         self.n = self.mc.n_vehicles
         self.evidence = self.mc.fusion == "evidence"
         self.thr = np.float32(self.mc.sensor.threshold)
-        self.geo = Geo(
-            cfg.bridge.origin_lat, cfg.bridge.origin_lon, cfg.bridge.cell_m, cfg.bridge.bearing_deg
-        )
+        self.geo = mission_geo(cfg.bridge, self.mc)
         self.vehicles = [VehicleView() for _ in range(self.n)]
         self.world = {"alive": None, "state": "waiting", "step": -1, "outcome": None, "targets": None}
         self.world_counters = Counters()

@@ -44,7 +44,7 @@ from runtime.net import session
 from runtime.swarm_config import SwarmConfig
 from sim_bridge.mavlink.bringup import Keeper, bring_up
 from sim_bridge.mavlink.ending import MissionEnd
-from sim_bridge.mavlink.geo import Geo
+from sim_bridge.mavlink.geo import mission_geo
 from sim_bridge.mavlink.link import Link, mode_name
 from sim_bridge.mavlink.mission import upload
 from sim_bridge.mavlink.safety import area_polygon, arm_safely, stand_down
@@ -57,7 +57,7 @@ class Bridge:
         self.mc = cfg.mission_config()
         if not 0 <= vehicle < self.mc.n_vehicles:
             raise ValueError(f"vehicle {vehicle} out of range for a swarm of {self.mc.n_vehicles}")
-        self.geo = Geo(st.origin_lat, st.origin_lon, st.cell_m, st.bearing_deg)
+        self.geo = mission_geo(st, self.mc)
         target_sys = st.target_system or vehicle + 1
         self.link = Link(
             url, st.sysid or target_sys, st.compid, target_sys, st.ready_timeout_s, st.retry_s, self.log
@@ -227,14 +227,16 @@ class Bridge:
         if missing:
             self.log(f"no start heard from vehicles {missing}; ranking them by index")
         shape = (self.mc.width, self.mc.height)
-        return vehicle_plan(self.me, self.mc.n_vehicles, self.cell, self.starts, shape, self.mc.obs.r_s)
+        return vehicle_plan(
+            self.me, self.mc.n_vehicles, self.cell, self.starts, shape, self.mc.obs.r_s, self.mc.water
+        )
 
     def run(self) -> int:
         cfg, m, me = self.cfg, self.cfg.mission, self.me
         stop = {"now": False}
         signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
         guided, st = self.settings.mode == "guided", self.settings
-        fence = area_polygon(self.geo, self.mc.width, self.mc.height, st.fence_buffer_m)
+        fence = area_polygon(self.geo, self.mc, st.fence_buffer_m)
         prepare = (
             (
                 lambda: arm_safely(

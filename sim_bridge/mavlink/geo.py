@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pymap3d
@@ -35,7 +36,8 @@ class Geo:
         if self.cell_m <= 0:
             raise ValueError("cell_m must be positive")
 
-    def _axes(self) -> tuple[np.ndarray, np.ndarray]:
+    def axes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Unit (east, north) vectors of the grid's x and y axes."""
         bearing = math.radians(self.bearing_deg)
         ex = np.array([math.sin(bearing), math.cos(bearing)])  # (east, north) of grid x
         ey = np.array([math.sin(bearing + math.pi / 2), math.cos(bearing + math.pi / 2)])  # grid y ("south")
@@ -43,7 +45,7 @@ class Geo:
 
     def to_latlon(self, x: float, y: float) -> tuple[float, float]:
         """WGS84 (lat, lon) of the point at grid coordinates (x, y) (cell centres are integers)."""
-        ex, ey = self._axes()
+        ex, ey = self.axes()
         e, n = (x * ex + y * ey) * self.cell_m
         lat, lon, _ = pymap3d.enu2geodetic(e, n, 0.0, self.lat, self.lon, self.alt)
         return float(lat), float(lon)
@@ -51,7 +53,7 @@ class Geo:
     def to_grid(self, lat: float, lon: float) -> tuple[float, float]:
         """Continuous grid coordinates (x, y) of a WGS84 point."""
         e, n, _ = pymap3d.geodetic2enu(lat, lon, self.alt, self.lat, self.lon, self.alt)
-        ex, ey = self._axes()
+        ex, ey = self.axes()
         v = np.array([e, n]) / self.cell_m
         return float(v @ ex), float(v @ ey)
 
@@ -70,3 +72,12 @@ class Geo:
         rel = math.radians(course_deg - self.bearing_deg)  # clockwise from grid +x
         ang = math.atan2(-math.sin(rel), math.cos(rel))  # counter-clockwise, with +y pointing "south"
         return round(ang / (math.pi / 4)) % 8
+
+
+def mission_geo(bridge: Any, mc: Any) -> Geo:
+    """Where a mission's grid lies: a chart area's own origin, cell size and bearing, else the
+    bridge settings' (``BridgeConfig``)."""
+    a = mc.chart
+    if a is not None:
+        return Geo(a.origin_lat, a.origin_lon, a.cell_m, a.bearing_deg)
+    return Geo(bridge.origin_lat, bridge.origin_lon, bridge.cell_m, bridge.bearing_deg)

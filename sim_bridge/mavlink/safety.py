@@ -24,6 +24,9 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Any
+
+import numpy as np
 
 from sim_bridge.mavlink.geo import Geo
 from sim_bridge.mavlink.link import Link, mav
@@ -34,21 +37,21 @@ ACTIONS = {"fence": {"HOLD": 2, "RTL": 1}, "failsafe": {"HOLD": 2, "RTL": 1}}
 FENCE_TYPE_POLYGON = 4
 
 
-def area_polygon(geo: Geo, width: int, height: int, buffer_m: float) -> list[tuple[int, int]]:
-    """The fence's vertices, (lat, lon) in 1e-7 degrees: the area's outer edge (cell centres
-    are integers, so the edge lies half a cell out) widened by ``buffer_m``."""
-    half = 0.5 + buffer_m / geo.cell_m
-    corners = [
-        (-half, -half),
-        (width - 1 + half, -half),
-        (width - 1 + half, height - 1 + half),
-        (-half, height - 1 + half),
-    ]
-    out = []
-    for x, y in corners:
-        lat, lon = geo.to_latlon(x, y)
-        out.append((round(lat * 1e7), round(lon * 1e7)))
-    return out
+def area_polygon(geo: Geo, mc: Any, buffer_m: float) -> list[tuple[int, int]]:
+    """The fence's vertices, (lat, lon) in 1e-7 degrees: the area's outer edge widened by
+    ``buffer_m``. A rectangle mission's edge lies half a cell outside its edge cells' centres;
+    a chart area's is its outer ring (its first), each vertex moved ``buffer_m`` away from the
+    ring's centre (a widening that keeps a convex or star-shaped ring around its water)."""
+    if mc.chart is None:
+        half = 0.5 + buffer_m / geo.cell_m
+        w, h = mc.width, mc.height
+        ring = [(-half, -half), (w - 1 + half, -half), (w - 1 + half, h - 1 + half), (-half, h - 1 + half)]
+    else:
+        pts = np.array([geo.to_grid(lat, lon) for lat, lon in mc.chart.fence[0]])
+        out = pts - pts.mean(axis=0)
+        r = np.maximum(np.hypot(out[:, 0], out[:, 1]), 1e-9)[:, None]
+        ring = [tuple(p) for p in pts + out / r * (buffer_m / geo.cell_m)]
+    return [tuple(round(v * 1e7) for v in geo.to_latlon(x, y)) for x, y in ring]
 
 
 def read_param(link: Link, name: str, timeout: float = 1.0, tries: int = 3) -> float | None:

@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from runtime.mission import MissionConfig
 from sim_bridge.mavlink.bringup import bring_up
 from sim_bridge.mavlink.geo import Geo
 from sim_bridge.mavlink.link import POSITION_ONLY, Link, mode_number
@@ -310,7 +311,7 @@ def test_the_geofence_aims_beyond_the_target_only_inside_the_area():
 
 def test_the_fence_and_the_failsafe_go_on_the_autopilot_and_are_read_back():
     geo = Geo(LAT, LON, 10.0, 90.0)
-    fence = area_polygon(geo, 32, 20, 10.0)
+    fence = area_polygon(geo, MissionConfig(width=32, height=20), 10.0)
     # the corners lie half a cell plus the buffer outside the outer cell centres
     x, y = geo.to_grid(fence[2][0] / 1e7, fence[2][1] / 1e7)
     assert x == pytest.approx(31 + 1.5, abs=1e-3) and y == pytest.approx(19 + 1.5, abs=1e-3)
@@ -332,7 +333,7 @@ def test_the_fence_and_the_failsafe_go_on_the_autopilot_and_are_read_back():
 def test_the_bridge_refuses_to_arm_when_the_autopilot_does_not_take_its_safety(ignored):
     with running(1, ignore_params=(ignored,)) as (d, link):
         assert link.wait_heartbeat(5.0)
-        fence = area_polygon(Geo(LAT, LON), 8, 8, 0.0)
+        fence = area_polygon(Geo(LAT, LON), MissionConfig(width=8, height=8), 0.0)
         with pytest.raises(RuntimeError, match=f"{ignored} reads 0.0, not 1: refusing to arm"):
             bring_up(
                 link,
