@@ -142,6 +142,12 @@ def keys(out: Path, vehicles: int, hosts: tuple[str, ...]) -> None:
 )
 @click.option("--mission", default="demo", show_default=True, help="Mission name (letters, digits, _ and -).")
 @click.option(
+    "--area",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="A compiled chart area (`usv-swarm chart`, docs/missions.md) to search instead of --scenario.",
+)
+@click.option(
     "--connect", default="tcp/127.0.0.1:7447", show_default=True, help="The router's Zenoh endpoint."
 )
 @click.option(
@@ -167,6 +173,7 @@ def config(
     fusion: str,
     protocol: str,
     mission: str,
+    area: Path | None,
     connect: str,
     keys_dir: Path | None,
     out: Path,
@@ -184,19 +191,20 @@ def config(
     cfg = SwarmConfig(
         mission=mission,
         scenario=scenario_name,
+        area=str(area.resolve()) if area else "",
         vehicles=vehicles,
         policy=policy,
         net=net,
         overrides={"fusion": fusion, "protocol": protocol},
     )
-    cfg.mission_config()  # the scenario, the size and the overrides, checked now
+    mc = cfg.mission_config()  # the scenario or area, the size and the overrides, checked now
     text = cfg.to_json() + "\n"
     if str(out) == "-":
         click.echo(text, nl=False)
     else:
         out.write_text(text)
         click.echo(
-            f"{out}: mission {mission}, {scenario_name}, {policy}, {fusion} fusion, {protocol} protocol, "
+            f"{out}: mission {mission}, {mc.name}, {policy}, {fusion} fusion, {protocol} protocol, "
             f"router {net.connect[0]}",
             err=True,
         )
