@@ -1,5 +1,5 @@
-"""The chart subcommand: a mission drawn on a chart (GeoJSON, QGroundControl .plan) compiled
-to the grid the swarm searches, and the boats' lanes written back for QGroundControl."""
+"""The chart subcommands: ``chart``, a mission drawn on a chart (GeoJSON, QGroundControl .plan) compiled
+to the grid the swarm searches, and the boats' lanes written back for QGroundControl; ``report``, a run's results for a GIS."""
 
 from __future__ import annotations
 
@@ -70,4 +70,22 @@ def chart(
         click.echo(f"boat {v}: {len(lanes)} waypoints -> {path}")
 
 
-COMMANDS = [chart]
+@click.command()
+@click.argument("run", type=click.Path(file_okay=False, path_type=Path))
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Folder for contacts.geojson and contacts.csv (default: RUN itself).",
+)
+@clean_errors
+def report(run: Path, out: Path | None) -> None:
+    """A run's results for a GIS: the declared contacts, the area cleared at the mission's
+    confidence and every boat's track as GeoJSON, the contacts as CSV (docs/missions.md)."""
+    from sim_bridge.report import write_report
+
+    gj, cv, n = write_report(run, out or run)
+    click.echo(f"{n} contacts: {gj}, {cv}")
+
+
+COMMANDS = [chart, report]

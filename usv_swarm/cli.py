@@ -17,7 +17,7 @@ SUBCOMMANDS = {
     "runtime.commands": ("agent", "router", "keys", "config"),
     "sim_bridge.mavlink.commands": ("bridge",),
     "sim_bridge.commands": ("scenarios", "world", "sonar", "swarm", "station", "homes"),
-    "sim_bridge.chart_commands": ("chart",),
+    "sim_bridge.chart_commands": ("chart", "report"),
     "trainer.commands": ("sim", "eval", "compare", "reproduce"),
     "trainer.train_commands": ("train", "export"),
 }

@@ -1,5 +1,6 @@
 """Chart missions: GeoJSON and .plan in, the compiled grid, the .plan out, a simulated search."""
 
+import csv
 import json
 import subprocess
 import sys
@@ -245,3 +246,27 @@ def test_swarm_of_processes_searches_a_chart_as_the_simulator_does(tmp_path):
     while not core.done.all():
         core.step(pol.act(core.situation()).reshape(core.B, core.N))
     assert res["field_success"] and res["field_time"] == int(core.outcomes()["field_time"][0])
+
+    # the report, read back with shapely and the csv module: the contacts are the targets
+    r = subprocess.run(
+        [sys.executable, "-m", "usv_swarm", "report", str(out)], capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((out / "contacts.geojson").read_text())
+    kinds = [f["properties"]["kind"] for f in doc["features"]]
+    assert kinds.count("track") == mc.n_vehicles and kinds.count("cleared") == 1
+    geo = mission_geo(None, mc)
+    truth = {tuple(c) for c in json.loads((out / "episode.json").read_text())["targets"]}
+    found = set()
+    for f in doc["features"]:
+        g = shape(f["geometry"])
+        assert g.is_valid
+        if f["properties"]["kind"] == "contact":
+            x, y = geo.to_cell(g.y, g.x)
+            found.add((x, y))
+            assert f["properties"]["probability"] > 0.99 and f["properties"]["looks"] >= 5
+            assert f["properties"]["boats"]
+    assert found == truth
+    with (out / "contacts.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert {(int(r["x"]), int(r["y"])) for r in rows} == truth
