@@ -6,7 +6,7 @@ shapely on the shore) compiles to one small JSON file that this module reads wit
 so a boat needs no geometry library: the grid's size, its cell size, the WGS84 position of the
 centre of cell (0, 0), the bearing of its x axis, one string per row with ``.`` for water and
 ``#`` for everything else (land, piers, water outside the area), and the fence rings the autopilot
-keeps (lat/lon). ``sim_bridge.mavlink.geo.Geo`` places the cells on the Earth from the same
+keeps (lat/lon), and the datums a search starts from. ``sim_bridge.mavlink.geo.Geo`` places the cells on the Earth from the same
 origin, cell size and bearing.
 
 Cells that are not water are charted obstacles: no target lies on one, no boat is sent to one,
@@ -25,6 +25,21 @@ import numpy as np
 
 FORMAT = "usv-swarm-area/1"
 """The ``format`` field of a compiled area file."""
+
+
+@dataclass(frozen=True)
+class Datum:
+    """A last known position or a survey's suspect contact: where a target is expected, as a
+    Gaussian on the grid."""
+
+    x: float
+    """Grid x of its centre (cells; fractional)."""
+    y: float
+    """Grid y of its centre."""
+    sigma: float
+    """One standard deviation, cells."""
+    weight: float = 1.0
+    """Its share of the prior, relative to the other datums' and the area's ``background``."""
 
 
 @dataclass(frozen=True)
@@ -51,6 +66,11 @@ class Area:
     """Land and charted obstacles inside the area as (lat, lon) rings: exclusion fences."""
     name: str = "chart"
     """The mission's name: seeds its episodes."""
+    datums: tuple[Datum, ...] = ()
+    """What is known beforehand (none: a target is equally likely in every water cell)."""
+    background: float = 0.0
+    """With datums: the prior's share spread evenly over the water, relative to their weights
+    (the chance that a target is nowhere near any datum)."""
     vehicles: int = 3
     """Boats the mission file plans for (a run may override it)."""
     targets: int = 2
@@ -67,6 +87,8 @@ class Area:
             raise ValueError("area rows hold only '.' (water) and '#' (not searched)")
         if self.vehicles < 1 or self.targets < 1:
             raise ValueError("area vehicles and targets must be >= 1")
+        if any(not (d.sigma > 0 and d.weight > 0) for d in self.datums) or self.background < 0:
+            raise ValueError("a datum's sigma and weight must be positive, and background >= 0")
         if not self.cell_m > 0:
             raise ValueError(f"area cell_m must be positive, got {self.cell_m}")
 
@@ -82,6 +104,21 @@ class Area:
         """Water cells: what the completion test counts."""
         return int(self.water.sum())
 
+    def density(self) -> np.ndarray | None:
+        """(H, W) float64: where a target is, summing to 1 over the water (the datums'
+        Gaussians, each cut to the water and renormalised there, mixed with the background by
+        weight); None without datums (uniform)."""
+        if not self.datums:
+            return None
+        w = self.water.astype(np.float64)
+        ys, xs = np.mgrid[0 : self.height, 0 : self.width]
+        out = self.background * w / w.sum()
+        for d in self.datums:
+            g = np.exp(-0.5 * ((xs - d.x) ** 2 + (ys - d.y) ** 2) / d.sigma**2) * w
+            if g.sum() > 0:
+                out = out + d.weight * g / g.sum()
+        return out / out.sum()
+
     def to_json(self) -> dict:
         """The compiled file's content."""
         return {
@@ -96,6 +133,8 @@ class Area:
             "rows": list(self.rows),
             "fence": [[list(p) for p in ring] for ring in self.fence],
             "exclusions": [[list(p) for p in ring] for ring in self.exclusions],
+            "datums": [vars(d) for d in self.datums],
+            "background": self.background,
             "vehicles": self.vehicles,
             "targets": self.targets,
         }
@@ -119,6 +158,8 @@ class Area:
                     tuple((float(a), float(b)) for a, b in ring) for ring in doc.get("exclusions", [])
                 ),
                 name=str(doc.get("name", "chart")),
+                datums=tuple(Datum(**{k: float(v) for k, v in d.items()}) for d in doc.get("datums", [])),
+                background=float(doc.get("background", 0.0)),
                 vehicles=int(doc.get("vehicles", 3)),
                 targets=int(doc.get("targets", 2)),
                 source=source,

@@ -186,6 +186,12 @@ class MissionConfig:
         chart = self.chart
         return np.ones((self.height, self.width), dtype=bool) if chart is None else chart.water
 
+    @functools.cached_property
+    def density(self) -> np.ndarray | None:
+        """(H, W): where a target is, summing to 1 over the area (a chart's datums); None:
+        uniform over the area."""
+        return None if self.chart is None else self.chart.density()
+
     @property
     def cells(self) -> int:
         """Cells of the area: what the completion test counts."""
@@ -195,7 +201,11 @@ class MissionConfig:
     def completion(self) -> Completion:
         """The field protocol's completion test at this mission's stated confidence."""
         return Completion.of(
-            self.expected_targets or float(self.n_targets), self.cells, self.max_false, self.max_missed
+            self.expected_targets or float(self.n_targets),
+            self.cells,
+            self.max_false,
+            self.max_missed,
+            self.density,
         )
 
     def replace(self, **changes: object) -> MissionConfig:

@@ -24,12 +24,26 @@ PACKED_INC = np.array([0, 0, 1 << 16, 1], dtype=np.int32)
 class Station:
     """Station maps of ``batch`` episodes over ``inside.size`` flat cells."""
 
-    def __init__(self, batch: int, inside: np.ndarray, sensor: SensorModel, completion: Completion) -> None:
+    def __init__(
+        self,
+        batch: int,
+        inside: np.ndarray,
+        sensor: SensorModel,
+        completion: Completion,
+        prior: np.ndarray | None = None,
+    ) -> None:
+        """``prior``: each flat cell's prior log-odds where they differ (a datum mission; laid
+        out as ``inside``), else the completion test's one prior."""
         self.inside, self.sensor, self.completion = inside.ravel(), sensor, completion
+        self.prior = None if prior is None else np.asarray(prior, dtype=np.float64).ravel()
         self.counts = np.zeros((batch, self.inside.size), dtype=np.int32)
         n = int(self.inside.sum())
-        f0, m0 = terms(np.zeros(1, dtype=np.float32), completion)
-        self._start = (float(f0[0]) * n, float(m0[0]) * n, n)
+        if self.prior is None:
+            f0, m0 = terms(np.zeros(1, dtype=np.float32), completion)
+            self._start = (float(f0[0]) * n, float(m0[0]) * n, n)
+        else:
+            f0, m0 = terms(np.zeros(self.inside.size, dtype=np.float32), completion, self.prior)
+            self._start = (float(f0[self.inside].sum()), float(m0[self.inside].sum()), n)
         self.false_sum = np.full(batch, self._start[0])
         """-ln P(every declared cell holds a target), per episode."""
         self.missed_sum = np.full(batch, self._start[1])
@@ -53,10 +67,11 @@ class Station:
         c[flat] = after
         t0 = from_counts(before & 0xFFFF, before >> 16, self.sensor)
         t1 = from_counts(after & 0xFFFF, after >> 16, self.sensor)
-        (f0, m0), (f1, m1) = terms(t0, self.completion), terms(t1, self.completion)
+        pr = None if self.prior is None else self.prior[cells]
+        (f0, m0), (f1, m1) = terms(t0, self.completion, pr), terms(t1, self.completion, pr)
         self.false_sum[episodes] += (f1 - f0).sum(-1)
         self.missed_sum[episodes] += (m1 - m0).sum(-1)
-        o0, o1 = open_cells(t0, self.completion), open_cells(t1, self.completion)
+        o0, o1 = open_cells(t0, self.completion, pr), open_cells(t1, self.completion, pr)
         self.open[episodes] += o1.sum(-1) - o0.sum(-1)
         self.scans[episodes] += 1
 
@@ -83,7 +98,7 @@ class Station:
 
     def declared(self, b: int) -> np.ndarray:
         """Flat cells the completion test declares targets."""
-        return np.flatnonzero((self.belief(b) <= np.float32(self.completion.t_declare)) & self.inside)
+        return np.flatnonzero((self.belief(b) <= self.completion.thresholds(self.prior)[0]) & self.inside)
 
     def p_false(self, b: np.ndarray | int = slice(None)) -> np.ndarray:
         """P(a declared cell is empty) of episodes ``b``."""

@@ -107,7 +107,9 @@ class BatchCore:
         self.others = ~np.eye(N, dtype=bool)
         self.others_rows = np.tile(self.others, (B, 1))  # (B * N, N): every other vehicle exists
         self.station = (
-            Station(B, self.inside_p, sensor, cfg.completion) if cfg.field_rule == "station" else None
+            Station(B, self.inside_p, sensor, cfg.completion, cfg.completion.padded_prior(p))
+            if cfg.field_rule == "station"
+            else None
         )
         self.field_slack = int(cfg.field_tolerance * cfg.cells)
         self.steps = np.zeros(B, dtype=np.int64)

@@ -3,9 +3,12 @@
 
 Reading. A GeoJSON FeatureCollection in WGS84 (lon, lat) holds one feature with ``"role":
 "area"`` (a Polygon or MultiPolygon: the water to search; its holes are land) and any number
-with ``"role": "land"`` (islands, piers, charted obstacles: Polygons or MultiPolygons). The
-area feature's properties may set ``name``, ``cell_m`` (default 20), ``vehicles`` and
-``targets``. A ``.plan`` gives the area as its inclusion fence polygons (or, without one, the
+with ``"role": "land"`` (islands, piers, charted obstacles: Polygons or MultiPolygons) or
+``"role": "datum"`` (a Point with ``sigma_m``, one standard deviation in metres, and an
+optional relative ``weight``: a last known position, a suspect contact). The
+area feature's properties may set ``name``, ``cell_m`` (default 20), ``vehicles``,
+``targets`` and ``background`` (with datums: the prior's share spread evenly over the water,
+relative to the datums' weights; default ``DATUM_BACKGROUND``). A ``.plan`` gives the area as its inclusion fence polygons (or, without one, the
 polygon of its first survey item) and land as its exclusion polygons.
 
 The grid. Everything is projected to a local East-North-Up frame at the area's centre
@@ -33,11 +36,14 @@ import shapely
 from shapely import affinity
 from shapely.geometry import MultiPolygon, Polygon, shape
 
-from runtime.area import FORMAT, Area, save
+from runtime.area import FORMAT, Area, Datum, save
 from sim_bridge.mavlink.geo import Geo
 
 DEFAULT_CELL_M = 20.0
 """Cell side when the mission file does not say (metres)."""
+DATUM_BACKGROUND = 0.1
+"""With datums and no ``background`` given: a tenth of the prior spread evenly over the water
+(a target may lie far from every datum; a search that trusted them fully would never look)."""
 NAV_WAYPOINT = 16
 """MAV_CMD_NAV_WAYPOINT."""
 FRAME_GLOBAL_RELATIVE_ALT = 3
@@ -58,7 +64,7 @@ def read_geojson(doc: dict) -> tuple[list[Polygon], list[Polygon], dict]:
     """(area polygons, land polygons, the area's properties) in (lon, lat), from GeoJSON."""
     if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection":
         raise ValueError("a chart mission is a GeoJSON FeatureCollection")
-    area, land, props = [], [], None
+    area, land, datums, props = [], [], [], None
     for i, f in enumerate(doc.get("features", [])):
         role = (f.get("properties") or {}).get("role")
         try:
@@ -71,11 +77,25 @@ def read_geojson(doc: dict) -> tuple[list[Polygon], list[Polygon], dict]:
             area, props = _polygons(geom, f"feature {i} (area)"), dict(f["properties"])
         elif role == "land":
             land += _polygons(geom, f"feature {i} (land)")
+        elif role == "datum":
+            datums.append(_datum(geom, f["properties"], i))
         else:
-            raise ValueError(f"feature {i}: role must be 'area' or 'land', got {role!r}")
+            raise ValueError(f"feature {i}: role must be 'area', 'land' or 'datum', got {role!r}")
     if props is None:
         raise ValueError("no feature has role 'area'")
-    return area, land, props
+    return area, land, {**props, "datums": datums}
+
+
+def _datum(geom: object, props: dict, i: int) -> dict:
+    if geom.geom_type != "Point":
+        raise ValueError(f"feature {i} (datum) must be a Point, got {geom.geom_type}")
+    try:
+        sigma, weight = float(props["sigma_m"]), float(props.get("weight", 1.0))
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"feature {i} (datum) needs a numeric sigma_m (metres, one sigma)") from None
+    if not (sigma > 0 and weight > 0):
+        raise ValueError(f"feature {i} (datum): sigma_m and weight must be positive")
+    return {"lon": geom.x, "lat": geom.y, "sigma_m": sigma, "weight": weight}
 
 
 def read_plan(doc: dict) -> tuple[list[Polygon], list[Polygon], dict]:
@@ -168,6 +188,15 @@ def compile_area(
     east, north = uc * ex[0] + vc * ey[0], uc * ex[1] + vc * ey[1]
     olat, olon, _ = pymap3d.enu2geodetic(east, north, 0.0, lat0, lon0, 0.0)
     holes = [Polygon(h) for p in area for h in p.interiors]
+    datums = []
+    for d in props.get("datums", []):
+        e, n, _ = pymap3d.geodetic2enu(d["lat"], d["lon"], 0.0, lat0, lon0, 0.0)
+        u, v = e * ex[0] + n * ex[1], e * ey[0] + n * ey[1]
+        datums.append(
+            Datum(
+                float((u - u0) / cell - 0.5), float((v - v0) / cell - 0.5), d["sigma_m"] / cell, d["weight"]
+            )
+        )
     return Area(
         width=width,
         height=height,
@@ -178,6 +207,8 @@ def compile_area(
         rows=tuple("".join("." if w else "#" for w in row) for row in water),
         fence=tuple(_latlon_ring(p) for p in area),
         exclusions=tuple(_latlon_ring(p) for p in [*land, *holes]),
+        datums=tuple(datums),
+        background=float(props.get("background", DATUM_BACKGROUND if datums else 0.0)),
         name=str(name or props.get("name", "chart")),
         vehicles=int(props.get("vehicles", 3)),
         targets=int(props.get("targets", 2)),

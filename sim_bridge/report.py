@@ -65,7 +65,7 @@ def report(run: Path) -> tuple[dict, list[dict]]:
     for i, flat in enumerate(declared):
         x, y = int(flat) % mc.width, int(flat) // mc.width
         near = ((traj[1:] - [x, y]) ** 2).sum(-1) <= r2  # (steps, N): who looked when
-        p = float(posterior(t[y, x], test))
+        p = float(posterior(t[y, x], test, None if test.prior_map is None else test.prior_map[y, x]))
         boats = [int(v) for v in np.flatnonzero(near.any(0))]
         props = {
             "kind": "contact",
@@ -91,7 +91,7 @@ def report(run: Path) -> tuple[dict, list[dict]]:
                 "boats": " ".join(map(str, boats)),
             }
         )
-    cleared = (t >= np.float32(test.t_clear)) & mc.water
+    cleared = (t >= test.thresholds(test.prior_map)[1]) & mc.water
     ys, xs = np.nonzero(cleared)
     squares = shapely.union_all(shapely.box(xs - 0.5, ys - 0.5, xs + 0.5, ys + 0.5)) if xs.size else None
     if squares is not None:

@@ -59,7 +59,9 @@ class World:
         self.field_success = False
         self.seq = 0
         # the ground station hears every scan: the field protocol's default completion test
-        self.station = Station(1, self.mc.water, self.mc.sensor, self.mc.completion)
+        self.station = Station(
+            1, self.mc.water, self.mc.sensor, self.mc.completion, self.mc.completion.prior_map
+        )
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         self.inbox.put((str(sample.key_expr), sample.payload.to_bytes()))

@@ -51,7 +51,11 @@ def sample_world(cfg: MissionConfig, rng: np.random.Generator) -> World:
     open_cells = ~obstacles.ravel()
     open_cells[starts] = False
     candidates = np.flatnonzero(open_cells)  # np.setdiff1d(free, starts): sorted, without sorting
-    tcells = rng.choice(candidates, size=cfg.n_targets, replace=False)
+    if cfg.density is None:
+        tcells = rng.choice(candidates, size=cfg.n_targets, replace=False)
+    else:  # a datum mission: targets where the prior says
+        p = cfg.density.ravel()[candidates]
+        tcells = rng.choice(candidates, size=cfg.n_targets, replace=False, p=p / p.sum())
     s = np.array(starts)
     return World(
         targets=np.stack([tcells % w, tcells // w], axis=1).astype(np.int64),

@@ -84,7 +84,10 @@ def need_goals(
     idx = (np.arange(h)[None, :, None] + pad) * wp + read[:, None, :] + pad  # (R, h, span)
     t = s.belief_p.reshape(v, -1)[rows[:, None, None], idx]
     water = s.water[np.arange(h)[None, :, None], read[:, None, :]]  # (R, h, span)
-    n = (need(t, test) * (in_strip[:, None, :] & water)).astype(np.float32)
+    prior = test.padded_prior(pad)
+    if prior is not None:  # a datum mission: each cell's own prior
+        prior = prior.ravel()[idx]
+    n = (need(t, test, prior) * (in_strip[:, None, :] & water)).astype(np.float32)
     gain = box_sum(n, max(1, r_s - 2))  # (R, h, span)
     d = np.sqrt(
         (cx[:, None, :] - s.pos[rows, 0, None, None]) ** 2

@@ -219,9 +219,11 @@ class StationState:
         that still carry at least ``NEEDED_P`` of a target (most likely first, at most
         ``NEEDED_MAX``): what the boats still have to look at."""
         c = self.mc.completion
-        false_sum, missed_sum = sums(t, c)
+        t, water = np.ravel(t), self.mc.water.ravel()  # a chart's land is no part of the test
+        prior = None if c.prior_map is None else c.prior_map.ravel()
+        false_sum, missed_sum = sums(t[water], c, None if prior is None else prior[water])
         p_false, p_missed = float(probability_of(false_sum)), float(probability_of(missed_sum))
-        n = need(t, c)
+        n = np.where(water, need(t, c, prior), 0.0)
         needed = np.flatnonzero(n >= NEEDED_P)
         needed = needed[np.argsort(-n[needed], kind="stable")][:NEEDED_MAX]
         step = max([self.world["step"]] + [v.pose_step for v in self.vehicles])
@@ -233,7 +235,7 @@ class StationState:
             "p_false": p_false,
             "p_missed": p_missed,
             "complete": bool(is_complete(false_sum, missed_sum, c)),
-            "declared": np.flatnonzero(test_declared(t, c)).tolist(),
+            "declared": np.flatnonzero(test_declared(t, c, prior) & water).tolist(),
             "needed": needed.tolist(),
             "open": int((n > 0).sum()),
             "history": [list(h) for h in self.risk_history],

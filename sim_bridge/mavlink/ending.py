@@ -31,7 +31,7 @@ class MissionEnd:
 
     def __init__(self, mc: MissionConfig, time_limit_s: float) -> None:
         self.w, self.h, self.k_max = mc.width, mc.height, mc.k_max
-        self.station = Station(1, mc.water, mc.sensor, mc.completion)
+        self.station = Station(1, mc.water, mc.sensor, mc.completion, mc.completion.prior_map)
         self.dy, self.dx = disc_cells(mc.obs.r_s)
         self.time_limit_s = time_limit_s
         self.taken: set[tuple[int, int]] = set()  # (vehicle, step) of every scan in the map

@@ -29,7 +29,7 @@ from runtime import codec, keys
 from runtime.net import session
 from runtime.swarm_config import BridgeConfig, NetConfig, SwarmConfig
 from sim_bridge.homes import episode_truth, home_loc, homes
-from sim_bridge.mavlink.geo import Geo
+from sim_bridge.mavlink.geo import Geo, mission_geo
 from sim_bridge.swarm import free_port, stop, wait_listening
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -243,10 +243,16 @@ def agent_status(log: str) -> dict:
 
 
 def sitl_config(
-    n: int, router: str, episode: int = 0, overrides: dict | None = None, **bridge
+    n: int,
+    router: str,
+    episode: int = 0,
+    overrides: dict | None = None,
+    area: str = "",
+    policy: str = "lawnmower",
+    **bridge,
 ) -> SwarmConfig:
-    """The swarm config of docs/sitl.md for ``n`` boats on the small scenario (``overrides``: more
-    scenario fields)."""
+    """The swarm config of docs/sitl.md for ``n`` boats on the small scenario, or on the
+    compiled chart ``area`` (``overrides``: more mission fields)."""
     b = {
         "agent_silence_s": 3.0,
         "retry_s": 1.0,
@@ -259,8 +265,9 @@ def sitl_config(
     return SwarmConfig(
         mission=f"sitl{n}",
         scenario="small",
+        area=area,
         vehicles=n,
-        policy="lawnmower",
+        policy=policy,
         lockstep=False,
         episode=episode,
         world_timeout=60.0,
@@ -356,6 +363,8 @@ def run_mission(
     sim_params: dict | None = None,
     watch_after_s: float = 0.0,
     stop_bridge_at: int = 0,
+    area: str = "",
+    policy: str = "lawnmower",
     **bridge,
 ) -> Run:
     """One mission on ``n`` cold SITL boats, to its end; with ``kill_at`` > 0 vehicle 1's agent is
@@ -366,15 +375,15 @@ def run_mission(
     go to every SITL once its bridge is up (``set_sim_params``: wind, current); the watchers go
     on ``watch_after_s`` seconds after the last process exits (an RTL end on its way home).
     With ``stop_bridge_at`` > 0 vehicle 1's bridge is stopped (SIGTERM) at that step and, 2 s
-    after it exits, started again."""
+    after it exits, started again. ``area``: a compiled chart area to search instead; ``policy``: the agents'."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = subprocess.Popen(
         [*CMD, "router", "--listen", endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
-    cfg = sitl_config(n, endpoint, episode, overrides, **bridge)
+    cfg = sitl_config(n, endpoint, episode, overrides, area, policy, **bridge)
     mc = cfg.mission_config()
     truth = episode_truth(cfg)
-    geo = Geo(cfg.bridge.origin_lat, cfg.bridge.origin_lon, cfg.bridge.cell_m, cfg.bridge.bearing_deg)
+    geo = mission_geo(cfg.bridge, mc)
     run = Run(cfg, truth, geo)
     path = tmp / "swarm.json"
     path.write_text(cfg.to_json())

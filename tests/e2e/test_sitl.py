@@ -7,8 +7,11 @@ read on their SERIAL1. Skipped only where the SITL folder (``$USV_SITL_DIR`` or
 ``<repo>/../shared/sitl``) is absent.
 """
 
+from pathlib import Path
+
 import pytest
 
+from sim_bridge.chart import area_file
 from tests.e2e.sitl_harness import MODES, agent_status, run_mission, sitl_dir
 
 FOLDER = sitl_dir()
@@ -22,8 +25,8 @@ def check_common(run, skip: dict[int, tuple[float, float]] | None = None) -> Non
     """``skip``: per vehicle, a time window whose GUIDED targets are the autopilot's own (a
     restarted bridge arms in GUIDED, and the autopilot then holds where it is); that bridge's
     station map holds only the scans since it started, and is not held to the targets."""
-    n = run.cfg.mission_config().n_vehicles
-    w, h = run.cfg.mission_config().width, run.cfg.mission_config().height
+    mc = run.cfg.mission_config()
+    n, w, h = mc.n_vehicles, mc.width, mc.height
     logs = "\n".join(f"--- {k}\n{v[-1500:]}" for k, v in sorted(run.logs.items()))
     # the mission ended by itself: every bridge and agent exited 0, nobody was stopped
     assert run.codes and all(c == 0 for c in run.codes.values()), f"{run.codes}\n{logs}"
@@ -49,6 +52,7 @@ def check_common(run, skip: dict[int, tuple[float, float]] | None = None) -> Non
             x, y = run.geo.to_grid(lat, lon)
             assert abs(x - round(x)) < 0.05 and abs(y - round(y)) < 0.05, (x, y)
             assert 0 <= round(x) < w and 0 <= round(y) < h, (x, y)
+            assert mc.water[round(y), round(x)], (x, y)  # on a chart: water, never land
         last = run.status[i][-1]
         # every byte the firmware sent was a frame or its console text
         assert last["malformed"] == 0, last
@@ -60,7 +64,6 @@ def check_common(run, skip: dict[int, tuple[float, float]] | None = None) -> Non
     # the completion test ended it, on the station map every bridge keeps from the scans: the
     # stated confidence reached, and exactly the true targets declared
     ends = [run.status[i][-1]["completion"] for i in range(n)]
-    mc = run.cfg.mission_config()
     assert any(
         e["complete"] and e["p_false"] <= mc.max_false and e["p_missed"] <= mc.max_missed for e in ends
     )
@@ -162,3 +165,15 @@ def test_a_stopped_bridge_says_its_boat_left_and_a_restarted_one_resumes_where_i
     # the restarted bridge flew on: its steps went on past the stop
     after = [s for t, s in run.steps[1] if t > k["restart"]]
     assert after and after[-1] > k["step"] + 5, (k, after[-5:])
+
+
+def test_three_sitl_boats_search_the_bundled_bay_chart_to_the_end(tmp_path):
+    """examples/bay.geojson (2 km x 1.5 km, 20 m cells, an island and a pier) on three cold SITL
+    boats: every target the autopilots held lies on the chart's water, and the field rule ends it
+    with exactly the true targets declared."""
+    bay = Path(__file__).resolve().parents[2] / "examples" / "bay.geojson"
+    area = area_file(bay, tmp_path)
+    run = run_mission(
+        FOLDER, 3, tmp_path, area=area, timeout=900.0, time_limit_s=840.0, overrides={"protocol": "field"}
+    )
+    check_common(run)

@@ -69,3 +69,28 @@ def test_the_missed_probability_is_the_chance_of_a_target_left_under_the_prior()
     p_false, p_missed = risks(t, c)
     assert p_missed == pytest.approx(missed / total, rel=1e-5)
     assert p_false == pytest.approx(false / total, rel=1e-5, abs=1e-12)
+
+
+def test_a_per_cell_prior_moves_the_thresholds_and_keeps_the_sums_exact():
+    n, m = 40, 1.5
+    rng = np.random.default_rng(5)
+    even = Completion.of(m, n, 0.05, 0.05, np.full(n, 1 / n))
+    plain = Completion.of(m, n, 0.05, 0.05)
+    t = from_counts(rng.integers(0, 20, n), rng.integers(0, 12, n), S)
+    # an even density is the one prior: the same test
+    assert np.allclose(even.prior_map, plain.prior)
+    assert risks(t, even, even.prior_map) == pytest.approx(risks(t, plain), rel=1e-9, abs=1e-15)
+    # a datum: the cells near it need less evidence to be declared, more to be cleared
+    dens = np.exp(-0.5 * ((np.arange(n) - 10) / 3.0) ** 2)
+    dens /= dens.sum()
+    c = Completion.of(m, n, 0.05, 0.05, dens)
+    lo, hi = c.thresholds(c.prior_map)
+    assert lo[10] > lo[39] and hi[10] > hi[39]
+    assert (lo == (c.prior_map - c.declare_margin).astype(np.float32)).all()
+    p = posterior(t, c, c.prior_map)
+    d = declared(t, c, c.prior_map)
+    p_false, p_missed = risks(t, c, c.prior_map)
+    assert p_false == pytest.approx(1 - np.prod(p[d]), rel=1e-9, abs=1e-15)
+    assert p_missed == pytest.approx(1 - np.prod(1 - p[~d]), rel=1e-9)
+    # at T = 0 every cell's posterior is its prior, m * density
+    assert posterior(np.zeros(n), c, c.prior_map) == pytest.approx(m * dens, rel=1e-9)

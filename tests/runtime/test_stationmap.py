@@ -42,3 +42,19 @@ def test_complete_once_every_cell_is_clear_and_the_target_confirmed():
     status = st.status(0)
     assert status["complete"] and status["p_false"] <= 0.01 and status["p_missed"] <= 0.01
     assert status["open"] == 0
+
+
+def test_a_station_with_a_per_cell_prior_keeps_exact_sums():
+    dens = np.linspace(1.0, 3.0, 50)
+    c = Completion.of(2.0, 50, 0.01, 0.01, dens / dens.sum())
+    st = Station(1, np.ones(50, dtype=bool), S, c, c.prior_map)
+    assert st.p_missed(0) == pytest.approx(1 - np.prod(1 - 2.0 * dens / dens.sum()), rel=1e-9)
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        cells = rng.choice(50, 9, replace=False)
+        st.add_scan(cells, rng.random(9) < 0.3, np.ones(9, dtype=bool))
+        t = from_counts(st.counts[0] & 0xFFFF, st.counts[0] >> 16, S)
+        p_false, p_missed = risks(t, c, c.prior_map)
+        assert st.p_false(0) == pytest.approx(p_false, rel=1e-9, abs=1e-12)
+        assert st.p_missed(0) == pytest.approx(p_missed, rel=1e-9, abs=1e-12)
+        assert st.open[0] == open_cells(t, c, c.prior_map).sum()

@@ -4,6 +4,7 @@ import csv
 import json
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -270,3 +271,63 @@ def test_swarm_of_processes_searches_a_chart_as_the_simulator_does(tmp_path):
     with (out / "contacts.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert {(int(r["x"]), int(r["y"])) for r in rows} == truth
+
+
+def test_the_bay_datum_is_the_prior_the_simulator_draws_targets_from(bay):
+    assert len(bay.datums) == 1 and bay.background == pytest.approx(0.1)
+    d = bay.density()
+    assert d.sum() == pytest.approx(1.0) and (d[~bay.water] == 0).all()
+    dat = bay.datums[0]
+    y, x = np.unravel_index(np.argmax(d), d.shape)
+    assert abs(x - dat.x) <= 1.5 and abs(y - dat.y) <= 1.5
+    # the datum lies where the file put it: its lat/lon back through the grid
+    doc = json.loads(BAY.read_text())
+    lon, lat = next(f for f in doc["features"] if f["properties"]["role"] == "datum")["geometry"][
+        "coordinates"
+    ]
+    gx, gy = Geo(bay.origin_lat, bay.origin_lon, bay.cell_m, bay.bearing_deg).to_grid(lat, lon)
+    # within a metre: the grid is fitted in an ENU frame at the area's centre, Geo works in one at
+    # cell (0, 0), and the two tangent planes part by centimetres over 2 km
+    assert (gx, gy) == pytest.approx((dat.x, dat.y), abs=0.05)
+    assert dat.sigma == pytest.approx(150 / 20)
+    # targets drawn from it: most within two sigma of the datum, where uniform draws put ~11 %
+    from sim_bridge.world_model import sample_world
+
+    mc = chart_mission(str(_saved(bay, Path(tempfile.mkdtemp()))))
+    rng = np.random.default_rng(0)
+    tg = np.concatenate([sample_world(mc, rng).targets for _ in range(200)])
+    near = np.hypot(tg[:, 0] - dat.x, tg[:, 1] - dat.y) <= 2 * dat.sigma
+    assert near.mean() > 0.6
+    assert mc.water[tg[:, 1], tg[:, 0]].all()
+
+
+def test_the_probability_ordered_sweep_finds_the_datum_targets_sooner(bay, tmp_path):
+    mc = chart_mission(str(_saved(bay, tmp_path)), protocol="paper", k_max=400)
+    times = {}
+    for policy in ("probsweep", "lawnmower"):
+        core = BatchCore(mc, 4)
+        core.reset([episode_seed(mc.name, e) for e in range(4)], index=range(4))
+        pol = make_policy(policy)
+        while not core.done.all():
+            core.step(pol.act(core.situation()).reshape(core.B, core.N))
+        times[policy] = core.outcomes()["search_time"]
+    assert times["probsweep"].mean() < times["lawnmower"].mean()
+
+
+def test_bad_datums_are_refused():
+    base = json.loads(BAY.read_text())
+    for props, geom, words in [
+        ({"role": "datum"}, {"type": "Point", "coordinates": [150.75, -35.09]}, "sigma_m"),
+        (
+            {"role": "datum", "sigma_m": 100},
+            {"type": "Polygon", "coordinates": [[[0, 0], [1, 0], [1, 1], [0, 0]]]},
+            "Point",
+        ),
+        ({"role": "datum", "sigma_m": -5}, {"type": "Point", "coordinates": [150.75, -35.09]}, "positive"),
+    ]:
+        doc = {
+            **base,
+            "features": [*base["features"], {"type": "Feature", "properties": props, "geometry": geom}],
+        }
+        with pytest.raises(ValueError, match=words):
+            read_geojson(doc)
