@@ -2,6 +2,7 @@
 and headless chromium taking the page's screenshot mid-search.
 
     python scripts/station_screenshot.py --out docs/img/station.png
+    python scripts/station_screenshot.py --mission examples/bay.geojson --policy finish --episode 0 --at-step 200 --out docs/img/station_bay.png
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("docs/img/station.png"))
     ap.add_argument("--scenario", default="paper-c2")
+    ap.add_argument("--mission", default=None, help="A chart mission instead (docs/missions.md).")
     ap.add_argument("--policy", default="lawnmower")
     ap.add_argument("--episode", type=int, default=24)
     ap.add_argument("--at-step", type=int, default=120, help="Take the picture once the world is here.")
@@ -28,9 +30,15 @@ def main() -> None:
         "--protocol", default="field", help="The mission's protocol (field: the swarm decides when done)."
     )
     a = ap.parse_args()
+    area = ""
+    if a.mission:
+        from sim_bridge.chart import area_file
+
+        area = area_file(a.mission, tempfile.mkdtemp())
     cfg = SwarmConfig(
         mission="demo",
         scenario=a.scenario,
+        area=area,
         policy=a.policy,
         episode=a.episode,
         step_period=0.1,
@@ -51,7 +59,9 @@ def main() -> None:
                 raise SystemExit(f"the world never reached step {a.at_step}")
             a.out.parent.mkdir(parents=True, exist_ok=True)
             a.out.write_bytes(b.screenshot())
-    print(f"{a.out}: the station at step >= {a.at_step} of {a.scenario} episode {a.episode} ({a.policy})")
+    print(
+        f"{a.out}: the station at step >= {a.at_step} of {a.mission or a.scenario} episode {a.episode} ({a.policy})"
+    )
 
 
 if __name__ == "__main__":

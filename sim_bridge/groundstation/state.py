@@ -17,6 +17,7 @@ commands (what the world checks). A vehicle's link state comes from its liveline
 from __future__ import annotations
 
 import base64
+import functools
 import threading
 import time
 from collections import deque
@@ -279,10 +280,27 @@ class StationState:
             },
             "completion": view["completion"],
             "map": view["map"],
+            "chart": self._chart_view,
             "declared": declared,
             "targets": w["targets"],
             "vehicles": vehicles,
             "station": station,
+        }
+
+    @functools.cached_property
+    def _chart_view(self) -> dict:
+        """What the page draws of the chart, once: the cells that are not water (a chart's land
+        and the water outside its area; none on a rectangle), the cell size for a scale bar,
+        the grid's bearing for a north arrow, and lat/lon at the grid's corners and edge
+        midpoints for ticks."""
+        mc, g = self.mc, self.geo
+        w, h = mc.width - 1, mc.height - 1
+        ticks = [(x, y) for x in (0, w / 2, w) for y in (0, h / 2, h) if (x, y) != (w / 2, h / 2)]
+        return {
+            "land": base64.b64encode(np.packbits(~mc.water.ravel()).tobytes()).decode(),
+            "cell_m": g.cell_m,
+            "bearing_deg": g.bearing_deg,
+            "ticks": [[x, y, *g.to_latlon(x, y)] for x, y in ticks],
         }
 
     def _dropped_total(self) -> dict[str, int]:

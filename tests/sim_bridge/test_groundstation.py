@@ -4,6 +4,7 @@ import base64
 import json
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -263,3 +264,25 @@ def test_the_completion_test_runs_on_the_fused_map_and_its_history_falls():
     assert history[5] > 0.5 and history[-1] < mc.max_missed
     assert c["declared"] == [5 * W + 6] and c["complete"] and c["needed"] == []
     assert [h[0] for h in c["history"]] == list(range(1, 12))
+
+
+def test_the_page_gets_the_charts_land_scale_north_and_lat_lon_ticks(tmp_path):
+    from sim_bridge.chart import area_file
+
+    bay = area_file(Path(__file__).resolve().parents[2] / "examples" / "bay.geojson", tmp_path)
+    st = StationState(SwarmConfig(mission=M, area=bay, overrides={"fusion": "evidence"}))
+    mc = st.mc
+    chart = st.snapshot()["chart"]
+    bits = np.unpackbits(np.frombuffer(base64.b64decode(chart["land"]), dtype=np.uint8))[
+        : mc.width * mc.height
+    ]
+    assert (bits.reshape(mc.height, mc.width).astype(bool) == ~mc.water).all()
+    a = mc.chart
+    assert chart["cell_m"] == a.cell_m and chart["bearing_deg"] == a.bearing_deg
+    geo = Geo(a.origin_lat, a.origin_lon, a.cell_m, a.bearing_deg)
+    assert len(chart["ticks"]) == 8
+    for x, y, lat, lon in chart["ticks"]:
+        assert (lat, lon) == pytest.approx(geo.to_latlon(x, y), abs=1e-9)
+    # a rectangle: no land at all, the bridge settings' grid
+    plain = station().snapshot()["chart"]
+    assert not np.unpackbits(np.frombuffer(base64.b64decode(plain["land"]), dtype=np.uint8)).any()

@@ -35,6 +35,7 @@ function drawMap(v) {
   ctx.imageSmoothingEnabled = false;
   ctx.drawImage(off, 0, 0, canvas.width, canvas.height);
   const centre = (x, y) => [(x + 0.5) * cell, (y + 0.5) * cell];
+  if (v.chart) drawChart(ctx, v, cell);
   ctx.lineWidth = 2;
   for (const c of v.declared) {  // declared targets: a white ring in a black one, seen on any cell
     const [px, py] = centre(c % v.width, Math.floor(c / v.width)), r = Math.max(5, cell * 1.1);
@@ -72,6 +73,44 @@ function drawMap(v) {
     ctx.closePath(); ctx.fill(); ctx.lineWidth = 1.5; ctx.stroke(); ctx.lineWidth = 2.5;
     ctx.font = "bold 13px system-ui"; ctx.fillStyle = "#000";
     ctx.fillText(String(veh.id) + (veh.link === "lost" ? " lost" : ""), px + r * 0.8, py - r * 0.8);
+  }
+}
+
+function drawChart(ctx, v, cell) {  // land, the coastline, a scale bar, north and lat/lon ticks
+  const bits = Uint8Array.from(atob(v.chart.land), (c) => c.charCodeAt(0));
+  const land = (x, y) => x < 0 || y < 0 || x >= v.width || y >= v.height ? false
+    : (bits[(y * v.width + x) >> 3] >> (7 - ((y * v.width + x) & 7))) & 1;
+  ctx.fillStyle = "#6e6045";
+  for (let y = 0; y < v.height; y++) for (let x = 0; x < v.width; x++) if (land(x, y)) ctx.fillRect(x * cell, y * cell, cell, cell);
+  ctx.strokeStyle = "#f5e6c8"; ctx.lineWidth = 1.5; ctx.beginPath();
+  for (let y = 0; y < v.height; y++) for (let x = 0; x < v.width; x++) {
+    if (land(x, y)) continue;  // a water cell's sides that face land are the coast
+    if (land(x - 1, y)) { ctx.moveTo(x * cell, y * cell); ctx.lineTo(x * cell, (y + 1) * cell); }
+    if (land(x + 1, y)) { ctx.moveTo((x + 1) * cell, y * cell); ctx.lineTo((x + 1) * cell, (y + 1) * cell); }
+    if (land(x, y - 1)) { ctx.moveTo(x * cell, y * cell); ctx.lineTo((x + 1) * cell, y * cell); }
+    if (land(x, y + 1)) { ctx.moveTo(x * cell, (y + 1) * cell); ctx.lineTo((x + 1) * cell, (y + 1) * cell); }
+  }
+  ctx.stroke();
+  const nice = [50, 100, 200, 500, 1000, 2000, 5000, 10000];
+  const metres = nice.find((m) => m / v.chart.cell_m * cell >= 60) || nice[nice.length - 1];
+  const len = metres / v.chart.cell_m * cell, x0 = 10, y0 = v.height * cell - 12;
+  ctx.fillStyle = "#000"; ctx.fillRect(x0 - 2, y0 - 14, len + 4, 20);
+  ctx.strokeStyle = "#fff"; ctx.lineWidth = 2; ctx.beginPath();
+  ctx.moveTo(x0, y0); ctx.lineTo(x0 + len, y0); ctx.moveTo(x0, y0 - 4); ctx.lineTo(x0, y0 + 4);
+  ctx.moveTo(x0 + len, y0 - 4); ctx.lineTo(x0 + len, y0 + 4); ctx.stroke();
+  ctx.font = "11px system-ui"; ctx.fillStyle = "#fff";
+  ctx.fillText(metres >= 1000 ? metres / 1000 + " km" : metres + " m", x0 + 4, y0 - 4);
+  // north: grid x points along bearing_deg (clockwise from north), grid y 90 degrees further
+  const b = v.chart.bearing_deg * Math.PI / 180, nx = Math.cos(b), ny = -Math.sin(b);  // north on the canvas
+  const ax = v.width * cell - 40, ay = 40, r = 16;
+  ctx.strokeStyle = "#fff"; ctx.lineWidth = 2; ctx.beginPath();
+  ctx.moveTo(ax - nx * r, ay - ny * r); ctx.lineTo(ax + nx * r, ay + ny * r); ctx.stroke();
+  ctx.fillText("N", ax + nx * (r + 8) - 4, ay + ny * (r + 8) + 4);
+  ctx.font = "10px system-ui";
+  for (const [x, y, lat, lon] of v.chart.ticks) {
+    const px = Math.min(Math.max((x + 0.5) * cell, 2), v.width * cell - 110), py = Math.min(Math.max((y + 0.5) * cell, 12), v.height * cell - 30);
+    ctx.fillStyle = "#000"; ctx.fillRect(px - 1, py - 10, 108, 13);
+    ctx.fillStyle = "#fff"; ctx.fillText(lat.toFixed(4) + ", " + lon.toFixed(4), px + 1, py);
   }
 }
 
