@@ -173,16 +173,20 @@ def save(area: Area, path: str | Path) -> None:
     Path(path).write_text(json.dumps(area.to_json(), indent=1) + "\n")
 
 
+def read_json(path: str | Path) -> object:
+    """A mission file's JSON; a one-line error naming the file where it cannot be read."""
+    try:
+        return json.loads(Path(path).read_text())
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read: {e.strerror}") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not JSON: {e.msg} (line {e.lineno})") from None
+
+
 @functools.lru_cache(maxsize=16)
 def load(path: str) -> Area:
     """The compiled area at ``path`` (cached: a mission reads it once); one-line errors."""
-    p = Path(path)
-    try:
-        doc = json.loads(p.read_text())
-    except OSError as e:
-        raise ValueError(f"{path}: cannot read the area: {e.strerror}") from None
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not JSON: {e.msg} (line {e.lineno})") from None
+    doc = read_json(path)
     try:
         return Area.from_json(doc, source=str(path))
     except ValueError as e:

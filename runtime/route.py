@@ -5,8 +5,8 @@ an island or a pier lies across it, and steering by the straight line runs a boa
 shore (the lawnmower then skips the waypoint after its stall count, and the water behind the
 land goes unsearched). A goal's *water distance* is the length of the shortest 8-connected
 path over water cells (a diagonal step counts sqrt 2), from a Dijkstra-like relaxation of the
-whole grid at once in numpy; each (area, goal) field is computed once and kept, since the
-planners come back to the same waypoints.
+whole grid at once in numpy (about 20 ms on the bay's 78 x 105 cells); the last 1024 (area,
+goal) fields are kept, since the planners come back to the same waypoints.
 """
 
 from __future__ import annotations
@@ -20,13 +20,13 @@ _STEPS = [(dy, dx, SQRT2 if dy and dx else 1.0) for dy in (-1, 0, 1) for dx in (
 
 
 def water_distance(water: np.ndarray, goal: tuple[int, int]) -> np.ndarray:
-    """(H, W) float64: each cell's shortest 8-connected path length over ``water`` ((H, W)
+    """(H, W) float32: each cell's shortest 8-connected path length over ``water`` ((H, W)
     bool) to ``goal`` (x, y); inf where land or unreachable. A goal on land is reached from its
     water neighbours (its own distance 0), so a waypoint at the shore still pulls."""
     return _field(water.tobytes(), water.shape, int(goal[0]), int(goal[1]))
 
 
-@functools.lru_cache(maxsize=4096)
+@functools.lru_cache(maxsize=1024)
 def _field(key: bytes, shape: tuple[int, int], gx: int, gy: int) -> np.ndarray:
     water = np.frombuffer(key, dtype=bool).reshape(shape)
     h, w = shape
@@ -48,6 +48,6 @@ def _field(key: bytes, shape: tuple[int, int], gx: int, gy: int) -> np.ndarray:
         if np.array_equal(best, d):
             break
         d = best
-    out = d[1:-1, 1:-1]
+    out = d[1:-1, 1:-1].astype(np.float32)  # a field per goal is kept: half the memory
     out.flags.writeable = False
     return out

@@ -26,7 +26,6 @@ the fields QGroundControl's plan format has (fileType, geoFence, mission, rallyP
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -36,7 +35,7 @@ import shapely
 from shapely import affinity
 from shapely.geometry import MultiPolygon, Polygon, shape
 
-from runtime.area import FORMAT, Area, Datum, save
+from runtime.area import FORMAT, Area, Datum, read_json, save
 from sim_bridge.mavlink.geo import Geo
 
 DEFAULT_CELL_M = 20.0
@@ -125,15 +124,9 @@ def read_plan(doc: dict) -> tuple[list[Polygon], list[Polygon], dict]:
 
 def read_mission(path: str | Path) -> tuple[list[Polygon], list[Polygon], dict]:
     """A mission file's polygons (``.geojson``/``.json`` GeoJSON, or ``.plan``); one-line errors."""
-    p = Path(path)
+    doc = read_json(path)
     try:
-        doc = json.loads(p.read_text())
-    except OSError as e:
-        raise ValueError(f"{path}: cannot read: {e.strerror}") from None
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not JSON: {e.msg} (line {e.lineno})") from None
-    try:
-        return read_plan(doc) if p.suffix == ".plan" else read_geojson(doc)
+        return read_plan(doc) if Path(path).suffix == ".plan" else read_geojson(doc)
     except ValueError as e:
         raise ValueError(f"{path}: {e}") from None
 
@@ -277,10 +270,7 @@ def area_file(mission: str | Path, out_dir: str | Path, cell_m: float | None = N
     ``.plan`` compiled into ``out_dir`` (``<stem>.area.json``, absolute, so every process of a
     swarm reads the same file)."""
     p = Path(mission)
-    try:
-        doc = json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError):
-        doc = None
+    doc = read_json(p)
     if isinstance(doc, dict) and doc.get("format") == FORMAT:
         return str(p.resolve())
     a = compile_file(p, cell_m)
