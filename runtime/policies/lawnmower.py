@@ -50,7 +50,7 @@ import numpy as np
 
 from runtime.grid import CIRC, DX, DY, M
 from runtime.policies.base import Situation
-from runtime.route import water_distance
+from runtime.route import line_clear, water_distance
 
 LOST_AFTER = 5
 """Steps without a vehicle's liveliness token before its strip is handed over: the token already
@@ -339,42 +339,38 @@ def steer_towards(
     then lower index. When no allowed move gets nearer (the goal is behind), the allowed heading
     closest in angle to the goal's bearing instead: under the turn limit the nearest next cell
     is then straight on, and the vehicle would run away from the goal until a stall skipped it.
-    On a chart area (``water`` (H, W) bool, not all water) "nearest" is over water, around the
-    land (:func:`runtime.route.water_distance`)."""
+    On a chart area (``water`` (H, W) bool, not all water), for a vehicle whose straight line to
+    its goal crosses land, "nearest" is over water, around the land
+    (:func:`runtime.route.water_distance`)."""
     step = np.stack([DX, DY], axis=-1)
     nxt = pos[:, None, :] + step[None]
-    open_water = water is None or water.all()
-    if open_water:
-        d, here, tie = (
-            np.sqrt(((nxt - goal[:, None, :]) ** 2).sum(-1)),
-            np.sqrt(((goal - pos) ** 2).sum(-1)),
-            0.0,
-        )
-    else:
+    d = np.sqrt(((nxt - goal[:, None, :]) ** 2).sum(-1))
+    here = np.sqrt(((goal - pos) ** 2).sum(-1))
+    tie = np.zeros_like(d)
+    # rows whose straight line to the goal crosses land steer by water distance instead
+    around = np.zeros(len(pos), dtype=bool)
+    if water is not None and not water.all():
+        around = ~line_clear(water, pos, goal)
+    for r in np.flatnonzero(around):
         h, w = water.shape
-        fields = [water_distance(water, (int(g[0]), int(g[1]))) for g in goal]
-        cx, cy = np.clip(nxt[..., 0], 0, w - 1), np.clip(nxt[..., 1], 0, h - 1)
-        d = np.stack([f[y, x] for f, y, x in zip(fields, cy, cx, strict=True)])
-        d = np.where((nxt[..., 0] == cx) & (nxt[..., 1] == cy), d, np.inf)
-        px, py = np.clip(pos[:, 0], 0, w - 1), np.clip(pos[:, 1], 0, h - 1)
-        here = np.array([f[y, x] for f, y, x in zip(fields, py, px, strict=True)])
+        f = water_distance(water, (int(goal[r, 0]), int(goal[r, 1])))
+        cx, cy = np.clip(nxt[r, :, 0], 0, w - 1), np.clip(nxt[r, :, 1], 0, h - 1)
+        d[r] = np.where((nxt[r, :, 0] == cx) & (nxt[r, :, 1] == cy), f[cy, cx], np.inf)
+        here[r] = f[min(max(pos[r, 1], 0), h - 1), min(max(pos[r, 0], 0), w - 1)]
         # a step along a shortest path lowers the distance by its own length: count it, or every
         # diagonal looks better than a straight step; of the many equally short water paths, the
         # one nearest the straight line
-        to_goal = (goal - pos).astype(np.float64)
-        cos = (to_goal @ step.T) / np.maximum(
-            np.linalg.norm(to_goal, axis=-1)[:, None] * np.hypot(DX, DY)[None], 1e-9
-        )
-        tie = np.hypot(DX, DY)[None] + 1e-2 * (1.0 - cos)
+        to_goal = (goal[r] - pos[r]).astype(np.float64)
+        cos = (step @ to_goal) / max(float(np.linalg.norm(to_goal)), 1e-9) / np.hypot(DX, DY)
+        tie[r] = np.hypot(DX, DY) + 1e-2 * (1.0 - cos)
     key = np.where(mask, d + 1e-3 * CIRC[heading] + tie, np.inf)
     nearer = np.argmin(key, axis=-1).astype(np.int64) % M
     behind = ~(mask & (d < here[:, None] - 1e-9)).any(-1)
     if not behind.any():
         return nearer
-    if open_water:
-        to_goal = (goal - pos).astype(np.float64)
-        bearing = np.argmax(to_goal @ (step / np.linalg.norm(step, axis=1)[:, None]).T, axis=-1)
-    else:  # the way the water path leaves, whatever the turn limit allows now
-        bearing = np.argmin(d + tie, axis=-1)
+    to_goal = (goal - pos).astype(np.float64)
+    bearing = np.argmax(to_goal @ (step / np.linalg.norm(step, axis=1)[:, None]).T, axis=-1)
+    # round land: the way the water path leaves, whatever the turn limit allows now
+    bearing = np.where(around, np.argmin(d + tie, axis=-1), bearing)
     turn = np.where(mask, CIRC[bearing] + 1e-3 * np.minimum(d, 1e6), np.inf)
     return np.where(behind, np.argmin(turn, axis=-1) % M, nearer).astype(np.int64)

@@ -53,3 +53,26 @@ def test_lane_ends_on_land_move_to_the_water_of_their_column():
     w = wall_map()
     pts = onto_water(np.array([[10, 0], [10, 11], [3, 4]]), w)
     assert pts.tolist() == [[10, 9], [10, 11], [3, 4]]
+
+
+def test_a_rows_answer_does_not_depend_on_the_rows_it_is_asked_with():
+    """A boat's agent asks for its own row alone; the simulator asks for every boat of a batch:
+    both must steer the same (the swarm plays the simulator's episode step for step)."""
+    w = wall_map()
+    rng = np.random.default_rng(4)
+    cells = np.argwhere(w)[:, ::-1]
+    start = cells[rng.choice(len(cells), 40)]
+    goal = cells[rng.choice(len(cells), 40)]
+    from runtime.route import line_clear
+
+    together = line_clear(w, start, goal)
+    alone = np.array([line_clear(w, start[i : i + 1], goal[i : i + 1])[0] for i in range(40)])
+    assert (together == alone).all() and together.any() and not together.all()
+    head = rng.integers(0, 8, 40)
+    mask = allowed_mask(start, head, 20, 12, 1, np.broadcast_to(~w, (40, 12, 20)))
+    both = steer_towards(start, head, mask, goal, w)
+    each = [
+        steer_towards(start[i : i + 1], head[i : i + 1], mask[i : i + 1], goal[i : i + 1], w)[0]
+        for i in range(40)
+    ]
+    assert both.tolist() == each

@@ -224,15 +224,16 @@ def test_a_chart_missions_autopilot_fence_is_its_polygon_widened(bay, tmp_path):
         assert fence.contains(Point(lon, lat))
 
 
-def test_swarm_of_processes_searches_a_chart_as_the_simulator_does(tmp_path):
-    """World and agents as real processes over Zenoh on a chart mission: the same episode, step
-    for step, as the in-process simulator (both read the same compiled area)."""
-    src = small_chart(tmp_path).with_name("lagoon.geojson")
+def test_swarm_of_processes_searches_the_bay_as_the_simulator_does(tmp_path):
+    """World and agents as real processes over Zenoh on the bundled chart mission: the same
+    episode, step for step, as the in-process simulator (both read the same compiled area), and
+    its report names exactly the true targets."""
+    src = BAY
     out = tmp_path / "run"
     r = subprocess.run(
         [
             *(sys.executable, "-m", "usv_swarm", "swarm", "--mission", str(src), "--policy", "finish"),
-            *("--seed", "1", "--out", str(out), "--json", str(tmp_path / "res.json")),
+            *("--seed", "0", "--out", str(out), "--json", str(tmp_path / "res.json")),
         ],
         capture_output=True,
         text=True,
@@ -240,9 +241,9 @@ def test_swarm_of_processes_searches_a_chart_as_the_simulator_does(tmp_path):
     )
     assert r.returncode == 0, r.stderr[-2000:]
     res = json.loads((tmp_path / "res.json").read_text())
-    mc = chart_mission(str(out / "lagoon.area.json"), protocol="field")
+    mc = chart_mission(str(out / "bay.area.json"), protocol="field")
     core = BatchCore(mc, 1)
-    core.reset([episode_seed(mc.name, 1)], index=range(1))
+    core.reset([episode_seed(mc.name, 0)], index=range(1))
     pol = make_policy("finish")
     while not core.done.all():
         core.step(pol.act(core.situation()).reshape(core.B, core.N))
