@@ -31,7 +31,9 @@ class Browser:
         exe = find_chromium()
         if exe is None:
             raise FileNotFoundError(f"no chromium found (looked for {', '.join(BROWSERS)})")
-        self.profile = tempfile.TemporaryDirectory(prefix="usv-chromium-")
+        # chromium's helper processes may still write into the profile after the browser has
+        # exited: a leftover file there is no reason to fail the caller
+        self.profile = tempfile.TemporaryDirectory(prefix="usv-chromium-", ignore_cleanup_errors=True)
         # --no-sandbox: CI runs as root, where chromium's sandbox refuses to start
         self.proc = subprocess.Popen(
             [

@@ -10,6 +10,7 @@ const HEADINGS = ["E", "NE", "N", "NW", "W", "SW", "S", "SE"];
 window.station = { frames: 0, latencies: [], last: null };
 
 const $ = (id) => document.getElementById(id);
+const compass = (deg) => ["N", "NE", "E", "SE", "S", "SW", "W", "NW"][Math.round(deg / 45) % 8] + " " + Math.round(deg) + "°";
 const colour = (i) => PALETTE[i % PALETTE.length];
 
 function ramp(p) {  // P(target) -> RGB: pale blue (empty) through sand to red (target)
@@ -184,7 +185,10 @@ function drawTables(v) {
     row.dataset.vehicle = veh.id;
     c[0].innerHTML = `<span class="dot" style="background:${colour(veh.id)}"></span>${veh.id}`;
     c[1].textContent = veh.x === null ? "–" : `(${veh.x}, ${veh.y})` + (veh.latlon ? ` ${veh.latlon[0].toFixed(6)}, ${veh.latlon[1].toFixed(6)}` : "");
-    c[2].textContent = veh.heading === null ? "–" : HEADINGS[veh.heading];
+    // a chart's grid is turned: its heading names the true course (bearing_deg - 45 h), a
+    // rectangle's the grid's own direction (x east)
+    c[2].textContent = veh.heading === null ? "–" : v.chart && v.chart.bearing_deg !== 90
+      ? compass((v.chart.bearing_deg - 45 * veh.heading + 360) % 360) : HEADINGS[veh.heading];
     c[3].textContent = veh.link;
     c[3].className = "link " + veh.link;
     c[4].textContent = veh.age === null ? "–" : fmt.secs(veh.age);
