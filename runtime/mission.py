@@ -159,7 +159,7 @@ class MissionConfig:
                 f"field_rule must be one of {FIELD_RULES}, got {self.field_rule!r}",
             ),
             (
-                self.n_targets + self.n_vehicles < self.width * self.height // 4,
+                self.n_targets + self.n_vehicles < self.cells // 4,
                 "too many targets and vehicles for the area",
             ),
         ]

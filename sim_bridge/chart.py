@@ -176,6 +176,8 @@ def compile_area(
     boxes = shapely.box(cu - cell / 2, cv - cell / 2, cu + cell / 2, cv + cell / 2)
     on_land = shapely.intersects(lg, boxes) if not lg.is_empty else np.zeros_like(centre_in)
     water = centre_in & ~on_land
+    if not water.any():
+        raise ValueError(f"the area holds no water cell at {cell:g} m cells")
     # the centre of cell (0, 0) back to WGS84
     uc, vc = u0 + 0.5 * cell, v0 + 0.5 * cell
     east, north = uc * ex[0] + vc * ey[0], uc * ex[1] + vc * ey[1]

@@ -332,3 +332,37 @@ def test_bad_datums_are_refused():
         }
         with pytest.raises(ValueError, match=words):
             read_geojson(doc)
+
+
+def test_an_invalid_or_tiny_area_is_refused():
+    bow = {  # a self-intersecting ring
+        "type": "FeatureCollection",
+        "features": [
+            {
+                "type": "Feature",
+                "properties": {"role": "area"},
+                "geometry": {
+                    "type": "Polygon",
+                    "coordinates": [
+                        [[150.0, -35.0], [150.01, -35.01], [150.01, -35.0], [150.0, -35.01], [150.0, -35.0]]
+                    ],
+                },
+            }
+        ],
+    }
+    with pytest.raises(ValueError, match="invalid"):
+        compile_area(*read_geojson(bow))
+    tiny = json.loads(json.dumps(bow))
+    tiny["features"][0]["geometry"]["coordinates"] = [
+        [[150.0, -35.0], [150.0002, -35.0], [150.0002, -35.0002], [150.0, -35.0002], [150.0, -35.0]]
+    ]
+    with pytest.raises(ValueError, match="no water cell"):
+        compile_area(*read_geojson(tiny), cell_m=50.0)
+    # water, but too little of it for the boats and the targets
+    with pytest.raises(ValueError, match="too many targets and vehicles"):
+        chart_mission_of(compile_area(*read_geojson(tiny), cell_m=5.0))
+
+
+def chart_mission_of(a: areas.Area):
+    d = Path(tempfile.mkdtemp())
+    return chart_mission(str(_saved(a, d)))
