@@ -195,7 +195,7 @@ class MissionConfig:
     @property
     def cells(self) -> int:
         """Cells of the area: what the completion test counts."""
-        return self.width * self.height if not self.area else int(self.water.sum())
+        return int(self.water.sum())
 
     @functools.cached_property
     def completion(self) -> Completion:

@@ -86,7 +86,7 @@ class Station:
         n = int(inside.sum())
         self.add(
             np.array([b]),
-            np.asarray(cells)[inside][None],
+            cells[inside][None],
             np.asarray(z, dtype=bool)[inside][None],
             np.ones((1, n), dtype=bool),
         )

@@ -7,7 +7,6 @@ import json
 from pathlib import Path
 
 import click
-import numpy as np
 
 from runtime.commandline import clean_errors
 
@@ -46,7 +45,7 @@ def chart(
     grid the swarm searches (docs/missions.md)."""
     from runtime.area import save
     from runtime.mission import chart_mission
-    from runtime.policies.lawnmower import onto_water, vehicle_plan
+    from runtime.policies.lawnmower import vehicle_plan
     from sim_bridge.chart import compile_file, plan_doc
 
     a = compile_file(mission, cell_m)
@@ -64,9 +63,9 @@ def chart(
     n, shape = mc.n_vehicles, (mc.width, mc.height)
     for v in range(n):
         start = ((2 * v + 1) * mc.width // (2 * n), 0)
-        lanes = onto_water(np.asarray(vehicle_plan(v, n, start, {}, shape, mc.obs.r_s)), mc.water)
+        lanes = vehicle_plan(v, n, start, {}, shape, mc.obs.r_s, mc.water)
         path = plans / f"boat-{v}.plan"
-        path.write_text(json.dumps(plan_doc(a, [tuple(map(int, p)) for p in lanes]), indent=1) + "\n")
+        path.write_text(json.dumps(plan_doc(a, lanes), indent=1) + "\n")
         click.echo(f"boat {v}: {len(lanes)} waypoints -> {path}")
 
 

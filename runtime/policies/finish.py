@@ -63,6 +63,18 @@ def box_sum(a: np.ndarray, r: int) -> np.ndarray:
     return c[:, y1][:, :, x1] - c[:, y0][:, :, x1] - c[:, y1][:, :, x0] + c[:, y0][:, :, x0]
 
 
+def best_window(
+    gain: np.ndarray, d: np.ndarray, ok: np.ndarray, half_at: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each row's best window among the ``ok`` ones ((R, ...) arrays): its flat index, its
+    ``gain`` and whether any was ``ok``, scoring ``gain / (1 + d / half_at)`` (a window
+    ``half_at`` cells away counts half as much as one here)."""
+    r = len(gain)
+    score = np.where(ok, gain / (1.0 + d / half_at), -1.0).reshape(r, -1)
+    j = np.argmax(score, axis=1)
+    return j, gain.reshape(r, -1)[np.arange(r), j], score[np.arange(r), j] >= 0
+
+
 def need_goals(
     s: Situation, planner: LawnmowerPolicy, reach: float = FINISH_REACH, floor: float = FINISH_FLOOR
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -83,10 +95,9 @@ def need_goals(
     read = np.minimum(cx, x1[:, None] - 1)
     idx = (np.arange(h)[None, :, None] + pad) * wp + read[:, None, :] + pad  # (R, h, span)
     t = s.belief_p.reshape(v, -1)[rows[:, None, None], idx]
-    water = s.water[np.arange(h)[None, :, None], read[:, None, :]]  # (R, h, span)
-    prior = test.padded_prior(pad)
-    if prior is not None:  # a datum mission: each cell's own prior
-        prior = prior.ravel()[idx]
+    cells = (np.arange(h)[None, :, None], read[:, None, :])  # (R, h, span) of the area, no pad
+    water = s.water[cells]
+    prior = None if test.prior_map is None else test.prior_map[cells]  # a datum mission's own
     n = (need(t, test, prior) * (in_strip[:, None, :] & water)).astype(np.float32)
     gain = box_sum(n, max(1, r_s - 2))  # (R, h, span)
     d = np.sqrt(
@@ -94,11 +105,8 @@ def need_goals(
         + (np.arange(h)[None, :, None] - s.pos[rows, 1, None, None]) ** 2
     )
     # the land of a chart area is never looked at, needs nothing, and is no goal to sit on
-    ok = in_strip[:, None, :] & water
-    score = np.where(ok, gain / (1.0 + d / (reach * r_s)), -1.0).reshape(rows.size, -1)
-    j = np.argmax(score, axis=1)
-    best = gain.reshape(rows.size, -1)[np.arange(rows.size), j]
-    found = best >= floor * test.max_missed
+    j, best, allowed = best_window(gain, d, in_strip[:, None, :] & water, reach * r_s)
+    found = allowed & (best >= floor * test.max_missed)
     has[rows] = found
     goal[rows] = np.stack([cx[np.arange(rows.size), j % span], j // span], axis=-1)
     held = rows[found]

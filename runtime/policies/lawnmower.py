@@ -96,7 +96,7 @@ def vehicle_plan(
     width = shape[0]
     xs = np.array([starts[v][0] if v in starts else (2 * v + 1) * width // (2 * n) for v in range(n)])
     plan, _ = strip_passes(int(strip_ranks(xs)[me]), n, np.array(cell), shape, r_s + r_s // 2, r_s)
-    if water is not None and not water.all():
+    if water is not None:
         plan = onto_water(plan, water)
     return [(int(x), int(y)) for x, y in plan]
 
@@ -172,6 +172,8 @@ def onto_water(points: np.ndarray, water: np.ndarray) -> np.ndarray:
     """(K, 2) ``points`` moved onto the water ((H, W) bool) of a chart area: a waypoint on land
     or outside the area goes to the nearest water cell of its own lane (column), so a lane ends
     at the shore; in a column without water, to the nearest water cell."""
+    if water.all():  # open water (every rectangle mission): nothing to move
+        return points
     out = points.copy()
     wy, wx = np.nonzero(water)
     for i, (x, y) in enumerate(points):
@@ -231,8 +233,7 @@ class LawnmowerPolicy:
         points, first = strip_passes(
             rank, n, start, s.shape, spacing, s.spec.r_s, self.edge_lane, self.fewest_lanes
         )
-        water = s.water
-        return (points, first) if water.all() else (onto_water(points, water), first)
+        return onto_water(points, s.water), first
 
     def _replan(self, s: Situation, rows: np.ndarray) -> None:
         plans = []
@@ -351,8 +352,8 @@ def steer_towards(
     around = np.zeros(len(pos), dtype=bool)
     if water is not None and not water.all():
         around = ~line_clear(water, pos, goal)
-    for r in np.flatnonzero(around):
         h, w = water.shape
+    for r in np.flatnonzero(around):
         f = water_distance(water, (int(goal[r, 0]), int(goal[r, 1])))
         cx, cy = np.clip(nxt[r, :, 0], 0, w - 1), np.clip(nxt[r, :, 1], 0, h - 1)
         d[r] = np.where((nxt[r, :, 0] == cx) & (nxt[r, :, 1] == cy), f[cy, cx], np.inf)

@@ -21,7 +21,7 @@ import numpy as np
 
 from runtime.completion import need
 from runtime.policies.base import Situation
-from runtime.policies.finish import box_sum, completion_of
+from runtime.policies.finish import best_window, box_sum, completion_of
 from runtime.policies.lawnmower import LawnmowerPolicy, steer_towards
 
 PROB_REACH = 2.0
@@ -57,10 +57,8 @@ def probability_goals(
             ys[None] - s.swarm_pos[:, j, 1, None, None]
         ) ** 2
         ok &= ~(others[:, j, None, None] & (near <= (apart * r_s) ** 2))
-    score = np.where(ok, gain / (1.0 + d / (reach * r_s)), -1.0).reshape(v, -1)
-    j = np.argmax(score, axis=1)
-    best = gain.reshape(v, -1)[np.arange(v), j]
-    has = (score[np.arange(v), j] >= 0) & (best >= floor * test.max_missed)
+    j, best, allowed = best_window(gain, d, ok, reach * r_s)
+    has = allowed & (best >= floor * test.max_missed)
     return has, np.stack([j % w, j // w], axis=-1)
 
 

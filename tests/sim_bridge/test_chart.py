@@ -15,7 +15,7 @@ from shapely.geometry import Point, Polygon, shape
 from runtime import area as areas
 from runtime.mission import chart_mission, episode_seed
 from runtime.policies import make_policy
-from runtime.policies.lawnmower import onto_water, vehicle_plan
+from runtime.policies.lawnmower import vehicle_plan
 from sim_bridge.batch import BatchCore
 from sim_bridge.chart import area_file, compile_area, compile_file, plan_doc, read_geojson, read_plan
 from sim_bridge.mavlink.geo import Geo, mission_geo
@@ -88,10 +88,8 @@ def test_plan_export_has_qgc_fields_keeps_waypoints_on_water_and_round_trips(bay
     area, land = polygons(BAY)
     region, ground = shapely.union_all(area), shapely.union_all(land)
     for v in range(n):
-        lanes = onto_water(
-            np.asarray(vehicle_plan(v, n, ((2 * v + 1) * mc.width // (2 * n), 0), {}, shape_, 7)), mc.water
-        )
-        doc = json.loads(json.dumps(plan_doc(bay, [tuple(map(int, p)) for p in lanes])))
+        lanes = vehicle_plan(v, n, ((2 * v + 1) * mc.width // (2 * n), 0), {}, shape_, 7, mc.water)
+        doc = json.loads(json.dumps(plan_doc(bay, lanes)))
         assert {"fileType", "geoFence", "mission", "rallyPoints", "version"} <= doc.keys()
         assert doc["fileType"] == "Plan" and doc["mission"]["items"]
         for it in doc["mission"]["items"]:
