@@ -3,8 +3,13 @@ the command line runs where torch is not installed."""
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import inspect
+import itertools
 import json
+import textwrap
+from collections.abc import Callable
 from pathlib import Path
 
 import click
@@ -14,6 +19,14 @@ from runtime.commandline import (
 )
 from runtime.fusion import FUSION_MODES
 from runtime.policies.base import POLICY_NAMES
+from trainer.options_config import OptionTrainConfig
+
+
+def resume_option(text: str) -> Callable:
+    """The ``--resume CKPT`` option of a training command."""
+    return click.option(
+        "--resume", type=click.Path(dir_okay=False, exists=True, path_type=Path), default=None, help=text
+    )
 
 
 @click.command()
@@ -182,12 +195,7 @@ from runtime.policies.base import POLICY_NAMES
 @click.option(
     "--threads", default=2, show_default=True, type=click.IntRange(min=1), help="torch CPU threads."
 )
-@click.option(
-    "--resume",
-    type=click.Path(dir_okay=False, exists=True, path_type=Path),
-    default=None,
-    help="Continue from this checkpoint to --steps in all.",
-)
+@resume_option("Continue from this checkpoint to --steps in all.")
 @clean_errors
 def train(
     scenarios: str,
@@ -293,4 +301,69 @@ def export(ckpt: Path, onnx_out: Path, vehicle: int) -> None:
     )
 
 
-COMMANDS = [train, export]
+def field_help(cls: type) -> dict[str, str]:
+    """Each field of dataclass ``cls`` -> its docstring (the string under it in the source)."""
+    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
+    out = {}
+    for a, b in itertools.pairwise(body):
+        if (
+            isinstance(a, ast.AnnAssign)
+            and isinstance(a.target, ast.Name)
+            and isinstance(b, ast.Expr)
+            and isinstance(b.value, ast.Constant)
+            and isinstance(b.value.value, str)
+        ):
+            out[a.target.id] = " ".join(b.value.value.split())
+    return out
+
+
+def config_options(cls: type) -> Callable:
+    """A click decorator with one option per field of dataclass ``cls``: its default, its
+    docstring as help; a tuple of strings is one comma-separated option."""
+    helps = field_help(cls)
+
+    def decorate(f: Callable) -> Callable:
+        for fl in reversed(dataclasses.fields(cls)):
+            name, default = "--" + fl.name.replace("_", "-"), fl.default
+            if isinstance(default, tuple):
+                opt = click.option(name, default=",".join(default), show_default=True, help=helps[fl.name])
+            elif isinstance(default, bool):
+                opt = click.option(
+                    f"{name}/--no-{name[2:]}", default=default, show_default=True, help=helps[fl.name]
+                )
+            else:
+                opt = click.option(
+                    name, type=type(default), default=default, show_default=True, help=helps[fl.name]
+                )
+            f = opt(f)
+        return f
+
+    return decorate
+
+
+@click.command("train-options")
+@config_options(OptionTrainConfig)
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Run folder.")
+@resume_option("Continue from this checkpoint (its config) to --total-decisions in all.")
+@clean_errors
+def train_options(out: Path, resume: Path | None, **fields: object) -> None:
+    """Train the Double DQN over options (needs the [train] extra); the options are the
+    config's fields (trainer/options_config.py), their defaults the recipe."""
+    try:
+        import torch
+
+        from trainer.options_ddqn import train as run_training
+    except ModuleNotFoundError as exc:
+        raise click.ClickException(f"training needs torch: pip install -e '.[train]' ({exc})") from None
+    fields["scenarios"] = tuple(n.strip() for n in str(fields["scenarios"]).split(",") if n.strip())
+    if resume is not None:
+        saved = torch.load(resume, weights_only=False)["config"]
+        saved["scenarios"] = tuple(saved["scenarios"])
+        tc = OptionTrainConfig(**{**saved, "total_decisions": fields["total_decisions"]})
+    else:
+        tc = OptionTrainConfig(**fields)
+    final = run_training(tc, out, resume=resume)
+    click.echo(f"checkpoint: {final}; log: {out / 'log.jsonl'}")
+
+
+COMMANDS = [train, export, train_options]

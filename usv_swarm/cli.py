@@ -19,7 +19,7 @@ SUBCOMMANDS = {
     "sim_bridge.commands": ("scenarios", "world", "sonar", "swarm", "station", "homes"),
     "sim_bridge.chart_commands": ("chart", "report"),
     "trainer.commands": ("sim", "eval", "compare", "reproduce"),
-    "trainer.train_commands": ("train", "export"),
+    "trainer.train_commands": ("train", "export", "train-options"),
 }
 """Which module holds each subcommand (its ``COMMANDS`` list), the boat's first."""
 

@@ -100,6 +100,16 @@ class RandomPolicy:
 
 
 BASELINES = ("random", "coverage", "lawnmower")
-POLICY_NAMES = ("random", "coverage", "lawnmower", "lookagain", "revisit", "finish", "probsweep", "ddqn")
+POLICY_NAMES = (
+    "random",
+    "coverage",
+    "lawnmower",
+    "lookagain",
+    "revisit",
+    "finish",
+    "probsweep",
+    "greedy",
+    "ddqn",
+)
 """The names ``make_policy`` knows, here so that the CLI's help needs no policy module; the
 registry checks at import that its table has exactly these names."""

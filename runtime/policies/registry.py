@@ -14,6 +14,7 @@ from runtime.policies.finish import FinishPolicy
 from runtime.policies.lawnmower import LawnmowerPolicy
 from runtime.policies.lookagain import LookAgainPolicy
 from runtime.policies.onnx import OnnxPolicy
+from runtime.policies.options import GreedyOptionPolicy
 from runtime.policies.probsweep import ProbabilitySweepPolicy
 from runtime.policies.revisit import RevisitPolicy
 
@@ -25,6 +26,7 @@ REGISTRY: dict[str, Callable[..., Policy]] = {
     "revisit": RevisitPolicy,
     "finish": FinishPolicy,
     "probsweep": ProbabilitySweepPolicy,
+    "greedy": GreedyOptionPolicy,
     "ddqn": OnnxPolicy,
 }
 if tuple(REGISTRY) != POLICY_NAMES:  # the CLI's help lists POLICY_NAMES without importing this

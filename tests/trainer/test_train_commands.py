@@ -1,6 +1,7 @@
 """The ``train`` and ``export`` subcommands, run as a user runs them."""
 
 import csv
+import dataclasses
 import json
 import subprocess
 import sys
@@ -50,3 +51,24 @@ def test_an_unknown_training_scenario_is_one_clear_error(tmp_path):
     assert r.returncode == 2, r.stderr
     assert "unknown scenario 'atlantis'" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "x").exists()  # refused before anything is written
+
+
+def test_train_options_is_made_from_its_config_and_runs(tmp_path):
+    from trainer.options_config import OptionTrainConfig
+    from trainer.train_commands import field_help
+
+    helps = field_help(OptionTrainConfig)
+    r = usv_swarm("train-options", "--help")
+    assert r.returncode == 0
+    text = " ".join(r.stdout.split())
+    for name in (f.name for f in dataclasses.fields(OptionTrainConfig)):
+        assert "--" + name.replace("_", "-") in r.stdout and helps[name][:30] in text
+    out = tmp_path / "run"
+    args = ("--scenarios", "small", "--num-envs", "2", "--learning-starts", "100", "--batch-size", "32")
+    r = usv_swarm("train-options", *args, "--total-decisions", "300", "--eval-every", "0", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    ck = torch.load(out / "last.pt", weights_only=False)
+    assert ck["config"]["num_envs"] == 2 and tuple(ck["config"]["scenarios"]) == ("small",)
+    assert ck["state"]["decisions"] >= 300 and ck["state"]["grad_steps"] > 0
+    bad = usv_swarm("train-options", "--gamma", "0", "--out", str(out))
+    assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0 and "gamma" in bad.stderr

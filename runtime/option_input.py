@@ -1,0 +1,89 @@
+"""The input of a learned choice among options: what a boat has when its option ends.
+
+One row per deciding vehicle, built only from what that boat holds (its own fused map, the
+poses it heard, the mission's clock), so the simulator, the trainer and the agent build the
+same numbers:
+
+* the policy observation of ``runtime.observe`` with the multi-scale view
+  (``ObsSpec.multiscale``): the paper's windows, the pyramid of uncertainty and suspects,
+  the neighbours within ``R_c``, ``k / k_max``;
+* per option (``runtime.options``, ``K`` of each): its gain (the greedy rule's, the need along
+  its line in the vehicle's Voronoi share) as ``log1p(gain / max_missed) / GAIN_SCALE``, its
+  length in steps over the longest option's, and whether it is offered;
+* the completion test on the boat's own map: ``log10`` of its two sums over their budgets,
+  clipped to ``+-RISK_CLIP`` and scaled to ``+-1`` (what is still needed, as this boat sees it);
+* every other vehicle it knows of, nearest first, ``OTHERS`` of them: offset over the area's
+  longer side and 1 (zeros where there are fewer): the rules use every pose, whatever the
+  range, and so does this input.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from runtime.completion import sums
+from runtime.options import OPTION_RANGES, OPTIONS
+from runtime.policies.base import Situation
+from runtime.policies.finish import box_sum
+
+GAIN_SCALE = 5.0
+"""``log1p(gain / max_missed)`` over this is about 1 for a window of fresh water."""
+RISK_CLIP = 3.0
+"""Orders of magnitude of the two sums over their budgets the input tells apart."""
+OTHERS = 4
+"""Other vehicles in the input (the paper's scenarios have at most five boats)."""
+
+
+def option_input_size(obs_size: int) -> int:
+    """Length of a row of :func:`option_input` for a policy observation of ``obs_size``."""
+    return obs_size + 3 * OPTIONS + 2 + 3 * OTHERS
+
+
+def own_risks(s: Situation, rows: np.ndarray) -> np.ndarray:
+    """(R, 2) the completion test's two sums on each row's own map, as input (module docstring)."""
+    test, pad, (w, h) = s.completion, s.spec.pad, s.shape
+    out = np.zeros((rows.size, 2), dtype=np.float32)
+    water = s.water
+    for i, r in enumerate(rows):
+        t = s.belief_p[r, pad : pad + h, pad : pad + w][water]
+        prior = None if test.prior_map is None else test.prior_map[water]
+        f, m = sums(t, test, prior)
+        ratio = np.array([f / test.false_budget, m / test.missed_budget])
+        out[i] = np.clip(np.log10(np.maximum(ratio, 1e-12)), -RISK_CLIP, RISK_CLIP) / RISK_CLIP
+    return out
+
+
+def others_input(s: Situation, rows: np.ndarray) -> np.ndarray:
+    """(R, 3 OTHERS) every other known vehicle's offset over the area's longer side, nearest first."""
+    out = np.zeros((rows.size, OTHERS, 3), dtype=np.float32)
+    scale = float(max(s.shape))
+    for i, r in enumerate(rows):
+        known = s.swarm_known[r].copy()
+        known[s.vehicle[r]] = False
+        rel = (s.swarm_pos[r, known] - s.pos[r]).astype(np.float64)
+        order = np.argsort(np.hypot(rel[:, 0], rel[:, 1]), kind="stable")[:OTHERS]
+        out[i, : order.size, :2] = rel[order] / scale
+        out[i, : order.size, 2] = 1.0
+    return out.reshape(rows.size, -1)
+
+
+def option_input(
+    s: Situation, rows: np.ndarray, obs: np.ndarray, goals: np.ndarray, available: np.ndarray
+) -> np.ndarray:
+    """(R, option_input_size) float32 input rows for ``rows`` (R,) with policy observations
+    ``obs`` (R, obs_size), option ``goals`` (R, K, 2) and ``available`` (R, K)."""
+    from runtime.policies.options import option_gain, voronoi_need
+
+    r_s = s.spec.r_s
+    window = box_sum(voronoi_need(s, rows), max(1, r_s - 2))
+    gain = option_gain(window, s.pos[rows], goals, r_s)
+    length = np.abs(goals - s.pos[rows][:, None, :]).max(-1) / (max(OPTION_RANGES) * r_s)
+    parts = [
+        obs.astype(np.float32),
+        (np.log1p(gain / s.completion.max_missed) / GAIN_SCALE).astype(np.float32),
+        length.astype(np.float32),
+        available.astype(np.float32),
+        own_risks(s, rows),
+        others_input(s, rows),
+    ]
+    return np.ascontiguousarray(np.concatenate(parts, axis=1), dtype=np.float32)
