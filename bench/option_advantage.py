@@ -36,9 +36,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import machine
 
 from runtime.mission import episode_seed
-from runtime.options import GOAL_OPTIONS, RULE_OPTION, option_available, option_goals
+from runtime.options import GOAL_OPTIONS, RULE_OPTION
 from runtime.policies.base import Situation
-from runtime.policies.options import OptionPolicy, fly
+from runtime.policies.options import OptionPolicy
 from sim_bridge.batch import BatchCore
 from trainer.options_config import OptionTrainConfig
 
@@ -52,24 +52,19 @@ class BranchPolicy(OptionPolicy):
         self.k, self.v, self.branch = k, v, branch
         self.offered = np.ones(len(branch), dtype=bool)
 
-    def act(self, s: Situation) -> np.ndarray:
-        n = s.n_vehicles
-        if len(self.state.option) != len(s.pos):
-            self.state = self.state.empty(len(s.pos))
-        rule = self.rule.act(s)
-        force = (s.step == self.k) & (s.vehicle == self.v)
-        rows = np.flatnonzero(self.state.ended(s.pos, s.step) | force)
-        if rows.size:
-            goals = option_goals(s.pos[rows], s.shape, s.spec.r_s)
-            available = option_available(s.pos[rows], goals, s.water)
-            pick = np.full(rows.size, RULE_OPTION)
-            for i in np.flatnonzero(force[rows]):
-                j = self.branch[rows[i] // n]
-                if j >= 0:
-                    self.offered[rows[i] // n] = bool(available[i, j])
-                    pick[i] = j if available[i, j] else RULE_OPTION
-            self.state.begin(rows, pick, goals, s.pos[rows], s.step[rows], s.spec.r_s)
-        return fly(s, self.state, rule)
+    def due(self, s: Situation) -> np.ndarray:
+        self.force = (s.step == self.k) & (s.vehicle == self.v)
+        return super().due(s) | self.force
+
+    def choose(self, s: Situation, rows: np.ndarray, goals: np.ndarray, available: np.ndarray) -> np.ndarray:
+        pick = np.full(rows.size, RULE_OPTION)
+        for i in np.flatnonzero(self.force[rows]):
+            slot = rows[i] // s.n_vehicles
+            j = self.branch[slot]
+            if j >= 0:
+                self.offered[slot] = bool(available[i, j])
+                pick[i] = j if available[i, j] else RULE_OPTION
+        return pick
 
 
 def branch_times(core: BatchCore, e: int, k: int, v: int, streams: int) -> tuple[np.ndarray, np.ndarray]:

@@ -54,12 +54,16 @@ class OptionPolicy:
         which are ``available`` (R, K)."""
         raise NotImplementedError
 
+    def due(self, s: Situation) -> np.ndarray:
+        """(V,) which vehicles decide this step: those whose option ended."""
+        return self.state.ended(s.pos, s.step)
+
     def act(self, s: Situation) -> np.ndarray:
         v = len(s.pos)
         if len(self.state.option) != v:
             self.state = OptionState.empty(v)
         rule = self.rule.act(s)
-        rows = np.flatnonzero(self.state.ended(s.pos, s.step))
+        rows = np.flatnonzero(self.due(s))
         if rows.size:
             goals = option_goals(s.pos[rows], s.shape, s.spec.r_s)
             available = option_available(s.pos[rows], goals, s.water)
