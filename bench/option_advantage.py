@@ -15,11 +15,12 @@ completion time (positive: the option ends the mission sooner), its mean over th
 state, the noise a single return carries (the standard deviation of ``T(rule)`` over the
 streams). Printed: the distribution of the best option's advantage, of its paired standard
 error, the best option chosen on half the streams measured on the other half (the best of 24
-noisy means is biased upwards; the held-out figure is not), the share of states where an option beats the rule by more than 2 s.e., and the noise.
-Figures and the machine; nothing passes or fails.
+noisy means is biased upwards; the held-out figure is not), the share of states where an option
+beats the rule by more than 2 s.e., and the noise. Figures and the machine; nothing passes or
+fails. docs/results.md ("Over options") reports this run:
 
-    python bench/option_advantage.py --scenario paper-c2 --first-episode 900200 --episodes 8 \
-        --steps 0,100,200,260 --streams 4
+    python bench/option_advantage.py --scenario paper-c2 --first-episode 900200 --episodes 6 \
+        --steps 100,200,260 --streams 8
 """
 
 from __future__ import annotations
