@@ -30,8 +30,7 @@ from runtime.option_input import OTHERS
 from runtime.policies.finish import FinishPolicy
 from runtime.policies.options import GreedyOptionPolicy, OptionPolicy
 from sim_bridge.rollout import run_episodes
-from trainer.options_config import OptionTrainConfig
-from trainer.options_ddqn import LearnedOptionPolicy, greedy_options, new_network
+from trainer.options_ddqn import LearnedOptionPolicy, greedy_options, load_options, new_network
 
 
 class RandomOptionPolicy(OptionPolicy):
@@ -56,15 +55,6 @@ class NoOthersPolicy(LearnedOptionPolicy):
         return greedy_options(self.q, x, available, self.margin)
 
 
-def load(path: Path) -> tuple[OptionTrainConfig, torch.nn.Module]:
-    ck = torch.load(path, weights_only=False)
-    cfg = {**ck["config"], "scenarios": tuple(ck["config"]["scenarios"])}
-    tc = OptionTrainConfig(**cfg)
-    q = new_network(tc)
-    q.load_state_dict(ck["q"])
-    return tc, q.eval()
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("ckpt", type=Path)
@@ -74,7 +64,7 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args()
     torch.set_num_threads(2)
-    tc, q = load(a.ckpt)
+    tc, q = load_options(a.ckpt)
     cfg = tc.mission(a.scenario)
     episodes = list(range(a.first_episode, a.first_episode + a.episodes))
     rows = [

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from runtime.completion import sums
-from runtime.options import OPTION_RANGES, OPTIONS
+from runtime.options import OPTION_RANGES, OPTION_SLACK, OPTION_TURN, OPTIONS, RULE_OPTION
 from runtime.policies.base import Situation
 from runtime.policies.finish import box_sum
 
@@ -37,6 +37,23 @@ OTHERS = 4
 def option_input_size(obs_size: int) -> int:
     """Length of a row of :func:`option_input` for a policy observation of ``obs_size``."""
     return obs_size + 3 * OPTIONS + 2 + 3 * OTHERS
+
+
+def option_contract(obs_size: int) -> dict[str, object]:
+    """What a network over options was trained against: the option set and this input's layout.
+    An exported model carries it (``option_contract`` in its metadata) and a runtime whose
+    contract differs refuses the model: the same numbers would mean other options or inputs."""
+    return {
+        "options": OPTIONS,
+        "rule_option": RULE_OPTION,
+        "option_ranges": list(OPTION_RANGES),
+        "option_slack": OPTION_SLACK,
+        "option_turn": OPTION_TURN,
+        "gain_scale": GAIN_SCALE,
+        "risk_clip": RISK_CLIP,
+        "others": OTHERS,
+        "input_size": option_input_size(obs_size),
+    }
 
 
 def own_risks(s: Situation, rows: np.ndarray) -> np.ndarray:

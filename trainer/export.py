@@ -11,6 +11,13 @@ Q values of any magnitude would hold on one machine only. float32 carries about 
 1e-4 of the scale leaves room for the rounding of a few hundred terms per layer and still
 catches a wrong graph (a dropped bias or layer moves Q by far more). The chosen actions must
 agree wherever torch's best two allowed Q values are further apart than the tolerance.
+
+A checkpoint of the Double DQN over options (``trainer.options_ddqn``) exports the same way,
+with ``policy_kind`` ``options``: ``obs`` is then the option input
+(``runtime.option_input``), ``action_mask`` the offered options, and the graph lowers every
+goal option's value by the run's ``deviation_margin`` before it chooses (``q`` is the
+network's own); the metadata adds the option contract
+(``runtime.policies.onnx_options``).
 """
 
 from __future__ import annotations
@@ -30,13 +37,14 @@ from trainer.network import QNetwork
 
 
 class _Exported(nn.Module):
-    def __init__(self, net: QNetwork) -> None:
+    def __init__(self, net: QNetwork, penalty: torch.Tensor) -> None:
         super().__init__()
         self.net = net
+        self.register_buffer("penalty", penalty)
 
     def forward(self, obs: torch.Tensor, action_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         q = self.net(obs)
-        masked = torch.where(action_mask, q, torch.full_like(q, -1e30))
+        masked = torch.where(action_mask, q - self.penalty, torch.full_like(q, -1e30))
         return q, torch.argmax(masked, dim=1)
 
 
@@ -76,18 +84,53 @@ def export(
     atol: float = 1e-5,
     samples: int = 512,
 ) -> dict[str, str]:
-    """Export ``ckpt`` (the network of ``vehicle`` when each vehicle has its own) to ``out``."""
-    import onnx
-    import onnxruntime as ort
+    """Export ``ckpt`` (the network of ``vehicle`` when each vehicle has its own; a run over
+    options has one) to ``out``; return the metadata written, with the parity figures."""
+    from trainer.options_ddqn import is_option_checkpoint, load_options
 
+    if is_option_checkpoint(ckpt):
+        from runtime.option_input import option_contract
+        from runtime.options import OPTIONS, RULE_OPTION
+
+        if vehicle != 0:
+            raise ValueError(f"vehicle {vehicle} out of range: a run over options has one network")
+        otc, net = load_options(ckpt)
+        cfg = otc.mission(otc.scenarios[0])
+        penalty = torch.full((OPTIONS,), float(otc.deviation_margin))
+        penalty[RULE_OPTION] = 0.0
+        meta = metadata(dataclasses.asdict(otc), cfg.obs, cfg.sensor, cfg.fusion)
+        contract = option_contract(cfg.obs.size)
+        meta.update(policy_kind="options", option_contract=json.dumps(contract, sort_keys=True))
+        return write_onnx(
+            _Exported(net, penalty), contract["input_size"], OPTIONS, out, meta, rtol, atol, samples
+        )
     tc, q, _ = load_checkpoint(ckpt)
     if not 0 <= vehicle < len(q.nets):
         raise ValueError(f"vehicle {vehicle} out of range: the checkpoint has {len(q.nets)} network(s)")
-    net = q.nets[vehicle]
     cfg = tc.mission(tc.scenarios[0])
-    model = _Exported(net).eval()
-    dim = cfg.obs.size
-    ex_obs, ex_mask = torch.zeros(2, dim), torch.ones(2, 8, dtype=torch.bool)
+    meta = metadata(dataclasses.asdict(tc), cfg.obs, cfg.sensor, tc.fusion)
+    meta["policy_kind"] = "headings"
+    model = _Exported(q.nets[vehicle], torch.zeros(8))
+    return write_onnx(model, cfg.obs.size, 8, out, meta, rtol, atol, samples)
+
+
+def write_onnx(
+    model: _Exported,
+    dim: int,
+    k: int,
+    out: Path,
+    meta: dict[str, str],
+    rtol: float,
+    atol: float,
+    samples: int,
+) -> dict[str, str]:
+    """Write ``model`` (inputs of ``dim``, ``k`` choices) with ``meta`` to ``out`` and check
+    onnxruntime against torch on ``samples`` random inputs (module docstring)."""
+    import onnx
+    import onnxruntime as ort
+
+    model = model.eval()
+    ex_obs, ex_mask = torch.zeros(2, dim), torch.ones(2, k, dtype=torch.bool)
     out.parent.mkdir(parents=True, exist_ok=True)
     batch = torch.export.Dim("batch")
     program = torch.onnx.export(
@@ -101,23 +144,23 @@ def export(
     )
     program.save(str(out), external_data=False)
     proto = onnx.load(str(out))
-    meta = metadata(dataclasses.asdict(tc), cfg.obs, cfg.sensor, tc.fusion)
-    for k, v in meta.items():
-        proto.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
+    for key, v in meta.items():
+        proto.metadata_props.append(onnx.StringStringEntryProto(key=key, value=v))
     onnx.save(proto, str(out))
 
     rng = np.random.default_rng(0)
     obs = rng.uniform(-1, 1, size=(samples, dim)).astype(np.float32)
-    mask = rng.random((samples, 8)) < 0.5
-    mask[np.arange(samples), rng.integers(0, 8, samples)] = True
+    mask = rng.random((samples, k)) < 0.5
+    mask[np.arange(samples), rng.integers(0, k, samples)] = True
     with torch.no_grad():
         q_t, a_t = model(torch.from_numpy(obs), torch.from_numpy(mask))
+        ranked = (q_t - model.penalty).numpy()
     sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
     q_o, a_o = sess.run(["q", "action"], {"obs": obs, "action_mask": mask})
     q_t, a_t = q_t.numpy(), a_t.numpy()
     err = float(np.abs(q_o - q_t).max())
     tol = parity_tolerance(q_t, rtol, atol)
-    if err > tol or not _same_actions(q_t, mask, a_o, a_t, tol):
+    if err > tol or not _same_actions(ranked, mask, a_o, a_t, tol):
         out.unlink(missing_ok=True)
         raise ValueError(
             f"ONNX parity check failed: max |dQ| = {err:.3g} > {tol:.3g} (or actions differ); no model written"

@@ -290,6 +290,25 @@ def save(path: Path, q: QNetwork, target: QNetwork, opt, tc: OptionTrainConfig, 
     )
 
 
+def is_option_checkpoint(path: Path) -> bool:
+    """Whether ``path`` is a checkpoint of this trainer (its config has ``total_decisions``);
+    False for any other file, which the heading trainer's loader then judges."""
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+        return isinstance(ck, dict) and "total_decisions" in ck.get("config", {})
+    except Exception:  # torch raises many kinds for a file that is not a checkpoint
+        return False
+
+
+def load_options(path: Path) -> tuple[OptionTrainConfig, QNetwork]:
+    """(config, online network in eval mode) of a checkpoint of this trainer."""
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    tc = OptionTrainConfig(**{**ck["config"], "scenarios": tuple(ck["config"]["scenarios"])})
+    q = new_network(tc)
+    q.load_state_dict(ck["q"])
+    return tc, q.eval()
+
+
 def train(tc: OptionTrainConfig, out: Path, resume: Path | None = None, progress: bool = True) -> Path:
     """Train; write ``log.jsonl`` and checkpoints under ``out``; return the last checkpoint."""
     from tqdm import tqdm

@@ -3,6 +3,12 @@
 A model carries its observation contract in its metadata (spec version, window radii, sigma,
 summary flag, heading order, sensor model, fusion mode). :class:`OnnxPolicy` refuses, with one
 clear message, a model whose contract differs from the configuration it is asked to serve.
+
+A model's ``policy_kind`` says what its network chooses: ``headings`` (one of the eight moves a
+step; a model without the key is one) or ``options`` (a goal among ``runtime.options``, chosen
+when the last one ends: ``runtime.policies.onnx_options``). Both take ``obs`` and
+``action_mask`` and return ``q`` and ``action``; :func:`open_model` loads either, and the
+``ddqn`` policy runs whichever the file holds.
 """
 
 from __future__ import annotations
@@ -93,8 +99,59 @@ def check_contract(
         raise ValueError("model does not match this configuration: " + "; ".join(problems))
 
 
+KIND_KEY = "policy_kind"
+"""The metadata key naming what a model's network chooses (module docstring)."""
+KINDS = ("headings", "options")
+
+
+def model_kind(meta: dict[str, str]) -> str:
+    """``headings`` or ``options``: what the model of metadata ``meta`` chooses."""
+    kind = meta.get(KIND_KEY, "headings")
+    if kind not in KINDS:
+        raise ValueError(f"the model's {KIND_KEY} {kind!r} is none of {', '.join(KINDS)}")
+    return kind
+
+
+def open_model(model: str | Path | None) -> tuple[Path, object, dict[str, str]]:
+    """(path, onnxruntime session, metadata) of ``model`` (default :data:`DEFAULT_MODEL`); one
+    clear error for a missing file, a file onnxruntime cannot load or the wrong inputs."""
+    import onnxruntime as ort
+
+    path = Path(model) if model is not None else DEFAULT_MODEL
+    if not path.is_file():
+        named = (
+            " (named by $USV_SWARM_MODEL)"
+            if path == DEFAULT_MODEL and os.environ.get("USV_SWARM_MODEL")
+            else ""
+        )
+        raise FileNotFoundError(f"model file not found: {path}{named}")
+    try:
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = ort_threads()
+        session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own exception types for bad files
+        raise ValueError(f"{path}: not a loadable ONNX model ({exc.__class__.__name__})") from None
+    meta = dict(session.get_modelmeta().custom_metadata_map)
+    names = {i.name for i in session.get_inputs()}
+    if names != {"obs", "action_mask"}:
+        raise ValueError(f"{path}: expected inputs obs and action_mask, found {sorted(names)}")
+    try:
+        model_kind(meta)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    return path, session, meta
+
+
+def served_spec(path: Path, meta: dict[str, str], spec: ObsSpec | None) -> ObsSpec:
+    """``spec``, else the one the model's metadata names (a clear error if it is malformed)."""
+    try:
+        return spec or model_spec(meta)
+    except (TypeError, ValueError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: bad observation spec in the model's metadata ({exc})") from None
+
+
 class OnnxPolicy:
-    """Greedy masked DDQN policy from an exported ONNX file."""
+    """Greedy masked DDQN policy over headings from an exported ONNX file."""
 
     name = "ddqn"
 
@@ -105,30 +162,10 @@ class OnnxPolicy:
         sensor: SensorModel | None = None,
         fusion: str | None = None,
     ) -> None:
-        import onnxruntime as ort
-
-        self.path = Path(model) if model is not None else DEFAULT_MODEL
-        if not self.path.is_file():
-            named = (
-                " (named by $USV_SWARM_MODEL)"
-                if self.path == DEFAULT_MODEL and os.environ.get("USV_SWARM_MODEL")
-                else ""
-            )
-            raise FileNotFoundError(f"model file not found: {self.path}{named}")
-        try:
-            opts = ort.SessionOptions()
-            opts.intra_op_num_threads = ort_threads()
-            self.session = ort.InferenceSession(str(self.path), opts, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own exception types for bad files
-            raise ValueError(f"{self.path}: not a loadable ONNX model ({exc.__class__.__name__})") from None
-        self.meta = dict(self.session.get_modelmeta().custom_metadata_map)
-        names = {i.name for i in self.session.get_inputs()}
-        if names != {"obs", "action_mask"}:
-            raise ValueError(f"{self.path}: expected inputs obs and action_mask, found {sorted(names)}")
-        try:
-            self.spec = spec or model_spec(self.meta)
-        except (TypeError, ValueError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{self.path}: bad observation spec in the model's metadata ({exc})") from None
+        self.path, self.session, self.meta = open_model(model)
+        if model_kind(self.meta) != "headings":
+            raise ValueError(f"{self.path}: the model chooses {model_kind(self.meta)}, not headings")
+        self.spec = served_spec(self.path, self.meta, spec)
         check_contract(self.meta, self.spec, sensor, fusion)
         self._checked: tuple | None = None
 
@@ -146,7 +183,9 @@ class OnnxPolicy:
 def model_layout(spec: ObsSpec, model: str | Path | None) -> tuple[ObsSpec, dict[str, str]]:
     """``spec`` with the model's observation-layout fields (``LAYOUT_FIELDS``), and the
     model's metadata: how a mission adopts the layout a model was trained with. A bad file
-    raises OnnxPolicy's clear error; the radii are still checked when the policy is made."""
-    probe = OnnxPolicy(model)
-    layout = dataclasses.replace(spec, **{k: getattr(probe.spec, k) for k in LAYOUT_FIELDS})
-    return layout, probe.meta
+    raises open_model's clear error; the radii are still checked when the policy is made."""
+    path, _, meta = open_model(model)
+    theirs = served_spec(path, meta, None)
+    check_contract(meta, theirs, None, None)
+    layout = dataclasses.replace(spec, **{k: getattr(theirs, k) for k in LAYOUT_FIELDS})
+    return layout, meta

@@ -7,16 +7,27 @@ another), so the imports run one way: ``base`` <- policies <- ``registry``.
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
 from runtime.policies.base import POLICY_NAMES, Policy, RandomPolicy
 from runtime.policies.coverage import CoveragePolicy
 from runtime.policies.finish import FinishPolicy
 from runtime.policies.lawnmower import LawnmowerPolicy
 from runtime.policies.lookagain import LookAgainPolicy
-from runtime.policies.onnx import OnnxPolicy
+from runtime.policies.onnx import OnnxPolicy, model_kind, open_model
+from runtime.policies.onnx_options import OnnxOptionPolicy
 from runtime.policies.options import GreedyOptionPolicy
 from runtime.policies.probsweep import ProbabilitySweepPolicy
 from runtime.policies.revisit import RevisitPolicy
+
+
+def onnx_policy(model: str | Path | None = None, **kwargs: object) -> Policy:
+    """The ``ddqn`` policy: an exported network over headings or over options, whichever the
+    model file holds (its ``policy_kind``)."""
+    _, _, meta = open_model(model)
+    cls = OnnxOptionPolicy if model_kind(meta) == "options" else OnnxPolicy
+    return cls(model, **kwargs)
+
 
 REGISTRY: dict[str, Callable[..., Policy]] = {
     "random": RandomPolicy,
@@ -27,7 +38,7 @@ REGISTRY: dict[str, Callable[..., Policy]] = {
     "finish": FinishPolicy,
     "probsweep": ProbabilitySweepPolicy,
     "greedy": GreedyOptionPolicy,
-    "ddqn": OnnxPolicy,
+    "ddqn": onnx_policy,
 }
 if tuple(REGISTRY) != POLICY_NAMES:  # the CLI's help lists POLICY_NAMES without importing this
     raise ImportError(

@@ -49,16 +49,40 @@ def test_lockstep_swarm_reproduces_the_simulator_exactly(tmp_path, policy, episo
         episode=episode,
         overrides={"fusion": "evidence", "protocol": protocol},
     )
-    result = launch(cfg, router=False, out=tmp_path, progress=False)
+    assert_lockstep(cfg, tmp_path)
+
+
+def assert_lockstep(cfg: SwarmConfig, out) -> dict:
+    """Run ``cfg`` as a swarm of processes and as one simulated episode: the same outcome."""
+    result = launch(cfg, router=False, out=out, progress=False)
     sim, traj = simulate(cfg)
     assert result["steps"] == int(sim["steps"][0])
     assert result["search_time"] == int(sim["search_time"][0])
     assert result["found"] == bool(sim["found"][0]) and result["exact"] == bool(sim["exact"][0])
     assert result["field_time"] == int(sim["field_time"][0])
     assert result["field_success"] == bool(sim["field_success"][0])
-    assert np.array_equal(swarm_traj(tmp_path), traj)
+    assert np.array_equal(swarm_traj(out), traj)
     assert result["agent_exit_codes"] == [0, 0, 0]
-    assert (tmp_path / "episode.png").stat().st_size > 1000
+    assert (out / "episode.png").stat().st_size > 1000
+    return result
+
+
+def test_lockstep_agents_hold_and_fly_the_options_of_an_exported_option_model(tmp_path):
+    from tests.trainer.option_models import gain_checkpoint
+    from trainer.export import export
+
+    gain_checkpoint(tmp_path / "o.pt")
+    export(tmp_path / "o.pt", tmp_path / "o.onnx")
+    cfg = SwarmConfig(
+        mission="opt",
+        scenario="small",
+        policy="ddqn",
+        model=str(tmp_path / "o.onnx"),
+        episode=5,
+        overrides={"fusion": "evidence", "protocol": "field"},
+    )
+    result = assert_lockstep(cfg, tmp_path / "run")
+    assert result["field_success"]
 
 
 def test_swarm_with_a_separate_router_completes(tmp_path):

@@ -1,0 +1,43 @@
+"""A network over options made by hand, exported: a model whose choices depend on its input.
+
+An untrained network's values hardly move with its input (it takes one option everywhere);
+this one's goal-option values are the option input's gain block and the rule option's a
+constant, so it flies towards need and falls back on the finish rule where little is left:
+it finishes the small scenario's field missions with a mix of both kinds of option.
+"""
+
+from pathlib import Path
+
+import torch
+
+from runtime.options import OPTIONS, RULE_OPTION
+from trainer.options_config import OptionTrainConfig
+from trainer.options_ddqn import new_network, save
+
+RULE_VALUE = 0.4
+"""The rule option's value: about 70 % of the small scenario's decisions take a goal option."""
+
+
+def gain_network(tc: OptionTrainConfig, rule_value: float = RULE_VALUE) -> torch.nn.Module:
+    q = new_network(tc)
+    obs = tc.mission(tc.scenarios[0]).obs.size
+    first, second, last = q.net[0], q.net[2], q.net[-1]
+    with torch.no_grad():
+        for layer in (first, second, last):
+            layer.weight.zero_()
+            layer.bias.zero_()
+        for k in range(OPTIONS):
+            first.weight[k, obs + k] = 1.0  # the gain of option k (runtime.option_input)
+            second.weight[k, k] = 1.0
+            last.weight[k, k] = 1.0
+        last.weight[RULE_OPTION].zero_()
+        last.bias[RULE_OPTION] = rule_value
+    return q.eval()
+
+
+def gain_checkpoint(path: Path, **config: object) -> tuple[OptionTrainConfig, torch.nn.Module]:
+    """Write a checkpoint of :func:`gain_network` for the small scenario to ``path``."""
+    tc = OptionTrainConfig(scenarios=("small",), hidden=32, **config)
+    q = gain_network(tc)
+    save(path, q, q, torch.optim.Adam(q.parameters()), tc, {"decisions": 0, "grad_steps": 0, "episode": 0})
+    return tc, q
