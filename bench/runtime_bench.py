@@ -35,7 +35,7 @@ from runtime.grid import allowed_mask
 from runtime.mapstate import VehicleMap
 from runtime.mission import scenario
 from runtime.net import session
-from runtime.observe import block_uncertainty, observe, pad_map
+from runtime.observe import observe, pad_map
 from runtime.policies import make_policy
 from runtime.policies.base import Situation
 from runtime.policies.onnx import DEFAULT_MODEL
@@ -77,9 +77,6 @@ def bench_tick(ticks: int) -> dict[str, list[float]]:
         mask = allowed_mask(pos, head, mc.width, mc.height)
         swarm = np.array([[x, y], [x + 3, y], [x, y + 4], [0, 0], [99, 99]])
         belief_p = pad_map(vm.logodds[None], pad, 0.0)
-        block = (
-            block_uncertainty(vm.logodds[None], mc.sensor, mc.obs.blocks) if mc.obs.global_summary else None
-        )
         obs = observe(
             belief_p,
             inside_p,
@@ -90,7 +87,6 @@ def bench_tick(ticks: int) -> dict[str, list[float]]:
             np.array([[False, True, True, True, True]]),
             mc.obs,
             mc.sensor,
-            block_eta=block,
             shape=(mc.width, mc.height),
             progress=np.array([k / mc.k_max]),
         )

@@ -17,7 +17,7 @@ from runtime.avoid import collision_rule, rule_applies
 from runtime.grid import M, allowed_mask, nearest_allowed
 from runtime.mapstate import VehicleMap
 from runtime.mission import MissionConfig
-from runtime.observe import block_uncertainty, observe, pad_map
+from runtime.observe import observe, pad_map
 from runtime.policies import Policy, Situation
 
 NO_POSE = -(10**6)
@@ -58,9 +58,6 @@ def decide(
     others = view.known & (np.arange(mc.n_vehicles) != me)
 
     def observation() -> np.ndarray:
-        block = (
-            block_uncertainty(vmap.logodds[None], mc.sensor, mc.obs.blocks) if mc.obs.global_summary else None
-        )
         return observe(
             belief_p,
             inside_p,
@@ -71,7 +68,6 @@ def decide(
             others[None],
             mc.obs,
             mc.sensor,
-            block_eta=block,
             shape=(mc.width, mc.height),
             progress=np.array([step / mc.k_max]),
         )

@@ -11,9 +11,7 @@ For vehicle ``i`` at ``(x_i, y_i)``, square windows centred on it, each side ``2
 * d-map (``R_d``, 9 x 9): 1 on the cells of other vehicles strictly within ``R_d``;
 * the current heading, one-hot (8).
 
-With ``global_summary`` on (a flag, off by default: the paper-faithful input stays the
-default) two ``G x G`` planes follow: the block-averaged uncertainty of the vehicle's whole
-map and a one-hot of the block the vehicle is in. With ``multiscale`` on, the multi-scale
+With ``multiscale`` on, the multi-scale
 egocentric view of the whole map, the nearest neighbours' offsets and the mission's progress
 ``k / k_max`` come last (``runtime.multiscale``): the shipped network's input.
 
@@ -28,13 +26,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from runtime.belief import SensorModel, scaled, uncertainty
+from runtime.belief import SensorModel, scaled
 from runtime.grid import M
 from runtime.multiscale import SIZE as MULTISCALE_SIZE
 from runtime.multiscale import multiscale
 
 OBS_SPEC_VERSION = 1
-LAYOUT_FIELDS = ("global_summary", "blocks", "multiscale")
+LAYOUT_FIELDS = ("multiscale",)
 """The ObsSpec fields a model brings with it (``runtime.policies.onnx.model_layout``); the
 others (radii, sigma) belong to the mission and must agree with the model."""
 
@@ -53,16 +51,12 @@ class ObsSpec:
     """Danger radius: d-map half-width + 1."""
     sigma_c: float = 2.0
     """Standard deviation, in cells, of each neighbour's Gaussian in the c-map."""
-    global_summary: bool = False
-    """Append the coarse whole-map summary (block uncertainty + own block)."""
     multiscale: bool = False
     """Append the multi-scale egocentric view, the nearest neighbours' offsets and the
     mission's progress k / k_max (``runtime.multiscale``)."""
-    blocks: int = 8
-    """G: the summary's blocks per side."""
 
     def __post_init__(self) -> None:
-        for name in ("r_s", "r_c", "r_o", "r_d", "blocks"):
+        for name in ("r_s", "r_c", "r_o", "r_d"):
             if getattr(self, name) < 1:
                 raise ValueError(f"ObsSpec.{name} must be >= 1, got {getattr(self, name)}")
         if self.sigma_c <= 0:
@@ -81,9 +75,6 @@ class ObsSpec:
             "d": self.side(self.r_d) ** 2,
             "heading": M,
         }
-        if self.global_summary:
-            p["global_eta"] = self.blocks**2
-            p["global_pos"] = self.blocks**2
         if self.multiscale:
             p["multiscale"] = MULTISCALE_SIZE
         return p
@@ -205,7 +196,6 @@ def observe(
     rel_valid: np.ndarray,
     spec: ObsSpec,
     sensor: SensorModel,
-    block_eta: np.ndarray | None = None,
     shape: tuple[int, int] | None = None,
     progress: np.ndarray | None = None,
 ) -> np.ndarray:
@@ -215,9 +205,8 @@ def observe(
     real cells; obstacle_p: (Hp, Wp), (V, Hp, Wp) or (E, Hp, Wp) bool, True on obstacles and
     outside cells ((E, Hp, Wp): each map shared by V / E consecutive vehicles, one episode's swarm);
     pos (V, 2), heading (V,); rel (V, K, 2) offsets of other vehicles from each vehicle and
-    rel_valid (V, K) which of them exist. block_eta (V, G, G) mean uncertainty per block and
-    shape (W, H) of the area are needed only with ``spec.global_summary``; shape and progress
-    (V,) ``k / k_max`` only with ``spec.multiscale``.
+    rel_valid (V, K) which of them exist. The shape (W, H) of the area and progress (V,)
+    ``k / k_max`` are needed only with ``spec.multiscale``.
     """
     nv, _, wp = belief_p.shape
     pad = spec.pad
@@ -259,34 +248,9 @@ def observe(
 
     parts.append(_HEADING_ONE_HOT[np.asarray(heading)])
 
-    if spec.global_summary:
-        if block_eta is None or shape is None:
-            raise ValueError("global_summary needs block_eta and shape")
-        g = spec.blocks
-        parts.append(block_eta.reshape(nv, g * g).astype(np.float32))
-        bx = pos[:, 0] * g // shape[0]
-        by = pos[:, 1] * g // shape[1]
-        parts.append(np.eye(g * g, dtype=np.float32)[by * g + bx])
     if spec.multiscale:
         if shape is None or progress is None:
             raise ValueError("multiscale needs shape and progress")
         t = belief_p[:, pad : pad + shape[1], pad : pad + shape[0]]
         parts.append(multiscale(t, pos, rel, rel_valid & near_c, progress, spec.r_c, sensor))
     return np.concatenate(parts, axis=1)
-
-
-def block_index(width: int, height: int, blocks: int) -> np.ndarray:
-    """(H, W) index of the summary block each cell belongs to (row-major, G x G)."""
-    bx = np.arange(width) * blocks // width
-    by = np.arange(height) * blocks // height
-    return by[:, None] * blocks + bx[None, :]
-
-
-def block_uncertainty(t: np.ndarray, sensor: SensorModel, blocks: int) -> np.ndarray:
-    """(..., G, G) mean uncertainty per block of unpadded maps ``t`` (..., H, W)."""
-    h, w = t.shape[-2:]
-    idx = block_index(w, h, blocks).ravel()
-    eta = uncertainty(t, sensor).reshape(-1, h * w)
-    sums = np.stack([np.bincount(idx, weights=row, minlength=blocks**2) for row in eta])
-    counts = np.bincount(idx, minlength=blocks**2)
-    return (sums / counts).reshape((*t.shape[:-2], blocks, blocks))

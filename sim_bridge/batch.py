@@ -356,10 +356,6 @@ class BatchCore:
                 )
         else:
             rel = pos[:, None, :, :] - pos[:, :, None, :]
-            block_eta = None
-            if cfg.obs.global_summary:
-                g = cfg.obs.blocks
-                block_eta = (self.beliefs.eta_blocks[ix] / self.beliefs.block_cells).reshape(b * n, g, g)
             obs = observe(
                 self.beliefs.logodds[ix].reshape(b * n, self.Hp, self.Wp),
                 self.inside_p,
@@ -370,7 +366,6 @@ class BatchCore:
                 self.others_rows[: b * n],
                 cfg.obs,
                 cfg.sensor,
-                block_eta=block_eta,
                 shape=(cfg.width, cfg.height),
                 progress=np.repeat(self.steps[ix], n) / cfg.k_max,
             )

@@ -20,8 +20,11 @@ import numpy as np
 from runtime.belief import from_counts
 from runtime.fusion import consensus_fuse, consensus_weights, neighbours
 from runtime.mission import MissionConfig
-from runtime.observe import block_index, pad_map
 from runtime.stationmap import PACKED_INC
+
+BLOCKS = 8
+"""A whole map's uncertainty (``Beliefs.recount``) is summed in float64 block by block,
+BLOCKS x BLOCKS blocks of the area, then over the blocks."""
 
 
 class VehicleRows(NamedTuple):
@@ -41,19 +44,16 @@ class Beliefs:
 
     def __init__(self, cfg: MissionConfig, batch: int, target_flat: np.ndarray) -> None:
         self.cfg, self.B, self.N = cfg, batch, cfg.n_vehicles
-        sp, sensor, p = cfg.obs, cfg.sensor, cfg.obs.pad
+        sensor, p = cfg.sensor, cfg.obs.pad
         self.pad, self.Hp, self.Wp = p, cfg.height + 2 * p, cfg.width + 2 * p
         self.P = self.Hp * self.Wp
         self.thr = np.float32(sensor.threshold)
         self.qh, self.qm = np.float32(sensor.q_hit), np.float32(sensor.q_miss)
         self.neg_beta = np.float32(-sensor.beta_eta)
-        self.G2 = sp.blocks**2
-        blk = block_index(cfg.width, cfg.height, sp.blocks)
-        self.block_p = pad_map(blk, p, 0).ravel()
-        self.block_cells = np.bincount(blk.ravel(), minlength=self.G2).astype(np.float64)
+        # a whole map's uncertainty is summed block by block (BLOCKS x BLOCKS), then the blocks
         self.block_starts = (
-            np.flatnonzero(np.diff(blk[:, 0], prepend=-1)),
-            np.flatnonzero(np.diff(blk[0, :], prepend=-1)),
+            np.unique(np.arange(cfg.height) * BLOCKS // cfg.height, return_index=True)[1],
+            np.unique(np.arange(cfg.width) * BLOCKS // cfg.width, return_index=True)[1],
         )
         self.target_flat = target_flat  # (B, P) the core's truth: rewards on true targets only
         B, N, P = batch, self.N, self.P
@@ -65,7 +65,6 @@ class Beliefs:
             # cnt[b, i, j]: what holder i knows of source j's own counts ([b, i, i]: its own).
             self.cnt = np.zeros((B, N, N, P), dtype=np.int32)
             self.tot = np.zeros((B, N, P), dtype=np.int32)
-        self.eta_blocks = np.zeros((B, N, self.G2))
         self.eta_sum = np.zeros((B, N))
         self.eta_sensed = np.zeros((B, N))  # eta_sum after own sensing, before fusion
         self.n_declared = np.zeros((B, N), dtype=np.int64)
@@ -83,7 +82,6 @@ class Beliefs:
         if self.cfg.fusion == "evidence":
             self.cnt[b] = 0
             self.tot[b] = 0
-        self.eta_blocks[b] = self.block_cells
         self.eta_sum[b] = self.cfg.cells
         self.n_declared[b] = 0
         self.n_unresolved[b] = self.cfg.cells
@@ -169,9 +167,6 @@ class Beliefs:
         abs_old *= beta
         deta = np.exp(abs_new, out=abs_new) - np.exp(abs_old, out=abs_old)
         self.eta_sum.reshape(-1)[veh] += deta.sum(-1, dtype=np.float64)
-        if self.cfg.obs.global_summary:  # per-block sums cost a scatter-add: only when observed
-            bins = veh[:, None] * self.G2 + self.block_p[cells]
-            np.add.at(self.eta_blocks.reshape(-1), bins.ravel(), deta.ravel().astype(np.float64))
 
     def decode(self, packed: np.ndarray) -> np.ndarray:
         return from_counts(packed & 0xFFFF, packed >> 16, self.cfg.sensor)
@@ -260,5 +255,4 @@ class Beliefs:
         eta = np.exp(np.float32(-cfg.sensor.beta_eta) * np.abs(plane))
         ys, xs = self.block_starts
         sums = np.add.reduceat(np.add.reduceat(eta, ys, axis=-2, dtype=np.float64), xs, axis=-1)
-        self.eta_blocks[b] = sums.reshape(b.size, self.N, self.G2)
-        self.eta_sum[b] = self.eta_blocks[b].sum(-1)
+        self.eta_sum[b] = sums.reshape(b.size, self.N, -1).sum(-1)

@@ -2,8 +2,7 @@
 policy inputs bound to one core's arrays.
 
 The observation kernel builds ``runtime.observe.observe``'s layout for every vehicle of the
-chosen episodes in one call, value for value (the c-map's Gaussians from the same table, the
-block summary divided as numpy divides it).
+chosen episodes in one call, value for value (the c-map's Gaussians from the same table).
 """
 
 from __future__ import annotations
@@ -32,15 +31,14 @@ from sim_bridge.kernel_data import (
 
 
 @_jit
-def observation_rows(idx, pos, head, T, inside_p, obst_p, thr, geo, eta_blocks, block_cells, out, clip):
+def observation_rows(idx, pos, head, T, inside_p, obst_p, thr, geo, out, clip):
     """``runtime.observe.observe`` for every vehicle of episodes ``idx``, rows ``k * N + i``;
     with ``clip``, the c-map's sums are clipped at 1 (the observation space's bound)."""
-    pad, wp, w_off, o_off, gauss, blocks = geo.pad, geo.wp, geo.w_off, geo.o_off, geo.gauss, geo.blocks
+    pad, wp, w_off, o_off, gauss = geo.pad, geo.wp, geo.w_off, geo.o_off, geo.gauss
     r_c2, r_d2, half_c, half_d = geo.r_c2, geo.r_d2, geo.half_c, geo.half_d
     n = pos.shape[1]
     sw, sc, so, sd = w_off.size, (2 * half_c + 1) ** 2, o_off.size, (2 * half_d + 1) ** 2
     side_c, side_d = 2 * half_c + 1, 2 * half_d + 1
-    g2 = blocks * blocks
     obst_f = obst_p.reshape(obst_p.shape[0], -1)
     for kk in range(idx.size):
         b = idx[kk]
@@ -69,15 +67,7 @@ def observation_rows(idx, pos, head, T, inside_p, obst_p, thr, geo, eta_blocks, 
                     row[q] = min(row[q], np.float32(1.0))
             for q in range(so):
                 row[sw + sc + q] = np.float32(obst_f[b, centre + o_off[q]])
-            base = sw + sc + so + sd
-            row[base + head[b, i]] = 1.0
-            if blocks:
-                base += 8
-                for q in range(g2):
-                    row[base + q] = np.float32(eta_blocks[b, i, q] / block_cells[q])
-                bx = pos[b, i, 0] * blocks // geo.width
-                by = pos[b, i, 1] * blocks // geo.height
-                row[base + g2 + by * blocks + bx] = 1.0
+            row[sw + sc + so + sd + head[b, i]] = 1.0
 
 
 @_jit
@@ -96,7 +86,6 @@ def advance_observed(
     inside_p,
     obst_p,
     obs_geo,
-    block_cells,
     obs,
     clip,
 ):
@@ -112,8 +101,6 @@ def advance_observed(
         obst_p,
         st.thr,
         obs_geo,
-        st.eta_blocks,
-        block_cells,
         obs,
         clip,
     )
@@ -170,12 +157,9 @@ class CompiledCore:
             n_declared=core.beliefs.n_declared,
             n_unresolved=core.beliefs.n_unresolved,
             eta_sum=core.beliefs.eta_sum,
-            eta_blocks=core.beliefs.eta_blocks,
-            block_p=core.beliefs.block_p,
             thr=core.beliefs.thr,
             true_only=bool(cfg.rewards.true_targets_only),
             count_unresolved=bool(core.beliefs.count_unresolved),
-            summary=bool(sp.global_summary),
             q_hit=core.beliefs.qh,
             q_miss=core.beliefs.qm,
             neg_beta=core.beliefs.neg_beta,
@@ -255,15 +239,12 @@ class CompiledCore:
             half_c=int(sp.r_c) - 1,
             half_d=int(sp.r_d) - 1,
             gauss=_gauss_patches(sp.r_c, float(sp.sigma_c)),
-            blocks=sp.blocks if sp.global_summary else 0,
-            width=cfg.width,
-            height=cfg.height,
         )
         self.obs_size = sp.size - sp.parts.get("multiscale", 0)
         self._out: tuple | None = None  # the last outputs' kernel views (``_outputs``)
         self.calls = {f.__name__: Bound(f) for f in (advance, advance_observed, step, observation_rows)}
         self.state = (self.geo, self.st, self.motion)  # the kernels' first structures, in order
-        self.obs_inputs = (core.episodes_all, inside, core.obst_p, self.obs_geo, core.beliefs.block_cells)
+        self.obs_inputs = (core.episodes_all, inside, core.obst_p, self.obs_geo)
         self.fused = not sp.multiscale  # the multi-scale view is numpy's: not in the step's call
         n, s, p = core.N, core.disc.size, core.P
         i64 = np.int64
@@ -357,8 +338,6 @@ class CompiledCore:
             core.obst_p,
             core.beliefs.thr,
             self.obs_geo,
-            core.beliefs.eta_blocks,
-            core.beliefs.block_cells,
             out,
             clip,
         )

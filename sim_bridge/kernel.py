@@ -167,9 +167,6 @@ def _absorb(b, i, j, cells, delta, n_cells, st, deta, touched, n_touched):
             st.n_unresolved[b, i] += np.int64(abs(new) < thr) - np.int64(abs(old) < thr)
         deta[s] = np.float64(eta_after - _decode(before, lut, st)[1])
     st.eta_sum[b, i] += pairwise_sum(deta, 0, n_cells)
-    if st.summary:
-        for s in range(n_cells):
-            st.eta_blocks[b, i, st.block_p[cells[s]]] += deta[s]
     return n_touched
 
 

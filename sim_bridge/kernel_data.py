@@ -44,12 +44,9 @@ class BeliefArrays(NamedTuple):
     n_declared: np.ndarray
     n_unresolved: np.ndarray
     eta_sum: np.ndarray
-    eta_blocks: np.ndarray
-    block_p: np.ndarray
     thr: np.float32
     true_only: bool  # rewards count crossings on true targets only
     count_unresolved: bool  # the field protocol reads n_unresolved
-    summary: bool  # the global summary reads eta_blocks
     q_hit: np.float32
     q_miss: np.float32
     neg_beta: np.float32
@@ -159,6 +156,3 @@ class ObsGeometry(NamedTuple):
     half_c: int  # half side of the c-map
     half_d: int  # half side of the d-map
     gauss: np.ndarray  # the c-map's Gaussian patch per relative position
-    blocks: int  # the global summary's blocks per side (0: none)
-    width: int
-    height: int

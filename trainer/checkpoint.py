@@ -47,11 +47,8 @@ def load_checkpoint(path: Path) -> tuple[TrainConfig, VehicleQ, dict]:
         raise
     except Exception as exc:  # torch raises many kinds for a file that is not a checkpoint
         raise ValueError(f"{path}: not a usv-swarm training checkpoint ({exc.__class__.__name__})") from None
-    # the planner-prior fields of older runs load when the prior was off
-    if config.get("prior") or config.get("prior_bonus") or config.get("proposal_bonus"):
-        raise ValueError(
-            f"{path}: trained with the planner prior {config.get('prior')!r}, which this version does not run"
-        )
+    # fields of features this version no longer has are dropped: a run that used one has a
+    # network of another input width, refused below
     known = {f.name for f in dataclasses.fields(TrainConfig)}
     try:
         tc = TrainConfig(
@@ -60,7 +57,11 @@ def load_checkpoint(path: Path) -> tuple[TrainConfig, VehicleQ, dict]:
     except Exception as exc:  # torch raises many kinds for a file that is not a checkpoint
         raise ValueError(f"{path}: not a usv-swarm training checkpoint ({exc.__class__.__name__})") from None
     q = tc.q_network()
-    q.load_state_dict(ck["q"])
+    try:
+        q.load_state_dict(ck["q"])
+    except RuntimeError as exc:  # another shape: trained on an input this version does not build
+        first = str(exc).strip().splitlines()[-1].strip()
+        raise ValueError(f"{path}: its network does not fit this version's observation ({first})") from None
     return tc, q, ck
 
 

@@ -7,10 +7,8 @@ Algorithm 1). Actions are masked everywhere: in epsilon-greedy choice (random ac
 uniform over the allowed headings) and in the Double-DQN target's argmax. Steps the collision
 rule took over are not stored: the policy did not choose them. Time-limit ends bootstrap
 (truncation is not termination) unless ``timeout_terminal``; success and collision ends do
-not. With ``decision_steps`` a transition runs from one step with a choice to the next
-(``trainer.replay``); with ``n_step`` each transition carries n steps of reward. With
-``demo_policy`` a hand rule plays a share of the episodes (demonstrations), and ``demo_margin``
-adds DQfD's large-margin loss on its moves.
+not. Each step is one transition (``trainer.replay``); decisions over longer spans are the
+options trainer's (``trainer.options_ddqn``).
 
 The network and its greedy policy live in ``trainer.network``, checkpoints and resume in
 ``trainer.checkpoint``, ``log.csv`` and its curve in ``trainer.training_log``; this module holds
@@ -31,14 +29,12 @@ import torch.nn.functional as F
 from torch import nn
 
 from runtime.mission import MissionConfig, episode_seed, scenario
-from runtime.policies.registry import make_policy
 from sim_bridge.batch import BatchCore
 from trainer.checkpoint import restore, save_checkpoint
 from trainer.network import QPolicy, VehicleQ, masked_argmax
-from trainer.replay import ReplayBuffer, Transitions, check_n_step
+from trainer.replay import ReplayBuffer, transitions
 from trainer.training_log import open_log, plot_training_curve
 
-DEMO_MARGIN = 0.8  # DQfD's (Hester et al. 2018)
 TRAIN_EPISODES_FROM = 1_000_000  # training episodes never overlap evaluation's 0..K-1
 HELD_OUT_FROM = 900_000  # held-out episodes for the evaluations during training
 
@@ -51,8 +47,6 @@ class TrainConfig:
     """Training scenarios, stepped in turn (a mix generalises across N, m and obstacles)."""
     fusion: str = "evidence"
     """Fusion mode of the training missions."""
-    global_summary: bool = False
-    """Add the coarse whole-map summary to the observation (off = paper-faithful input)."""
     multiscale: bool = False
     """Add the multi-scale egocentric view, neighbours' offsets and k / k_max (runtime.multiscale)."""
     true_target_reward: bool = False
@@ -82,13 +76,6 @@ class TrainConfig:
     """End a mission that reaches k_max with targets left as a termination (no bootstrap): the
     mission does end there, a failure. Off = a time-limit truncation, which bootstraps, as the
     observation holds no clock (the paper's k_max then costs the policy nothing)."""
-    decision_steps: bool = False
-    """Store only the steps where the policy had a choice (two or more allowed headings), each
-    running to the vehicle's next choice with the discounted reward summed and gamma^k as its
-    discount (semi-MDP Q-learning, trainer/replay.py); off = every step the policy chose."""
-    n_step: int = 1
-    """Steps of reward in each transition before it bootstraps (n-step returns,
-    trainer/replay.py); 1 = one-step Q-learning."""
     tau: float = 1.0
     """Target network update rate (1 = hard copy)."""
     target_network_frequency: int = 1_000
@@ -98,8 +85,7 @@ class TrainConfig:
     gradient_steps: int = 2
     """Gradient steps per update."""
     train_frequency: int = 1
-    """Batched environment steps (of one core) between updates (with ``decision_steps`` far fewer
-    transitions arrive per step: a larger value keeps the replay ratio down)."""
+    """Batched environment steps (of one core) between updates."""
     start_e: float = 1.0
     """Initial exploration rate."""
     end_e: float = 0.05
@@ -126,15 +112,6 @@ class TrainConfig:
     """torch CPU threads."""
     extra: dict = field(default_factory=dict)
     """MissionConfig overrides for the training missions (e.g. {"k_max": 300})."""
-    demo_policy: str = ""
-    """A hand rule (a ``--policy`` name, e.g. ``revisit``) that plays a share of the training
-    episodes, its moves stored like the network's ('' = none): demonstrations (DQfD)."""
-    demo_share: float = 0.0
-    """Share of new training episodes the demonstrator plays at the start, falling linearly to 0
-    with epsilon's schedule (``exploration_fraction``)."""
-    demo_margin: float = 0.0
-    """Weight of the large-margin loss on demonstrated moves (DQfD's J_E, margin
-    ``DEMO_MARGIN``): the demonstrated heading's Q above every other allowed one's."""
 
     def __post_init__(self) -> None:
         if min(self.total_steps, self.num_envs, self.batch_size, self.train_frequency) < 1:
@@ -145,23 +122,12 @@ class TrainConfig:
             raise ValueError("at least one training scenario")
         if not 0 <= self.gamma < 1:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
-        check_n_step(self.n_step, self.decision_steps)
         if min(self.uncertainty_reward, self.time_reward) < 0:
             raise ValueError("uncertainty_reward and time_reward must be >= 0")
-        if not 0 <= self.demo_share <= 1 or self.demo_margin < 0:
-            raise ValueError("need 0 <= demo_share <= 1 and demo_margin >= 0")
-        if bool(self.demo_policy) != (self.demo_share > 0):
-            raise ValueError("a demonstrator needs demo_share > 0, and demo_share a demo_policy")
-        if self.demo_policy:
-            make_policy(self.demo_policy)  # an unknown name: one clear error here
 
     def mission(self, name: str) -> MissionConfig:
         base = scenario(name, fusion=self.fusion, **self.extra)
-        obs = dataclasses.replace(
-            base.obs,
-            global_summary=self.global_summary,
-            multiscale=self.multiscale,
-        )
+        obs = dataclasses.replace(base.obs, multiscale=self.multiscale)
         rewards = dataclasses.replace(
             base.rewards,
             true_targets_only=self.true_target_reward,
@@ -188,24 +154,13 @@ def ddqn_target(
     discount: float | torch.Tensor,
 ) -> torch.Tensor:
     """Double DQN: the online network picks the next action, the target network values it.
-    ``discount`` is gamma, or each transition's gamma^k (``trainer.replay``)."""
+    ``discount`` is gamma, or each transition's gamma^tau (an option's, ``trainer.options_ddqn``)."""
     return (
         reward
         + discount
         * (1.0 - done)
         * q_target_next.gather(1, masked_argmax(q_online_next, next_mask)[:, None])[:, 0]
     )
-
-
-def margin_loss(
-    q_all: torch.Tensor, action: torch.Tensor, mask: torch.Tensor, demo: torch.Tensor
-) -> torch.Tensor:
-    """DQfD's large-margin loss over a batch: for each demonstrated move (``demo`` 1),
-    ``max_a [Q(s, a) + DEMO_MARGIN * (a != a_E)] - Q(s, a_E)`` over the allowed headings, 0 once
-    the demonstrated heading leads every other by the margin; the mean over the batch."""
-    lead = q_all + DEMO_MARGIN * (1.0 - F.one_hot(action, q_all.shape[1]).to(q_all.dtype))
-    best = lead.masked_fill(~mask, float("-inf")).max(1).values
-    return ((best - q_all.gather(1, action[:, None])[:, 0]) * demo).mean()
 
 
 def terminal_ends(ended: np.ndarray, timed_out: np.ndarray, timeout_terminal: bool) -> np.ndarray:
@@ -279,18 +234,7 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
     ahead: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(cores)
     for core in cores:
         core.reset(new_episodes(core.B))
-    # the demonstrator's episodes (DQfD): one rule per core, asked on every step while it may
-    # play, so that its plans (strips, waypoints) follow every episode of the core
-    demos = [make_policy(tc.demo_policy) for _ in cores] if tc.demo_policy else None
-
-    def demo_share() -> float:
-        return linear_schedule(tc.demo_share, 0.0, tc.exploration_fraction * tc.total_steps, state["step"])
-
-    played = [rng.random(core.B) < demo_share() if demos else np.zeros(core.B, dtype=bool) for core in cores]
     returns = [np.zeros((core.B, core.N)) for core in cores]
-    open_rows = [
-        Transitions(core.B * core.N, obs_dim, tc.gamma, tc.decision_steps, tc.n_step) for core in cores
-    ]
     finished: list[float] = []
     rb = ReplayBuffer(tc.buffer_size, obs_dim)
     log_path = out / "log.csv"
@@ -315,9 +259,7 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
                 ).numpy()
             explore = rng.random(len(obs)) < eps
             rand = np.argmax(rng.random(mask.shape) * mask, axis=1)
-            action, shown = np.where(explore, rand, greedy), np.repeat(played[c], core.N)
-            if demos is not None and (shown.any() or demo_share() > 0):
-                action = np.where(shown, demos[c].act(core.situation()), action)
+            action = np.where(explore, rand, greedy)
             step_out = core.step(action.reshape(core.B, core.N))
             reset = bool(step_out.ended.any())
             next_obs, next_mask = vehicle_rows(core)
@@ -326,7 +268,7 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
             timed_out = (core.steps >= core.cfg.k_max) & (core.found_step < 0) & ~core.collided
             terminal = np.repeat(terminal_ends(step_out.ended, timed_out, tc.timeout_terminal), core.N)
             rb.add(
-                open_rows[c].step(
+                transitions(
                     obs,
                     mask,
                     step_out.taken.ravel(),
@@ -335,10 +277,8 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
                     stepped,
                     next_obs,
                     next_mask,
-                    np.repeat(step_out.ended, core.N),
                     terminal,
                     vid,
-                    shown,
                 )
             )
             returns[c] += step_out.reward
@@ -347,8 +287,6 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
             returns[c][ended] = 0.0
             if ended.size:
                 core.reset(new_episodes(ended.size), index=ended)
-                if demos is not None:
-                    played[c][ended] = rng.random(ended.size) < demo_share()
             n_new = int(stepped.sum())
             state["step"] += n_new
             bar.update(n_new)
@@ -363,13 +301,10 @@ def train(tc: TrainConfig, out: Path, resume: Path | None = None, progress: bool
                             b["next_mask"],
                             b["reward"],
                             b["done"],
-                            b["discount"],
+                            tc.gamma,
                         )
-                    q_all = q(b["obs"], b["vehicle"])
-                    q_taken = q_all.gather(1, b["action"][:, None])[:, 0]
+                    q_taken = q(b["obs"], b["vehicle"]).gather(1, b["action"][:, None])[:, 0]
                     loss = F.smooth_l1_loss(q_taken, y)
-                    if tc.demo_margin > 0:
-                        loss = loss + tc.demo_margin * margin_loss(q_all, b["action"], b["mask"], b["demo"])
                     opt.zero_grad()
                     loss.backward()
                     nn.utils.clip_grad_norm_(q.parameters(), 10.0)

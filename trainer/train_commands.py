@@ -18,7 +18,6 @@ from runtime.commandline import (
     clean_errors,
 )
 from runtime.fusion import FUSION_MODES
-from runtime.policies.base import POLICY_NAMES
 from trainer.options_config import OptionTrainConfig
 
 
@@ -47,12 +46,6 @@ def resume_option(text: str) -> Callable:
     default="evidence",
     show_default=True,
     help="Fusion of the training missions (the model carries it; the runtime must match).",
-)
-@click.option(
-    "--global-summary/--no-global-summary",
-    default=False,
-    show_default=True,
-    help="Add the coarse map summary.",
 )
 @click.option(
     "--multiscale/--no-multiscale",
@@ -117,38 +110,6 @@ def resume_option(text: str) -> Callable:
     help="A mission that reaches k_max unfinished ends as a failure (no bootstrap), not a truncation.",
 )
 @click.option(
-    "--decision-steps",
-    is_flag=True,
-    help="Learn from the steps with a choice only, each running to the vehicle's next choice (semi-MDP).",
-)
-@click.option(
-    "--n-step",
-    default=1,
-    show_default=True,
-    type=click.IntRange(min=1),
-    help="Steps of reward per transition before it bootstraps (n-step returns).",
-)
-@click.option(
-    "--demo-policy",
-    type=click.Choice([n for n in POLICY_NAMES if n not in ("random", "ddqn")]),
-    default=None,
-    help="A hand rule that plays a share of the training episodes (demonstrations, DQfD).",
-)
-@click.option(
-    "--demo-share",
-    default=0.0,
-    show_default=True,
-    type=click.FloatRange(0, 1),
-    help="Share of new episodes the demonstrator plays at first, falling to 0 with epsilon.",
-)
-@click.option(
-    "--demo-margin",
-    default=0.0,
-    show_default=True,
-    type=click.FloatRange(min=0),
-    help="Weight of the large-margin loss pulling the demonstrated heading's Q above the others'.",
-)
-@click.option(
     "--learning-starts",
     default=20_000,
     show_default=True,
@@ -202,7 +163,6 @@ def train(
     steps: int,
     out: Path,
     fusion: str,
-    global_summary: bool,
     multiscale: bool,
     true_target_reward: bool,
     uncertainty_reward: float,
@@ -214,11 +174,6 @@ def train(
     gradient_steps: int,
     gamma: float,
     timeout_terminal: bool,
-    decision_steps: bool,
-    n_step: int,
-    demo_policy: str | None,
-    demo_share: float,
-    demo_margin: float,
     learning_starts: int,
     train_frequency: int,
     per_vehicle: bool,
@@ -246,7 +201,6 @@ def train(
             scenarios=names,
             total_steps=steps,
             fusion=fusion,
-            global_summary=global_summary,
             multiscale=multiscale,
             true_target_reward=true_target_reward,
             uncertainty_reward=uncertainty_reward,
@@ -257,12 +211,7 @@ def train(
             exploration_fraction=exploration_fraction,
             gradient_steps=gradient_steps,
             gamma=gamma,
-            decision_steps=decision_steps,
-            n_step=n_step,
             timeout_terminal=timeout_terminal,
-            demo_policy=demo_policy or "",
-            demo_share=demo_share,
-            demo_margin=demo_margin,
             learning_starts=learning_starts,
             train_frequency=train_frequency,
             shared=not per_vehicle,

@@ -56,13 +56,9 @@ DEFAULT_MODEL = Path(os.environ.get("USV_SWARM_MODEL") or shipped_models() / "dd
 
 
 def model_spec(meta: dict[str, str]) -> ObsSpec:
-    """The ObsSpec a model's metadata names. Keys of a planner prior (fields of models that
-    chose between planner proposals) load when the prior is off, and are refused when on."""
+    """The ObsSpec a model's metadata names. Keys this version does not know are dropped; a
+    model whose input needed one has another ``obs_size``, which :func:`check_contract` refuses."""
     fields = json.loads(meta.get("obs_spec", "{}") or "{}")
-    if fields.get("prior"):
-        raise ValueError(
-            f"the model needs the planner prior {fields['prior']!r}, which this version does not run"
-        )
     known = {f.name for f in dataclasses.fields(ObsSpec)}
     return ObsSpec(**{k: v for k, v in fields.items() if k in known})
 
@@ -86,6 +82,8 @@ def check_contract(
         theirs = model_spec.get(k, defaults[k])
         if theirs != v:
             problems.append(f"{k} = {theirs!r} in the model, {v!r} here")
+    if meta.get("obs_size", str(spec.size)) != str(spec.size):
+        problems.append(f"observation size {meta.get('obs_size')} in the model, {spec.size} here")
     if meta.get("heading_order") != ",".join(HEADING_NAMES):
         problems.append(f"heading order {meta.get('heading_order')!r}")
     if sensor is not None:

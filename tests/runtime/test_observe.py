@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from runtime.belief import SensorModel, scaled
-from runtime.observe import ObsSpec, block_uncertainty, observe, pad_map
+from runtime.observe import ObsSpec, observe, pad_map
 
 S = SensorModel()
 
@@ -23,7 +23,6 @@ def one_vehicle(pos, others=(), heading=2, w=20, h=20, obstacles=None, spec=None
         np.ones(rel.shape[:2], dtype=bool),
         spec,
         S,
-        block_eta=block_uncertainty(t[None], S, spec.blocks) if spec.global_summary else None,
         shape=(w, h),
     )[0]
     parts, i = {}, 0
@@ -37,7 +36,6 @@ def test_layout_sizes():
     spec = ObsSpec()
     assert spec.parts == {"w": 169, "c": 289, "o": 25, "d": 81, "heading": 8}
     assert spec.size == 572
-    assert ObsSpec(global_summary=True).size == 572 + 128
 
 
 def test_w_map_is_the_scaled_belief_around_the_vehicle_and_plus_one_outside():
@@ -75,12 +73,9 @@ def test_d_and_c_maps_show_neighbours():
     assert p["c"].sum() == 0.0
 
 
-def test_heading_one_hot_and_global_summary():
-    spec = ObsSpec(global_summary=True, blocks=4)
-    _, p = one_vehicle((17, 2), heading=5, spec=spec)
+def test_heading_one_hot():
+    _, p = one_vehicle((17, 2), heading=5)
     assert p["heading"].tolist() == [0, 0, 0, 0, 0, 1, 0, 0]
-    assert p["global_pos"].reshape(4, 4)[0, 3] == 1.0 and p["global_pos"].sum() == 1.0
-    assert ((p["global_eta"] > 0) & (p["global_eta"] <= 1)).all()
 
 
 def test_obstacle_maps_shared_by_a_swarm_equal_one_map_per_vehicle():

@@ -34,17 +34,13 @@ STATE = (
     "complete_step",
     "field_success",
 )
-STATS = ("beliefs.eta_sum", "beliefs.eta_blocks", "eta_prev", "eta_hist")
-
-
-def _summary(cfg):
-    return dataclasses.replace(cfg, obs=dataclasses.replace(cfg.obs, global_summary=True))
+STATS = ("beliefs.eta_sum", "eta_prev", "eta_hist")
 
 
 CASES = {
     "paper-c2": scenario("paper-c2", fusion="evidence"),
     "small, obstacles": scenario("small", fusion="evidence"),
-    "summary, 3 targets": _summary(scenario("paper-t4", fusion="evidence")),
+    "3 targets": scenario("paper-t4", fusion="evidence"),
     "multi-scale view": dataclasses.replace(
         scenario("paper-t5", fusion="evidence"),
         obs=dataclasses.replace(scenario("paper-t5").obs, multiscale=True),

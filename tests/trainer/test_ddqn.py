@@ -15,7 +15,7 @@ from runtime.policies.registry import make_policy
 from sim_bridge.batch import BatchCore
 from sim_bridge.rollout import run_episodes
 from trainer.checkpoint import load_checkpoint
-from trainer.ddqn import DEMO_MARGIN, TrainConfig, ddqn_target, margin_loss, terminal_ends, train
+from trainer.ddqn import TrainConfig, ddqn_target, terminal_ends, train
 from trainer.export import export
 from trainer.network import QPolicy, VehicleQ, masked_argmax
 
@@ -32,7 +32,7 @@ def test_double_dqn_target_by_hand():
     # row 0: online picks action 1, target values it at 20 -> 1 + 0.5 * 20 (not max 30: double DQN)
     # row 1: terminal -> just the reward
     assert torch.allclose(y, torch.tensor([11.0, -1.0]))
-    # a decision-step transition brings its own gamma^k: row 0 ran 3 steps at gamma 0.5
+    # an option's transition brings its own gamma^tau: row 0 ran 3 steps at gamma 0.5
     y = ddqn_target(q_online_next, q_target_next, mask, reward, done, discount=torch.tensor([0.125, 0.5]))
     assert torch.allclose(y, torch.tensor([1.0 + 0.125 * 20, -1.0]))
 
@@ -140,8 +140,8 @@ def test_export_parity_metadata_and_contract(trained, tmp_path):
     assert pol.meta["heading_order"] == "E,NE,N,NW,W,SW,S,SE"
     with pytest.raises(ValueError, match="r_s"):
         OnnxPolicy(path, spec=ObsSpec(r_s=6))
-    with pytest.raises(ValueError, match="global_summary"):
-        OnnxPolicy(path, spec=ObsSpec(global_summary=True))
+    with pytest.raises(ValueError, match="r_c"):
+        OnnxPolicy(path, spec=ObsSpec(r_c=8))
     with pytest.raises(ValueError, match="fusion"):
         OnnxPolicy(path, fusion="consensus" if tc.fusion == "evidence" else "evidence")
     with pytest.raises(ValueError, match="version"):
@@ -190,8 +190,6 @@ SMALL = {"k_max": 200, "width": 40, "height": 40, "n_vehicles": 2}
 
 
 def test_the_uncertainty_reward_weight_reaches_the_missions_and_their_rewards():
-    from runtime.mission import episode_seed
-    from sim_bridge.batch import BatchCore
 
     paid = []
     for weight in (1.0, 0.0):
@@ -231,8 +229,6 @@ def test_the_uncertainty_reward_weight_reaches_the_missions_and_their_rewards():
 
 
 def test_the_time_reward_weight_reaches_the_final_reward_of_a_found_mission():
-    from runtime.mission import episode_seed
-    from runtime.policies.registry import make_policy
     from sim_bridge.batch import BatchCore
     from sim_bridge.rewards import time_reward
 
@@ -253,53 +249,6 @@ def test_the_time_reward_weight_reaches_the_final_reward_of_a_found_mission():
     assert per_weight > 0
     with pytest.raises(ValueError, match="time_reward"):
         TrainConfig(time_reward=-0.1)
-
-
-def test_the_margin_loss_by_hand():
-    q = torch.tensor([[1.0, 2.0, 0.5, 9.0] + [0.0] * 4, [3.0, 1.0, 0.0, 0.0] + [0.0] * 4] * 2)
-    mask = torch.zeros(4, 8, dtype=torch.bool)
-    mask[:, :3] = True  # heading 3 (Q 9) is not allowed: it is no rival
-    action, demo = torch.tensor([0, 0, 0, 0]), torch.tensor([1.0, 1.0, 0.0, 0.0])
-    # row 0: the rival 2 + margin beats the demonstrated 1 -> 1 + margin; row 1: 3 leads 1 + margin
-    # by more than the margin -> 0; rows 2, 3 were not demonstrated
-    assert margin_loss(q, action, mask, demo).item() == pytest.approx((1.0 + DEMO_MARGIN) / 4)
-
-
-def _agreement(q: VehicleQ, tc: TrainConfig, rule: str) -> float:
-    """Share of the steps with a choice, over 16 held-out episodes the rule plays, where the
-    network's greedy heading is the rule's."""
-    core, pol = BatchCore(tc.mission("small"), 16), make_policy(rule)
-    core.reset([episode_seed("small", e) for e in range(900_000, 900_016)])
-    same = n = 0
-    while not core.done.all():
-        s = core.situation()
-        move = pol.act(s)
-        with torch.no_grad():
-            greedy = masked_argmax(
-                q(torch.from_numpy(s.policy_input()), torch.zeros(len(move), dtype=torch.int64)),
-                torch.from_numpy(s.mask),
-            ).numpy()
-        live = np.repeat(~core.done, core.N) & (s.mask.sum(1) >= 2)
-        same, n = same + int((greedy == move)[live].sum()), n + int(live.sum())
-        core.step(move.reshape(core.B, core.N))
-    return same / n
-
-
-def test_demonstrations_teach_the_network_the_demonstrators_moves(tmp_path):
-    # the lawnmower plays every episode at first (its share falls to 0 at 4000 of 8000 steps)
-    # and the margin loss pulls its headings ahead: measured agreement 0.83-0.84 over training
-    # seeds 1..3, against 0.38-0.41 without demonstrations (AMD EPYC); 0.65 and +0.2 leave room
-    plain = _tiny_config(2)
-    shown = _tiny_config(2, demo_policy="lawnmower", demo_share=1.0, demo_margin=1.0)
-    a = [
-        _agreement(load_checkpoint(train(tc, tmp_path / n, progress=False))[1], tc, "lawnmower")
-        for tc, n in ((plain, "plain"), (shown, "shown"))
-    ]
-    assert a[1] > 0.65 and a[1] > a[0] + 0.2, a
-    with pytest.raises(ValueError, match="demo_share"):
-        TrainConfig(demo_policy="lawnmower")
-    with pytest.raises(ValueError, match="unknown policy"):
-        TrainConfig(demo_policy="lawnmover", demo_share=0.5)
 
 
 def test_gamma_and_the_multiscale_view_reach_the_missions_and_bad_values_are_refused():
@@ -339,7 +288,9 @@ def test_a_multiscale_model_exports_and_plays_the_same_moves_under_onnxruntime(t
     assert np.array_equal(a["search_time"], b["search_time"]) and np.array_equal(a["steps"], b["steps"])
 
 
-def test_metadata_and_checkpoints_of_planner_prior_models_load_only_with_the_prior_off(trained, tmp_path):
+def test_metadata_and_checkpoints_of_features_this_version_lacks_load_only_where_the_input_fits(
+    trained, tmp_path
+):
     import json
 
     from runtime.policies.onnx import model_spec
@@ -353,16 +304,28 @@ def test_metadata_and_checkpoints_of_planner_prior_models_load_only_with_the_pri
     check_contract({**meta, "obs_spec": json.dumps(spec)}, ObsSpec(), None, None)
     with pytest.raises(ValueError, match="multiscale"):
         check_contract({**meta, "obs_spec": json.dumps(spec)}, ObsSpec(multiscale=True), None, None)
-    off = {**meta, "obs_spec": json.dumps({**spec, "prior": "", "confirm_t": 3.5, "edge_lane": 0})}
+    # a field this version lacks is dropped; where it changed the input, the size tells
+    off = {**meta, "obs_spec": json.dumps({**spec, "global_summary": False, "blocks": 8})}
     assert model_spec(off) == ObsSpec()
-    with pytest.raises(ValueError, match="planner prior 'lawnmower-revisit'"):
-        model_spec({**meta, "obs_spec": json.dumps({**spec, "prior": "lawnmower-revisit"})})
+    check_contract(off, model_spec(off), None, None)
+    on = {
+        **off,
+        "obs_spec": json.dumps({**spec, "global_summary": True}),
+        "obs_size": str(ObsSpec().size + 128),
+    }
+    with pytest.raises(
+        ValueError, match=f"observation size {ObsSpec().size + 128} in the model, {ObsSpec().size} here"
+    ):
+        check_contract(on, model_spec(on), None, None)
     ck = torch.load(final, weights_only=False)
     old = tmp_path / "old.pt"
-    torch.save({**ck, "config": {**ck["config"], "prior": "", "proposal_bonus": 0.0, "edge_lane": 0}}, old)
+    torch.save(
+        {**ck, "config": {**ck["config"], "n_step": 1, "demo_policy": "", "global_summary": False}}, old
+    )
     assert load_checkpoint(old)[0] == tc
-    torch.save({**ck, "config": {**ck["config"], "prior": "lawnmower-revisit", "proposal_bonus": 1.0}}, old)
-    with pytest.raises(ValueError, match="planner prior"):
+    wide = {k: torch.cat([v, v[:, :128]], 1) if k.endswith("net.0.weight") else v for k, v in ck["q"].items()}
+    torch.save({**ck, "q": wide, "config": {**ck["config"], "global_summary": True}}, old)
+    with pytest.raises(ValueError, match="does not fit this version's observation"):
         load_checkpoint(old)
 
 
