@@ -33,6 +33,7 @@ from runtime.observe import pad_map
 from runtime.peer import Peer
 from runtime.policies import make_policy
 from runtime.policies.onnx import model_layout
+from runtime.policies.options import held_goal
 from runtime.swarm_config import SwarmConfig
 
 RESEND_CMD_S = 1.0
@@ -143,6 +144,7 @@ class Agent:
                 msg.step,
                 time.monotonic(),
             )
+            peer.goal = body["goal"]
         elif msg.type == MsgType.SCAN and src == self.me:
             if msg.body["r_s"] != self.mc.obs.r_s or len(msg.body["z"]) != len(self.map.disc_dx):
                 self.counters.drop("shape")
@@ -226,7 +228,9 @@ class Agent:
         # a lost boat holds its cell (the world holds it; a stopped bridge leaves it holding): its
         # last pose stays known however old (no step waits for it), and the rule keeps clear of it
         known = (ages <= max_age) | (np.arange(n) == self.me) | (~alive & has_pose)
-        return SwarmView(pos=pos, heading=heading, known=known, alive=alive)
+        goal = np.array([p.goal[1:] if p.goal is not None else (NO_POSE, NO_POSE) for p in self.peers])
+        goal_known = known & np.array([p.goal is not None for p in self.peers])
+        return SwarmView(pos=pos, heading=heading, known=known, alive=alive, goal=goal, goal_known=goal_known)
 
     def decide(self, step: int, now: float) -> int:
         """The heading for step + 1 (``runtime.decide``, from this boat's view and fused map)."""
@@ -313,9 +317,7 @@ class Agent:
             for j in new:
                 self.peers[j].fused_map = self.peers[j].map_step
             self.map.fuse_consensus({j: self.peers[j].logodds for j in new})
-        heading = decide(
-            self.mc, self.policy, self.me, self.view(k, now), self.map, self.inside_p, k, self.rng
-        )
+        heading = self.decide(k, now)
         self.last_cmd = codec.encode_cmd(
             self.mid,
             self.me,
@@ -324,6 +326,7 @@ class Agent:
             heading,
             self.map.complete(int(self.mc.field_tolerance * self.mc.cells), self.mc.water),
             self.map.declared_cells(),
+            held_goal(self.policy),
         )
         pubs["cmd"].put(self.last_cmd)
         self.cmd_at = now

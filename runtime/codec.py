@@ -138,11 +138,39 @@ def _bits(a: np.ndarray) -> bytes:
     return np.packbits(np.asarray(a, dtype=bool).ravel(), bitorder="little").tobytes()
 
 
+GOAL = struct.Struct("<Bii")
+"""The trailer of a POSE or CMD whose vehicle flies an option: its index, its goal cell x, y."""
+
+Goal = tuple[int, int, int]  # (option, x, y): the option a vehicle flies and its goal cell
+
+
+def _goal_of(p: bytes, at: int, shape: tuple[int, int] | None) -> Goal | None:
+    """The goal trailer of payload ``p`` from offset ``at`` (None where the payload ends there)."""
+    if len(p) == at:
+        return None
+    option, x, y = GOAL.unpack_from(p, at)
+    if shape is not None and not (0 <= x < shape[1] and 0 <= y < shape[0]):
+        raise DecodeError("shape", "goal outside the area")
+    return option, x, y
+
+
 def encode_pose(
-    mission: int, vehicle: int, seq: int, step: int, x: int, y: int, heading: int, collided: bool
+    mission: int,
+    vehicle: int,
+    seq: int,
+    step: int,
+    x: int,
+    y: int,
+    heading: int,
+    collided: bool,
+    goal: Goal | None = None,
 ) -> bytes:
-    return _header(MsgType.POSE, mission, vehicle, seq, step) + struct.pack(
-        "<iiBB", x, y, heading, int(collided)
+    """The vehicle's cell, heading and collision flag; ``goal``: the option it flies, as its
+    last command said (the world or its bridge relays it)."""
+    return (
+        _header(MsgType.POSE, mission, vehicle, seq, step)
+        + struct.pack("<iiBB", x, y, heading, int(collided))
+        + (GOAL.pack(*goal) if goal else b"")
     )
 
 
@@ -165,14 +193,23 @@ def encode_scan(
 
 
 def encode_cmd(
-    mission: int, vehicle: int, seq: int, step: int, heading: int, complete: bool, declared: np.ndarray
+    mission: int,
+    vehicle: int,
+    seq: int,
+    step: int,
+    heading: int,
+    complete: bool,
+    declared: np.ndarray,
+    goal: Goal | None = None,
 ) -> bytes:
-    """The heading for step ``step``, the map-complete flag and the declared cells (flat y*W+x)."""
+    """The heading for step ``step``, the map-complete flag, the declared cells (flat y*W+x)
+    and, for a vehicle that flies an option, the option and its goal."""
     d = np.asarray(declared, dtype=U32)
     return (
         _header(MsgType.CMD, mission, vehicle, seq, step)
         + struct.pack("<BBI", heading, int(complete), d.size)
         + d.tobytes()
+        + (GOAL.pack(*goal) if goal else b"")
     )
 
 
@@ -335,12 +372,12 @@ def _decode(
     p = data[HEADER.size : len(data) - SIGNATURE if flags & SIGNED else None]
     msg = Message(mtype, mis, veh, seq, step)
     if mtype == MsgType.POSE:
-        if len(p) != 10:
+        if len(p) not in (10, 10 + GOAL.size):
             raise DecodeError("payload", "pose length")
-        x, y, h, flags = struct.unpack("<iiBB", p)
+        x, y, h, flags = struct.unpack_from("<iiBB", p)
         if h >= 8:
             raise DecodeError("payload", "heading")
-        msg.body = {"x": x, "y": y, "heading": h, "collided": bool(flags & 1)}
+        msg.body = {"x": x, "y": y, "heading": h, "collided": bool(flags & 1), "goal": _goal_of(p, 10, shape)}
     elif mtype == MsgType.SCAN:
         x, y, r_s, r_o, nz, no = struct.unpack_from("<iiBBHH", p)
         bz, bo = (nz + 7) // 8, (no + 7) // 8
@@ -351,12 +388,17 @@ def _decode(
         msg.body = {"x": x, "y": y, "r_s": r_s, "r_o": r_o, "z": z, "obstacles": o}
     elif mtype == MsgType.CMD:
         h, complete, n = struct.unpack_from("<BBI", p)
-        if h >= 8 or len(p) != 6 + 4 * n:
+        if h >= 8 or len(p) not in (6 + 4 * n, 6 + 4 * n + GOAL.size):
             raise DecodeError("payload", "cmd")
-        declared = np.frombuffer(p[6:], dtype=U32).astype(np.int64)
+        declared = np.frombuffer(p[6 : 6 + 4 * n], dtype=U32).astype(np.int64)
         if shape is not None and (declared >= shape[0] * shape[1]).any():
             raise DecodeError("shape", "declared cell outside the area")
-        msg.body = {"heading": h, "complete": bool(complete), "declared": declared}
+        msg.body = {
+            "heading": h,
+            "complete": bool(complete),
+            "declared": declared,
+            "goal": _goal_of(p, 6 + 4 * n, shape),
+        }
     elif mtype in (MsgType.MAP_KEY, MsgType.MAP_DELTA):
         msg.body = _decode_map(mtype, p, shape)
     else:

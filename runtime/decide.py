@@ -37,6 +37,10 @@ class SwarmView:
     """(N,) its pose counts: fresh, its own, or a lost boat's last (a lost boat holds its cell)."""
     alive: np.ndarray
     """(N,) its liveliness token is held (its own always)."""
+    goal: np.ndarray
+    """(N, 2) each vehicle's option goal as its latest pose relayed it (``NO_POSE`` where none)."""
+    goal_known: np.ndarray
+    """(N,) a goal was heard and the vehicle's pose counts."""
 
 
 def decide(
@@ -89,6 +93,8 @@ def decide(
         observation=observation,
         swarm_alive=view.alive[None],
         completion=mc.completion,
+        swarm_goal=view.goal[None],
+        swarm_goal_known=view.goal_known[None],
     )
     a = nearest_allowed(policy.act(s), mask, head)
     rows = np.flatnonzero(view.known)  # the rule sees the vehicles whose poses count

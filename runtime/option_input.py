@@ -12,9 +12,13 @@ same numbers:
   length in steps over the longest option's, and whether it is offered;
 * the completion test on the boat's own map: ``log10`` of its two sums over their budgets,
   clipped to ``+-RISK_CLIP`` and scaled to ``+-1`` (what is still needed, as this boat sees it);
-* every other vehicle it knows of, nearest first, ``OTHERS`` of them: offset over the area's
-  longer side and 1 (zeros where there are fewer): the rules use every pose, whatever the
-  range, and so does this input.
+* every other vehicle it knows of, nearest first, ``OTHERS`` of them: its offset over the
+  area's longer side and 1, then its option's goal as an offset on the same scale and 1 where
+  one was heard (zeros where there are fewer vehicles or no goal): the rules use every pose,
+  whatever the range, and so does this input. A boat hears another's goal in that boat's poses
+  (the world or its bridge relays the option its last command named, docs/protocol.md), so at
+  a decision of step ``k`` it holds the goals chosen up to step ``k - 1``; the simulator
+  builds the same from the policy's own state (``runtime.policies.options.with_goals``).
 """
 
 from __future__ import annotations
@@ -32,11 +36,13 @@ RISK_CLIP = 3.0
 """Orders of magnitude of the two sums over their budgets the input tells apart."""
 OTHERS = 4
 """Other vehicles in the input (the paper's scenarios have at most five boats)."""
+OTHER_FIELDS = 6
+"""Numbers per other vehicle: its offset and 1, its goal's offset and 1 (module docstring)."""
 
 
 def option_input_size(obs_size: int) -> int:
     """Length of a row of :func:`option_input` for a policy observation of ``obs_size``."""
-    return obs_size + 3 * OPTIONS + 2 + 3 * OTHERS
+    return obs_size + 3 * OPTIONS + 2 + OTHER_FIELDS * OTHERS
 
 
 def option_contract(obs_size: int) -> dict[str, object]:
@@ -52,6 +58,7 @@ def option_contract(obs_size: int) -> dict[str, object]:
         "gain_scale": GAIN_SCALE,
         "risk_clip": RISK_CLIP,
         "others": OTHERS,
+        "other_fields": OTHER_FIELDS,
         "input_size": option_input_size(obs_size),
     }
 
@@ -71,16 +78,23 @@ def own_risks(s: Situation, rows: np.ndarray) -> np.ndarray:
 
 
 def others_input(s: Situation, rows: np.ndarray) -> np.ndarray:
-    """(R, 3 OTHERS) every other known vehicle's offset over the area's longer side, nearest first."""
-    out = np.zeros((rows.size, OTHERS, 3), dtype=np.float32)
+    """(R, OTHER_FIELDS OTHERS) every other known vehicle's offset over the area's longer side,
+    nearest first, and its goal's (``s`` needs the goals: ``runtime.policies.options.with_goals``)."""
+    if s.swarm_goal is None or s.swarm_goal_known is None:
+        raise ValueError("the option input needs the vehicles' goals (runtime.policies.options.with_goals)")
+    out = np.zeros((rows.size, OTHERS, OTHER_FIELDS), dtype=np.float32)
     scale = float(max(s.shape))
     for i, r in enumerate(rows):
         known = s.swarm_known[r].copy()
         known[s.vehicle[r]] = False
-        rel = (s.swarm_pos[r, known] - s.pos[r]).astype(np.float64)
-        order = np.argsort(np.hypot(rel[:, 0], rel[:, 1]), kind="stable")[:OTHERS]
-        out[i, : order.size, :2] = rel[order] / scale
-        out[i, : order.size, 2] = 1.0
+        j = np.flatnonzero(known)
+        rel = (s.swarm_pos[r, j] - s.pos[r]).astype(np.float64)
+        j = j[np.argsort(np.hypot(rel[:, 0], rel[:, 1]), kind="stable")[:OTHERS]]
+        heard = s.swarm_goal_known[r, j]
+        out[i, : j.size, :2] = (s.swarm_pos[r, j] - s.pos[r]) / scale
+        out[i, : j.size, 2] = 1.0
+        out[i, : j.size, 3:5] = np.where(heard[:, None], (s.swarm_goal[r, j] - s.pos[r]) / scale, 0.0)
+        out[i, : j.size, 5] = heard
     return out.reshape(rows.size, -1)
 
 

@@ -13,6 +13,7 @@ class Peer(HeldMap):
     """What this agent knows of another vehicle: its map stream (``HeldMap``), pose and life."""
 
     pose: tuple[int, int, int] | None = None
+    goal: tuple[int, int, int] | None = None  # (option, x, y) its latest pose relayed, if any
     pose_step: int = -1
     heard: float = 0.0
     fused_map: int = -1  # consensus out of lock-step: the step of its map last fused (each once)

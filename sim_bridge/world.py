@@ -47,6 +47,8 @@ class World:
         self.truth = sample_world(self.mc, self.rng)
         n = self.mc.n_vehicles
         self.pos, self.head = self.truth.starts.copy(), self.truth.headings.copy()
+        # each vehicle's option as its last command said, relayed in its poses (none before one)
+        self.goal: list[codec.Goal | None] = [None] * self.mc.n_vehicles
         self.disc_size = len(disc_cells(self.mc.obs.r_s)[0])
         self.step = 0
         self.alive = np.zeros(n, dtype=bool)
@@ -118,7 +120,9 @@ class World:
             x, y = (int(c) for c in self.pos[i])
             self.seq += 1
             pubs["pose"][i].put(
-                codec.encode_pose(self.mid, i, self.seq, k, x, y, int(self.head[i]), bool(hit[i]))
+                codec.encode_pose(
+                    self.mid, i, self.seq, k, x, y, int(self.head[i]), bool(hit[i]), self.goal[i]
+                )
             )
             if u is None:
                 continue
@@ -259,6 +263,7 @@ class World:
         for v, c in self.cmds.items():
             a = int(nearest_allowed(np.array([c["heading"]]), mask[v : v + 1], self.head[v : v + 1])[0])
             new[v], head[v] = move(self.pos[v], np.array(a)), a
+            self.goal[v] = c["goal"]
         hit = collisions(self.pos, new, self.truth.obstacles)
         self.pos, self.head = new, head
         self.traj.append(self.pos.copy())

@@ -55,6 +55,11 @@ class Situation:
     completion: Completion | None = None
     """The mission's completion test (the field protocol's prior and thresholds): what a rule
     that finishes the mission goes back for."""
+    swarm_goal: np.ndarray | None = None
+    """(V, N, 2) each vehicle's option goal as its poses last relayed it (an agent's; ``None``
+    in the simulator, whose option policies hold every vehicle's: ``runtime.option_input``)."""
+    swarm_goal_known: np.ndarray | None = None
+    """(V, N) which of those goals were heard (the vehicle flies an option, its pose counts)."""
 
     def policy_input(self) -> np.ndarray:
         """The (V, spec.size) float32 network input, contiguous: what a learned policy sees."""

@@ -21,6 +21,8 @@ training: the baseline a learned choice among the same options must beat by a wi
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from runtime.completion import need
@@ -38,6 +40,19 @@ from runtime.policies.lawnmower import steer_towards
 
 GREEDY_FLOOR = 0.05
 """An option gaining less than this share of ``max_missed`` counts as gaining nothing."""
+
+
+def with_goals(s: Situation, state: OptionState) -> Situation:
+    """``s`` with every vehicle's heard goal: as it is where ``s`` has them (an agent's, from the
+    poses), else (the simulator, whose one policy flies every vehicle of each episode, rows
+    episode by episode) each vehicle's goal in ``state`` before this step's decisions, none at a
+    mission's step 0 (the poses of step 0 follow no command)."""
+    if s.swarm_goal is not None:
+        return s
+    n = s.n_vehicles
+    goal = state.goal.reshape(-1, n, 2)
+    known = ((state.option >= 0) & (s.step > 0)).reshape(-1, n)
+    return dataclasses.replace(s, swarm_goal=np.repeat(goal, n, 0), swarm_goal_known=np.repeat(known, n, 0))
 
 
 class OptionPolicy:
@@ -63,6 +78,7 @@ class OptionPolicy:
         if len(self.state.option) != v:
             self.state = OptionState.empty(v)
         rule = self.rule.act(s)
+        s = with_goals(s, self.state)  # the goals heard before this step's decisions
         rows = np.flatnonzero(self.due(s))
         if rows.size:
             goals = option_goals(s.pos[rows], s.shape, s.spec.r_s)
@@ -70,6 +86,14 @@ class OptionPolicy:
             pick = self.choose(s, rows, goals, available)
             self.state.begin(rows, pick, goals, s.pos[rows], s.step[rows], s.spec.r_s)
         return fly(s, self.state, rule)
+
+
+def held_goal(policy: object) -> tuple[int, int, int] | None:
+    """(option, x, y): the option an agent's option policy (one vehicle) flies, for its command;
+    None for any other policy or before its first decision."""
+    if not isinstance(policy, OptionPolicy) or len(policy.state.option) != 1 or policy.state.option[0] < 0:
+        return None
+    return int(policy.state.option[0]), int(policy.state.goal[0, 0]), int(policy.state.goal[0, 1])
 
 
 def fly(s: Situation, state: OptionState, rule: np.ndarray) -> np.ndarray:

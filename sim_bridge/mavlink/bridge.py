@@ -68,6 +68,7 @@ class Bridge:
         self.ending = MissionEnd(self.mc, self.settings.time_limit_s)
         self.inbox: queue.Queue = queue.Queue()
         self.step, self.seq, self.cell, self.heading = 0, 0, None, 0
+        self.goal: codec.Goal | None = None
         self.target: tuple[int, int] | None = None
         self.sent_at = 0.0
         self.step_at = self.cmd_at = self.pose_at = time.monotonic()
@@ -160,6 +161,7 @@ class Bridge:
                 if msg.step == self.step + 1:  # the next cell: the boat's, one move along the heading
                     nxt = move(np.array(self.cell), np.array(msg.body["heading"]))
                     self.target, self.heading = (int(nxt[0]), int(nxt[1])), msg.body["heading"]
+                    self.goal = msg.body["goal"]  # relayed in the poses, as the world does
                     self.sent_at, self.cmd_at = 0.0, now
 
     def pose(self, pubs: dict) -> None:
@@ -171,7 +173,9 @@ class Bridge:
                 self.cell = c
         x, y = self.cell
         self.seq += 1
-        pubs["pose"].put(codec.encode_pose(self.mid, self.me, self.seq, self.step, x, y, self.heading, False))
+        pubs["pose"].put(
+            codec.encode_pose(self.mid, self.me, self.seq, self.step, x, y, self.heading, False, self.goal)
+        )
         self.stats["poses"] += 1
 
     def reach(self, pubs: dict, now: float) -> None:

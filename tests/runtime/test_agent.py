@@ -7,6 +7,7 @@ import pytest
 from runtime import codec, keys
 from runtime.agent import Agent
 from runtime.grid import DX, DY
+from runtime.policies import make_policy
 from runtime.swarm_config import SwarmConfig
 
 OVER = {"width": 20, "height": 20, "n_vehicles": 3, "n_targets": 1, "n_obstacles": 0, "fusion": "evidence"}
@@ -104,6 +105,24 @@ def test_each_boat_works_out_the_same_joint_collision_answer_on_its_own():
         for j in poses:
             assert i == j or not (new[i] == poses[j][:2] and new[j] == poses[i][:2]), "a swap"
     assert all(0 <= y < 20 for _, y in new.values())
+
+
+def test_a_peers_option_goal_comes_with_its_pose_and_the_boats_own_goes_in_its_command():
+    from runtime.policies.options import GreedyOptionPolicy, held_goal
+
+    a = Agent(SwarmConfig(mission="fresh", lockstep=True, policy="greedy", overrides=OVER), 0)
+    a.handle(*pose(a, 0, 4))
+    key = keys.vehicle_key(a.cfg.mission, 1, "pose")
+    a.handle(key, codec.encode_pose(a.mid, 1, 9, 4, 12, 3, 0, False, (5, 19, 3)))
+    a.handle(keys.vehicle_key(a.cfg.mission, 2, "pose"), codec.encode_pose(a.mid, 2, 9, 4, 1, 1, 0, False))
+    a.pos, a.heading = (6, 5), 0
+    view = a.view(4, now=0.0)
+    assert view.goal_known.tolist() == [False, True, False] and view.goal[1].tolist() == [19, 3]
+    assert isinstance(a.policy, GreedyOptionPolicy) and held_goal(a.policy) is None  # no decision yet
+    a.decide(4, now=0.0)
+    option, x, y = held_goal(a.policy)
+    assert option == a.policy.state.option[0] and (x, y) == tuple(a.policy.state.goal[0])
+    assert held_goal(make_policy("lawnmower")) is None
 
 
 def test_a_put_on_a_copy_key_is_from_nobody_it_names():

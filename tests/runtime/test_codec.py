@@ -27,7 +27,30 @@ u32 = st.integers(0, 2**32 - 1)
 def test_pose_round_trip(v, seq, step, x, y, h, hit):
     m = codec.decode(codec.encode_pose(MID, v, seq, step, x, y, h, hit), mission=MID)
     assert (m.type, m.vehicle, m.seq, m.step) == (MsgType.POSE, v, seq, step)
-    assert m.body == {"x": x, "y": y, "heading": h, "collided": hit}
+    assert m.body == {"x": x, "y": y, "heading": h, "collided": hit, "goal": None}
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    option=st.integers(0, 255),
+    gx=st.integers(0, 99),
+    gy=st.integers(0, 79),
+    d=st.lists(st.integers(0, 7999), max_size=30),
+)
+def test_pose_and_cmd_carry_an_option_goal_and_a_goal_outside_the_area_is_refused(option, gx, gy, d):
+    goal = (option, gx, gy)
+    m = codec.decode(codec.encode_pose(MID, 1, 1, 3, 5, 6, 2, False, goal), shape=(80, 100))
+    assert m.body["goal"] == goal and (m.body["x"], m.body["y"]) == (5, 6)
+    cmd = codec.encode_cmd(MID, 1, 1, 3, 4, True, np.array(d, dtype=np.int64), goal)
+    m = codec.decode(cmd, shape=(80, 100))
+    assert m.body["goal"] == goal and m.body["declared"].tolist() == d and m.body["heading"] == 4
+    for blob in (cmd, codec.encode_pose(MID, 1, 1, 3, 5, 6, 2, False, goal)):
+        with pytest.raises(DecodeError) as e:
+            codec.decode(blob, shape=(gy, 100))  # the goal's row is outside
+        assert e.value.reason == "shape"
+        with pytest.raises(DecodeError) as e:
+            codec.decode(blob[:-1])  # a trailer cut short is no goal and no plain payload
+        assert e.value.reason == "payload"
 
 
 @settings(max_examples=60, deadline=None)

@@ -5,8 +5,8 @@ import pytest
 
 from runtime.completion import Completion
 from runtime.grid import DX, DY
-from runtime.mission import scenario
-from runtime.option_input import OTHERS, option_input, option_input_size, own_risks
+from runtime.mission import episode_seed, scenario
+from runtime.option_input import OTHER_FIELDS, OTHERS, option_input, option_input_size, own_risks
 from runtime.options import (
     OPTION_RANGES,
     OPTIONS,
@@ -17,7 +17,7 @@ from runtime.options import (
     option_length,
 )
 from runtime.policies.finish import FinishPolicy, box_sum
-from runtime.policies.options import GreedyOptionPolicy, OptionPolicy, option_gain, voronoi_need
+from runtime.policies.options import GreedyOptionPolicy, OptionPolicy, option_gain, voronoi_need, with_goals
 from sim_bridge.batch import BatchCore
 from sim_bridge.rollout import run_batch
 from tests.runtime.test_policies import situation
@@ -122,11 +122,22 @@ def test_the_input_has_its_size_and_tells_needed_from_done():
     s = _field(t, others=[(10, 10), (85, 55), (40, 32)])
     goals = option_goals(s.pos, s.shape, 7)
     ok = option_available(s.pos, goals, s.water)
+    with pytest.raises(ValueError, match="goals"):
+        option_input(s, np.array([0]), np.zeros((1, 5), dtype=np.float32), goals, ok)
+    # vehicle 1 flies to (19, 10), vehicle 2's goal was not heard, vehicle 3 flies to (40, 23)
+    heard = np.array([[[0, 0], [19, 10], [0, 0], [40, 23]]])
+    s = dataclasses.replace(s, swarm_goal=heard, swarm_goal_known=np.array([[False, True, False, True]]))
     x = option_input(s, np.array([0]), np.zeros((1, 5), dtype=np.float32), goals, ok)
     assert x.shape == (1, option_input_size(5)) and x.dtype == np.float32
-    others = x[0, -3 * OTHERS :].reshape(OTHERS, 3)
-    assert others[:3, 2].tolist() == [1.0, 1.0, 1.0] and others[3].tolist() == [0.0, 0.0, 0.0]
+    others = x[0, -OTHER_FIELDS * OTHERS :].reshape(OTHERS, OTHER_FIELDS)
+    assert others[:3, 2].tolist() == [1.0, 1.0, 1.0] and not others[3].any()
     assert np.hypot(*others[0, :2]) < np.hypot(*others[1, :2]) < np.hypot(*others[2, :2])  # nearest first
+    # nearest first: (40, 32) is vehicle 3, then (10, 10) vehicle 1, then (85, 55) vehicle 2
+    assert others[:, 5].tolist() == [1.0, 1.0, 0.0, 0.0]
+    assert np.allclose(others[0, 3:5] * 90, [40 - 45, 23 - 30]) and np.allclose(
+        others[1, 3:5] * 90, [19 - 45, 10 - 30]
+    )
+    assert not others[2, 3:5].any()
     done = own_risks(s, np.array([0]))[0]
     fresh = own_risks(_field(np.zeros((60, 90), dtype=np.float32)), np.array([0]))[0]
     assert done[1] < 0 < fresh[1] and (np.abs(fresh) <= 1).all()
@@ -153,3 +164,19 @@ def test_always_the_rule_option_is_the_finish_rule_step_for_step():
     b = run_batch(BatchCore(cfg, 3), FinishPolicy(), [0, 1, 2])
     assert (a["field_time"] == b["field_time"]).all() and (a["field_success"] == b["field_success"]).all()
     assert np.array_equal(a["eta_curve"], b["eta_curve"])
+
+
+def test_the_simulator_hears_the_goals_chosen_before_this_step_and_none_at_step_0():
+    core = BatchCore(scenario("small", protocol="field"), 2)
+    core.reset([episode_seed("small", e) for e in (0, 1)])
+    s = core.situation()
+    state = OptionState.empty(6)
+    state.option[:] = [3, -1, 7, 2, RULE_OPTION, -1]
+    state.goal[:] = np.arange(12).reshape(6, 2)
+    steps = np.array([0, 0, 0, 5, 5, 5])
+    h = with_goals(dataclasses.replace(s, step=steps), state)
+    assert h.swarm_goal.shape == (6, 3, 2) and h.swarm_goal_known.shape == (6, 3)
+    assert not h.swarm_goal_known[:3].any()  # step 0: the poses follow no command
+    assert h.swarm_goal_known[3:].tolist() == [[True, True, False]] * 3
+    assert (h.swarm_goal[4] == state.goal[3:]).all() and (h.swarm_goal[0] == state.goal[:3]).all()
+    assert with_goals(h, OptionState.empty(6)) is h  # an agent's heard goals stay as they are

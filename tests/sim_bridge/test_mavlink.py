@@ -198,6 +198,26 @@ def test_bridge_geofence_refuses_points_outside_the_area_and_on_charted_obstacle
     assert b.send_target(free, 0.0) and b.stats["refused_outside"] == 3
 
 
+def test_the_bridge_relays_its_agents_option_goal_in_the_boats_poses():
+    from types import SimpleNamespace
+
+    from runtime import codec, keys
+    from runtime.swarm_config import BridgeConfig, SwarmConfig
+    from sim_bridge.mavlink.bridge import Bridge
+
+    cfg = SwarmConfig(scenario="small", bridge=BridgeConfig(origin_lat=LAT, origin_lon=LON))
+    b = Bridge(cfg, 0, f"udpout:127.0.0.1:{free_udp_port()}")
+    b.cell, b.step, sent = (3, 4), 2, []
+    pubs = {"pose": SimpleNamespace(put=sent.append)}
+    b.pose(pubs)
+    assert codec.decode(sent[-1]).body["goal"] is None  # no command yet
+    cmd = codec.encode_cmd(b.mid, 0, 1, 3, 0, False, np.zeros(0, dtype=np.int64), (7, 10, 4))
+    b.inbox.put((keys.vehicle_key(cfg.mission, 0, "cmd"), cmd))
+    b._drain(0.0)
+    b.pose(pubs)
+    assert codec.decode(sent[-1]).body["goal"] == (7, 10, 4) and b.target == (4, 4)
+
+
 def test_the_end_rule_is_the_completion_test_on_a_cell_by_cell_station_map():
     from runtime.belief import from_counts
     from runtime.completion import risks

@@ -2,23 +2,28 @@
 
 An untrained network's values hardly move with its input (it takes one option everywhere);
 this one's goal-option values are the option input's gain block and the rule option's a
-constant, so it flies towards need and falls back on the finish rule where little is left:
-it finishes the small scenario's field missions with a mix of both kinds of option.
+constant plus a term in the nearest other boat's goal, so it flies towards need, falls back
+on the finish rule where little is left, and chooses by what it hears of the others' goals.
 """
 
 from pathlib import Path
 
 import torch
 
+from runtime.option_input import OTHER_FIELDS, OTHERS
 from runtime.options import OPTIONS, RULE_OPTION
 from trainer.options_config import OptionTrainConfig
 from trainer.options_ddqn import new_network, save
 
 RULE_VALUE = 0.4
-"""The rule option's value: about 70 % of the small scenario's decisions take a goal option."""
+"""The rule option's value where no other boat's goal is east or west of this one."""
+GOAL_WEIGHT = 1.0
+"""The rule option's value per unit of the nearest other goal's x offset (over the area's side)."""
 
 
-def gain_network(tc: OptionTrainConfig, rule_value: float = RULE_VALUE) -> torch.nn.Module:
+def gain_network(
+    tc: OptionTrainConfig, rule_value: float = RULE_VALUE, goal_weight: float = GOAL_WEIGHT
+) -> torch.nn.Module:
     q = new_network(tc)
     obs = tc.mission(tc.scenarios[0]).obs.size
     first, second, last = q.net[0], q.net[2], q.net[-1]
@@ -32,6 +37,12 @@ def gain_network(tc: OptionTrainConfig, rule_value: float = RULE_VALUE) -> torch
             last.weight[k, k] = 1.0
         last.weight[RULE_OPTION].zero_()
         last.bias[RULE_OPTION] = rule_value
+        # the rule option's value moves with where the nearest other boat's goal lies east or
+        # west of this one: the choice depends on the goals the poses relay
+        dx = q.net[0].in_features - OTHER_FIELDS * OTHERS + 3
+        first.weight[OPTIONS, dx], first.weight[OPTIONS + 1, dx] = 1.0, -1.0
+        second.weight[OPTIONS, OPTIONS], second.weight[OPTIONS + 1, OPTIONS + 1] = 1.0, 1.0
+        last.weight[RULE_OPTION, OPTIONS], last.weight[RULE_OPTION, OPTIONS + 1] = goal_weight, -goal_weight
     return q.eval()
 
 
