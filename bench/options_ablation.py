@@ -26,7 +26,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import machine
 
-from runtime.option_input import OTHER_FIELDS, OTHERS
+from runtime.option_input import input_parts
 from runtime.policies.finish import FinishPolicy
 from runtime.policies.options import GreedyOptionPolicy, OptionPolicy
 from sim_bridge.rollout import run_episodes
@@ -51,7 +51,7 @@ class NoOthersPolicy(LearnedOptionPolicy):
         from runtime.option_input import option_input
 
         x = option_input(s, rows, s.policy_input()[rows], goals, available)
-        x[:, -OTHER_FIELDS * OTHERS :] = 0.0
+        x[:, input_parts(s.spec.size)["others"]] = 0.0
         return greedy_options(self.q, x, available, self.margin)
 
 

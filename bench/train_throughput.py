@@ -1,4 +1,5 @@
-"""Training throughput: vehicle transitions/s and gradient steps/s of ``trainer.ddqn.train``.
+"""Training throughput: transitions/s and gradient steps/s of ``trainer.ddqn.train`` (vehicle
+steps) or, with ``--options``, of ``trainer.options_ddqn.train`` (decisions over options).
 
 Two runs of the real training loop on one configuration, each in a fresh temporary folder:
 
@@ -8,11 +9,14 @@ Two runs of the real training loop on one configuration, each in a fresh tempora
   ``gradient_steps`` updates of ``batch_size`` every core step), the rate a long run sees.
 
 It prints both rates, gradient steps/s, the hours 1e7 transitions would take at the full rate,
-and the machine. The batched core's step is compiled where numba is installed;
+and the machine. With ``--options`` the transitions are option decisions of the run's
+``OptionTrainConfig`` defaults (``--steps`` of them; rollouts alone: no update before the end),
+and the hours are those of the config's ``total_decisions``. The batched core's step is compiled where numba is installed;
 ``USV_SWARM_JIT=0`` measures the numpy path. Never fails on time.
 
     python bench/train_throughput.py [--steps 60000] [--scenario paper-c3,paper-t5,paper-t1]
         [--paper-windows] [--threads 2] [--json out.json]
+    python bench/train_throughput.py --options [--steps 20000] [--scenario paper-c2]
 """
 
 from __future__ import annotations
@@ -32,6 +36,8 @@ from sim_bridge import kernel
 from trainer.checkpoint import load_checkpoint
 from trainer.ddqn import TrainConfig, train
 
+SCENARIOS = "paper-c3,paper-t5,paper-t1"
+
 
 def run(tc: TrainConfig) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
@@ -42,10 +48,57 @@ def run(tc: TrainConfig) -> dict:
     return {"transitions": state["step"], "grad_steps": state["grad_steps"], "wall_s": wall}
 
 
+def run_options(otc) -> dict:
+    import torch
+
+    from trainer.options_ddqn import train as train_options
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        final = train_options(otc, Path(tmp), progress=False)
+        wall = time.perf_counter() - t0
+        state = torch.load(final, weights_only=False)["state"]
+    return {"transitions": state["decisions"], "grad_steps": state["grad_steps"], "wall_s": wall}
+
+
+def options_main(args: argparse.Namespace) -> None:
+    from runtime.option_input import option_input_size
+    from trainer.options_config import OptionTrainConfig
+
+    names = tuple(args.scenario.split(",")) if args.scenario != SCENARIOS else ("paper-c2",)
+    base = OptionTrainConfig(
+        scenarios=names,
+        total_decisions=args.steps,
+        num_envs=args.num_envs,
+        threads=args.threads,
+        eval_every=0,
+    )
+    run_options(dataclasses.replace(base, total_decisions=1_000, learning_starts=500))  # warm-up
+    recipe = OptionTrainConfig().total_decisions  # the hours are the recipe's run
+    rows = {
+        "rollouts": run_options(dataclasses.replace(base, learning_starts=10**12)),
+        "full": run_options(base),
+    }
+    print(
+        f"\n{','.join(names)}, options, input {option_input_size(base.mission(names[0]).obs.size)}, {args.num_envs} episodes "
+        f"per core, {args.steps} decisions, batch {base.batch_size} every {base.decisions_per_update} decisions"
+    )
+    print(f"{'loop':10s} {'decisions/s':>12s} {'grad steps/s':>13s} {f'{recipe:,} decisions':>18s}")
+    for name, r in rows.items():
+        rate = r["transitions"] / r["wall_s"]
+        r["decisions_per_s"], r["grad_steps_per_s"] = rate, r["grad_steps"] / r["wall_s"]
+        print(f"{name:10s} {rate:12,.0f} {r['grad_steps_per_s']:13,.0f} {recipe / rate / 3600:16.1f} h")
+    if args.json:
+        args.json.write_text(json.dumps({"machine": machine(), "options": True, **rows}, indent=2))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=60_000, help="vehicle transitions per run")
-    ap.add_argument("--scenario", default="paper-c3,paper-t5,paper-t1", help="comma-separated, as train's")
+    ap.add_argument(
+        "--steps", type=int, default=60_000, help="vehicle transitions (--options: decisions) per run"
+    )
+    ap.add_argument("--scenario", default=SCENARIOS, help="comma-separated, as train's (--options: paper-c2)")
+    ap.add_argument("--options", action="store_true", help="the Double DQN over options (train-options)")
     ap.add_argument(
         "--paper-windows", action="store_true", help="the paper's windows only (no multi-scale view)"
     )
@@ -57,6 +110,8 @@ def main() -> None:
     args = ap.parse_args()
     step_path = f"compiled (numba {kernel.numba.__version__})" if kernel.ENABLED else "numpy"
     print(f"machine: {machine()}\nbatched-core step: {step_path}; torch threads {args.threads}")
+    if args.options:
+        return options_main(args)
     base = TrainConfig(
         scenarios=tuple(args.scenario.split(",")),
         fusion="evidence",

@@ -10,6 +10,10 @@ same numbers:
 * per option (``runtime.options``, ``K`` of each): its gain (the greedy rule's, the need along
   its line in the vehicle's Voronoi share) as ``log1p(gain / max_missed) / GAIN_SCALE``, its
   length in steps over the longest option's, and whether it is offered;
+* per option, the share of the cells in the windows along its line (those of its gain) that
+  another boat's sensing disc has covered, from the poses this boat heard
+  (``runtime.policies.options.OthersLooks``): where the others have been, which the boat's own map shows only for
+  the scans fusion brought it (within ``R_c``);
 * the completion test on the boat's own map: ``log10`` of its two sums over their budgets,
   clipped to ``+-RISK_CLIP`` and scaled to ``+-1`` (what is still needed, as this boat sees it);
 * every other vehicle it knows of, nearest first, ``OTHERS`` of them: its offset over the
@@ -40,9 +44,24 @@ OTHER_FIELDS = 6
 """Numbers per other vehicle: its offset and 1, its goal's offset and 1 (module docstring)."""
 
 
+def input_parts(obs_size: int) -> dict[str, slice]:
+    """Where each part of a row of :func:`option_input` lies, in order (module docstring)."""
+    sizes = {
+        "obs": obs_size,
+        "gain": OPTIONS,
+        "length": OPTIONS,
+        "available": OPTIONS,
+        "cover": OPTIONS,
+        "risks": 2,
+        "others": OTHER_FIELDS * OTHERS,
+    }
+    ends = np.cumsum(list(sizes.values()))
+    return {k: slice(int(e - n), int(e)) for (k, n), e in zip(sizes.items(), ends, strict=True)}
+
+
 def option_input_size(obs_size: int) -> int:
     """Length of a row of :func:`option_input` for a policy observation of ``obs_size``."""
-    return obs_size + 3 * OPTIONS + 2 + OTHER_FIELDS * OTHERS
+    return input_parts(obs_size)["others"].stop
 
 
 def option_contract(obs_size: int) -> dict[str, object]:
@@ -59,8 +78,26 @@ def option_contract(obs_size: int) -> dict[str, object]:
         "risk_clip": RISK_CLIP,
         "others": OTHERS,
         "other_fields": OTHER_FIELDS,
+        "others_looked": True,
         "input_size": option_input_size(obs_size),
     }
+
+
+def others_cover(s: Situation, rows: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """(R, K) the share of the cells in each option's gain windows that another boat has looked
+    at (``s.others_looked``)."""
+    from runtime.policies.options import option_gain
+
+    if s.others_looked is None:
+        raise ValueError(
+            "the option input needs where the others looked (runtime.policies.options.OthersLooks)"
+        )
+    half, pos = max(1, s.spec.r_s - 2), s.pos[rows]
+    seen = box_sum((s.others_looked[rows] > 0).astype(np.float64) * s.water, half)
+    cells = box_sum(np.broadcast_to(s.water, seen.shape).astype(np.float64), half)
+    return option_gain(seen, pos, goals, s.spec.r_s) / np.maximum(
+        option_gain(cells, pos, goals, s.spec.r_s), 1.0
+    )
 
 
 def own_risks(s: Situation, rows: np.ndarray) -> np.ndarray:
@@ -114,6 +151,7 @@ def option_input(
         (np.log1p(gain / s.completion.max_missed) / GAIN_SCALE).astype(np.float32),
         length.astype(np.float32),
         available.astype(np.float32),
+        others_cover(s, rows, goals).astype(np.float32),
         own_risks(s, rows),
         others_input(s, rows),
     ]

@@ -39,7 +39,7 @@ from runtime.option_input import option_input, option_input_size
 from runtime.options import OPTIONS, RULE_OPTION, OptionState, option_available, option_goals
 from runtime.policies.base import Situation
 from runtime.policies.finish import FinishPolicy
-from runtime.policies.options import OptionPolicy, fly, with_goals
+from runtime.policies.options import OptionPolicy, OthersLooks, fly, with_goals
 from sim_bridge.batch import BatchCore
 from trainer.ddqn import ddqn_target
 from trainer.network import QNetwork, masked_argmax
@@ -142,6 +142,7 @@ class Collector:
         v = self.core.B * self.core.N
         self.state = OptionState.empty(v)
         self.rule = FinishPolicy()
+        self.looks = OthersLooks()
         dim = option_input_size(cfg.obs.size)
         self.obs = np.zeros((v, dim), dtype=np.float32)
         self.acc = np.zeros(v)
@@ -171,7 +172,7 @@ class Collector:
         core, tc, n = self.core, self.tc, self.core.N
         s = core.situation()
         rule = self.rule.act(s)  # every step, so that its plan follows the vehicle
-        s = with_goals(s, self.state)  # the goals heard before this step's decisions
+        s = self.looks.add(with_goals(s, self.state))  # the goals heard before this step's decisions
         rows = np.flatnonzero(self.state.ended(s.pos, s.step))
         stored = 0
         if rows.size:
@@ -203,7 +204,9 @@ class Collector:
         self.acc += self.disc * rv
         self.disc *= tc.gamma
         if ended.size:
-            s_end = with_goals(core.situation(), self.state)
+            s_end = dataclasses.replace(
+                with_goals(core.situation(), self.state), others_looked=self.looks.count
+            )
             for b in ended:
                 vr = np.arange(b * n, (b + 1) * n)
                 terminal = bool(complete[b] or collided[b])

@@ -60,6 +60,9 @@ class Situation:
     in the simulator, whose option policies hold every vehicle's: ``runtime.option_input``)."""
     swarm_goal_known: np.ndarray | None = None
     """(V, N) which of those goals were heard (the vehicle flies an option, its pose counts)."""
+    others_looked: np.ndarray | None = None
+    """(V, H, W) per row, the steps each cell lay in another boat's sensing disc, from the poses
+    it heard (``runtime.option_input.OthersLooks``; an option policy fills it in)."""
 
     def policy_input(self) -> np.ndarray:
         """The (V, spec.size) float32 network input, contiguous: what a learned policy sees."""

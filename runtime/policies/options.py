@@ -5,7 +5,9 @@ keeps between decisions), asks :meth:`OptionPolicy.choose` for a new option wher
 and steers to the goal under the turn limit (:func:`runtime.policies.lawnmower.steer_towards`;
 the caller applies the masks and the collision rule, as for every policy). It steps a finish
 rule every step, whatever the option, so that the rule's plan follows the vehicle and the rule
-option (``RULE_OPTION``) takes its heading.
+option (``RULE_OPTION``) takes its heading. Before it decides it adds to the situation what the
+option input needs beyond the boat's map: the others' goals as heard (:func:`with_goals`) and
+where the others have looked (:class:`OthersLooks`).
 
 :class:`GreedyOptionPolicy` (``greedy``) is the greedy information-gain choice among the
 options: each option's *gain* is the need (:func:`runtime.completion.need`: the posterior of a
@@ -26,6 +28,7 @@ import dataclasses
 import numpy as np
 
 from runtime.completion import need
+from runtime.observe import disc_cells
 from runtime.options import (
     OPTION_SLACK,
     OPTION_TURN,
@@ -55,6 +58,33 @@ def with_goals(s: Situation, state: OptionState) -> Situation:
     return dataclasses.replace(s, swarm_goal=np.repeat(goal, n, 0), swarm_goal_known=np.repeat(known, n, 0))
 
 
+class OthersLooks:
+    """Where the other boats have looked, built from the poses each row heard: per row and
+    cell, the steps at which the cell lay in another known boat's sensing disc (an agent's
+    policy holds one row and steps it every step, the simulator's every vehicle of the batch;
+    in lock-step both hear every pose of every step, so both count the same)."""
+
+    def __init__(self) -> None:
+        self.count = np.zeros((0, 0, 0), dtype=np.int32)
+
+    def add(self, s: Situation) -> Situation:
+        """Count the discs at ``s``'s known poses of the other vehicles (a row at step 0 starts
+        from nothing); ``s`` with the counts as ``others_looked``."""
+        (w, h), v = s.shape, len(s.pos)
+        if self.count.shape != (v, h, w):
+            self.count = np.zeros((v, h, w), dtype=np.int32)
+        self.count[s.step == 0] = 0
+        dy, dx = disc_cells(s.spec.r_s)
+        other = s.swarm_known.copy()
+        other[np.arange(v), s.vehicle] = False
+        r, j = np.nonzero(other)
+        xs, ys = s.swarm_pos[r, j, 0, None] + dx, s.swarm_pos[r, j, 1, None] + dy
+        ok = (xs >= 0) & (xs < w) & (ys >= 0) & (ys < h)
+        rows = np.broadcast_to(r[:, None], xs.shape)
+        np.add.at(self.count, (rows[ok], ys[ok], xs[ok]), 1)
+        return dataclasses.replace(s, others_looked=self.count)
+
+
 class OptionPolicy:
     """Options held between decisions; subclasses choose."""
 
@@ -63,6 +93,7 @@ class OptionPolicy:
     def __init__(self) -> None:
         self.state = OptionState.empty(0)
         self.rule = FinishPolicy()
+        self.looks = OthersLooks()
 
     def choose(self, s: Situation, rows: np.ndarray, goals: np.ndarray, available: np.ndarray) -> np.ndarray:
         """(R,) an option for each of ``rows`` (R,), given their option ``goals`` (R, K, 2) and
@@ -78,7 +109,7 @@ class OptionPolicy:
         if len(self.state.option) != v:
             self.state = OptionState.empty(v)
         rule = self.rule.act(s)
-        s = with_goals(s, self.state)  # the goals heard before this step's decisions
+        s = self.looks.add(with_goals(s, self.state))  # the goals heard before this step's decisions
         rows = np.flatnonzero(self.due(s))
         if rows.size:
             goals = option_goals(s.pos[rows], s.shape, s.spec.r_s)

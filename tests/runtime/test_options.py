@@ -17,7 +17,14 @@ from runtime.options import (
     option_length,
 )
 from runtime.policies.finish import FinishPolicy, box_sum
-from runtime.policies.options import GreedyOptionPolicy, OptionPolicy, option_gain, voronoi_need, with_goals
+from runtime.policies.options import (
+    GreedyOptionPolicy,
+    OptionPolicy,
+    OthersLooks,
+    option_gain,
+    voronoi_need,
+    with_goals,
+)
 from sim_bridge.batch import BatchCore
 from sim_bridge.rollout import run_batch
 from tests.runtime.test_policies import situation
@@ -123,10 +130,13 @@ def test_the_input_has_its_size_and_tells_needed_from_done():
     goals = option_goals(s.pos, s.shape, 7)
     ok = option_available(s.pos, goals, s.water)
     with pytest.raises(ValueError, match="goals"):
-        option_input(s, np.array([0]), np.zeros((1, 5), dtype=np.float32), goals, ok)
+        option_input(OthersLooks().add(s), np.array([0]), np.zeros((1, 5), dtype=np.float32), goals, ok)
     # vehicle 1 flies to (19, 10), vehicle 2's goal was not heard, vehicle 3 flies to (40, 23)
     heard = np.array([[[0, 0], [19, 10], [0, 0], [40, 23]]])
     s = dataclasses.replace(s, swarm_goal=heard, swarm_goal_known=np.array([[False, True, False, True]]))
+    with pytest.raises(ValueError, match="looked"):
+        option_input(s, np.array([0]), np.zeros((1, 5), dtype=np.float32), goals, ok)
+    s = OthersLooks().add(s)
     x = option_input(s, np.array([0]), np.zeros((1, 5), dtype=np.float32), goals, ok)
     assert x.shape == (1, option_input_size(5)) and x.dtype == np.float32
     others = x[0, -OTHER_FIELDS * OTHERS :].reshape(OTHERS, OTHER_FIELDS)
@@ -180,3 +190,29 @@ def test_the_simulator_hears_the_goals_chosen_before_this_step_and_none_at_step_
     assert h.swarm_goal_known[3:].tolist() == [[True, True, False]] * 3
     assert (h.swarm_goal[4] == state.goal[3:]).all() and (h.swarm_goal[0] == state.goal[:3]).all()
     assert with_goals(h, OptionState.empty(6)) is h  # an agent's heard goals stay as they are
+
+
+def test_where_the_others_looked_counts_their_discs_from_the_heard_poses():
+    from runtime.observe import disc_cells
+    from runtime.option_input import others_cover
+
+    t = np.zeros((60, 90), dtype=np.float32)
+    s = _field(t, pos=(45, 30), others=[(10, 10), (80, 50)])
+    s = dataclasses.replace(s, swarm_known=np.array([[True, True, False]]))  # (80, 50) not heard
+    looks = OthersLooks()
+    once = looks.add(s).others_looked[0].copy()
+    dy, dx = disc_cells(7)
+    inside = (10 + dx >= 0) & (10 + dy >= 0)
+    assert once.sum() == inside.sum() and once[10, 10] == 1 and once[30, 45] == 0 and once[50, 80] == 0
+    twice = looks.add(dataclasses.replace(s, step=np.array([2])))
+    assert twice.others_looked[0, 10, 10] == 2
+    assert looks.add(dataclasses.replace(s, step=np.array([0]))).others_looked[0].sum() == once.sum()
+    # the options towards (10, 10) run through looked-at water; those east see none of it
+    goals = option_goals(s.pos, s.shape, 7)
+    seen = looks.add(dataclasses.replace(s, pos=np.array([[17, 17]]), step=np.array([3])))
+    cover = others_cover(seen, np.array([0]), option_goals(seen.pos, seen.shape, 7))[0]
+    assert cover.shape == (OPTIONS,) and (cover >= 0).all() and (cover <= 1).all()
+    north_west = 3 * len(OPTION_RANGES)  # heading NW, the shortest range
+    east = 0
+    assert cover[north_west] > 0.5 and cover[east + 2] == 0.0
+    assert goals.shape == (1, OPTIONS, 2)

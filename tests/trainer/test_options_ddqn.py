@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from runtime.mission import episode_seed
-from runtime.option_input import OTHER_FIELDS, OTHERS
+from runtime.option_input import input_parts, option_input_size
 from runtime.options import OPTIONS, RULE_OPTION
 from runtime.policies.finish import FinishPolicy
 from sim_bridge.batch import BatchCore
@@ -55,8 +55,7 @@ def test_transitions_run_from_decision_to_decision():
     # every chosen option was offered at the decision that chose it: the next row's mask is
     # the next decision's, so check against the input's own availability block
     dim = rb.obs.shape[1]
-    tail = OTHER_FIELDS * OTHERS + 2  # the others and the two risks follow the availability block
-    avail = rb.obs[:n, dim - tail - OPTIONS : dim - tail]
+    avail = rb.obs[:n, input_parts(dim - option_input_size(0))["available"]]
     assert (avail[np.arange(n), rb.action[:n]] == 1).all()
     ended = rb.done[:n] == 1
     assert (rb.next[:n][ended] == 0).all()
