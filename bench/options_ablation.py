@@ -4,10 +4,10 @@ Rows, every one on the same episodes of one scenario (field protocol, evidence f
 default confidence; the step limit 1000): the finish rule; ``greedy`` (the greedy
 information-gain choice among the goal options); a uniform random choice among the offered
 options (the rule option included); the untrained network of the checkpoint's config (by its
-initial bias, the rule everywhere); the trained network; the trained network with the other
-boats' block of its input (offsets of every other known boat) zeroed. Each row: mean field
-time, p90, success, collisions, and the paired difference to the finish rule +- its standard
-error. Figures and the machine; nothing passes or fails.
+initial bias, the rule everywhere); the trained network; the trained network with what its
+input holds of the other boats zeroed (their offsets and goals, and where they have looked).
+Each row: mean field time, p90, success, collisions, and the paired difference to the finish
+rule +- its standard error. Figures and the machine; nothing passes or fails.
 
     python bench/options_ablation.py CKPT --scenario paper-c2 --first-episode 100000 --episodes 100
 """
@@ -43,7 +43,7 @@ class RandomOptionPolicy(OptionPolicy):
 
 
 class NoOthersPolicy(LearnedOptionPolicy):
-    """The network with the other boats' block of its input zeroed."""
+    """The network with the other boats' parts of its input zeroed."""
 
     name = "network, others zeroed"
 
@@ -51,7 +51,8 @@ class NoOthersPolicy(LearnedOptionPolicy):
         from runtime.option_input import option_input
 
         x = option_input(s, rows, s.policy_input()[rows], goals, available)
-        x[:, input_parts(s.spec.size)["others"]] = 0.0
+        parts = input_parts(s.spec.size)
+        x[:, parts["others"]], x[:, parts["cover"]] = 0.0, 0.0
         return greedy_options(self.q, x, available, self.margin)
 
 
