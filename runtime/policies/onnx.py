@@ -1,7 +1,7 @@
 """The exported DDQN policy under onnxruntime: no torch on the boat.
 
 A model carries its observation contract in its metadata (spec version, window radii, sigma,
-summary flag, heading order, sensor model, fusion mode). :class:`OnnxPolicy` refuses, with one
+multi-scale flag, input size, heading order, sensor model, fusion mode). :class:`OnnxPolicy` refuses, with one
 clear message, a model whose contract differs from the configuration it is asked to serve.
 
 A model's ``policy_kind`` says what its network chooses: ``headings`` (one of the eight moves a
@@ -148,6 +148,29 @@ def served_spec(path: Path, meta: dict[str, str], spec: ObsSpec | None) -> ObsSp
         raise ValueError(f"{path}: bad observation spec in the model's metadata ({exc})") from None
 
 
+Opened = tuple[Path, object, dict[str, str]]
+"""What :func:`open_model` returns: the path, the onnxruntime session and the metadata."""
+
+
+def load_model(
+    model: str | Path | None,
+    kind: str,
+    spec: ObsSpec | None,
+    sensor: SensorModel | None,
+    fusion: str | None,
+    opened: Opened | None = None,
+) -> tuple[Path, object, dict[str, str], ObsSpec]:
+    """(path, session, metadata, spec) of a model of ``kind``, checked against the configuration
+    it is to serve (``spec``, else its own; ``sensor`` and ``fusion`` where given); ``opened``:
+    :func:`open_model`'s result where the caller has it already."""
+    path, session, meta = opened or open_model(model)
+    if model_kind(meta) != kind:
+        raise ValueError(f"{path}: the model chooses {model_kind(meta)}, not {kind}")
+    spec = served_spec(path, meta, spec)
+    check_contract(meta, spec, sensor, fusion)
+    return path, session, meta, spec
+
+
 class OnnxPolicy:
     """Greedy masked DDQN policy over headings from an exported ONNX file."""
 
@@ -159,12 +182,11 @@ class OnnxPolicy:
         spec: ObsSpec | None = None,
         sensor: SensorModel | None = None,
         fusion: str | None = None,
+        opened: Opened | None = None,
     ) -> None:
-        self.path, self.session, self.meta = open_model(model)
-        if model_kind(self.meta) != "headings":
-            raise ValueError(f"{self.path}: the model chooses {model_kind(self.meta)}, not headings")
-        self.spec = served_spec(self.path, self.meta, spec)
-        check_contract(self.meta, self.spec, sensor, fusion)
+        self.path, self.session, self.meta, self.spec = load_model(
+            model, "headings", spec, sensor, fusion, opened
+        )
         self._checked: tuple | None = None
 
     def act(self, s: Situation) -> np.ndarray:

@@ -22,7 +22,7 @@ import runtime.option_input as option_input  # a module: it imports runtime.poli
 from runtime.belief import SensorModel
 from runtime.observe import ObsSpec
 from runtime.policies.base import Situation
-from runtime.policies.onnx import check_contract, model_kind, open_model, served_spec
+from runtime.policies.onnx import Opened, check_contract, load_model
 from runtime.policies.options import OptionPolicy
 
 CONTRACT_KEY = "option_contract"
@@ -55,13 +55,12 @@ class OnnxOptionPolicy(OptionPolicy):
         spec: ObsSpec | None = None,
         sensor: SensorModel | None = None,
         fusion: str | None = None,
+        opened: Opened | None = None,
     ) -> None:
         super().__init__()
-        self.path, self.session, self.meta = open_model(model)
-        if model_kind(self.meta) != "options":
-            raise ValueError(f"{self.path}: the model chooses {model_kind(self.meta)}, not options")
-        self.spec = served_spec(self.path, self.meta, spec)
-        check_contract(self.meta, self.spec, sensor, fusion)
+        self.path, self.session, self.meta, self.spec = load_model(
+            model, "options", spec, sensor, fusion, opened
+        )
         check_options(self.meta, self.spec)
         self._checked: tuple | None = None
 

@@ -24,9 +24,9 @@ from runtime.policies.revisit import RevisitPolicy
 def onnx_policy(model: str | Path | None = None, **kwargs: object) -> Policy:
     """The ``ddqn`` policy: an exported network over headings or over options, whichever the
     model file holds (its ``policy_kind``)."""
-    _, _, meta = open_model(model)
-    cls = OnnxOptionPolicy if model_kind(meta) == "options" else OnnxPolicy
-    return cls(model, **kwargs)
+    opened = open_model(model)
+    cls = OnnxOptionPolicy if model_kind(opened[2]) == "options" else OnnxPolicy
+    return cls(model, opened=opened, **kwargs)
 
 
 REGISTRY: dict[str, Callable[..., Policy]] = {
