@@ -12,8 +12,8 @@ same numbers:
   length in steps over the longest option's, and whether it is offered;
 * per option, the share of the cells in the windows along its line (those of its gain) that
   another boat's sensing disc has covered, from the poses this boat heard
-  (``runtime.policies.options.OthersLooks``): where the others have been, which the boat's own map shows only for
-  the scans fusion brought it (within ``R_c``);
+  (``runtime.policies.options.OthersLooks``): where the others have been, which the boat's
+  own map shows only for the scans fusion brought it (within ``R_c``);
 * the completion test on the boat's own map: ``log10`` of its two sums over their budgets,
   clipped to ``+-RISK_CLIP`` and scaled to ``+-1`` (what is still needed, as this boat sees it);
 * every other vehicle it knows of, nearest first, ``OTHERS`` of them: its offset over the

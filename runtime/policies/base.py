@@ -57,12 +57,13 @@ class Situation:
     that finishes the mission goes back for."""
     swarm_goal: np.ndarray | None = None
     """(V, N, 2) each vehicle's option goal as its poses last relayed it (an agent's; ``None``
-    in the simulator, whose option policies hold every vehicle's: ``runtime.option_input``)."""
+    in the simulator, whose option policies hold every vehicle's:
+    ``runtime.policies.options.with_goals``)."""
     swarm_goal_known: np.ndarray | None = None
     """(V, N) which of those goals were heard (the vehicle flies an option, its pose counts)."""
     others_looked: np.ndarray | None = None
     """(V, H, W) per row, the steps each cell lay in another boat's sensing disc, from the poses
-    it heard (``runtime.option_input.OthersLooks``; an option policy fills it in)."""
+    it heard (``runtime.policies.options.OthersLooks``; an option policy fills it in)."""
 
     def policy_input(self) -> np.ndarray:
         """The (V, spec.size) float32 network input, contiguous: what a learned policy sees."""
