@@ -36,17 +36,26 @@ def save_checkpoint(
     )
 
 
-def load_checkpoint(path: Path) -> tuple[TrainConfig, VehicleQ, dict]:
-    """(config, online network, raw checkpoint) of a checkpoint; a clear error if it is not one."""
-    from trainer.ddqn import TrainConfig  # trainer.ddqn imports this module for its loop
-
+def read_checkpoint(path: Path) -> dict:
+    """The raw checkpoint at ``path`` (of either trainer); a clear error if it is not one."""
     try:
         ck = torch.load(path, map_location="cpu", weights_only=False)
-        config = ck["config"]
     except FileNotFoundError:
         raise
     except Exception as exc:  # torch raises many kinds for a file that is not a checkpoint
         raise ValueError(f"{path}: not a usv-swarm training checkpoint ({exc.__class__.__name__})") from None
+    if not isinstance(ck, dict) or not isinstance(ck.get("config"), dict):
+        raise ValueError(f"{path}: not a usv-swarm training checkpoint (no config)")
+    return ck
+
+
+def load_checkpoint(path: Path, ck: dict | None = None) -> tuple[TrainConfig, VehicleQ, dict]:
+    """(config, online network, raw checkpoint) of a checkpoint (``ck``: the file as
+    :func:`read_checkpoint` read it, where the caller has it); a clear error if it is not one."""
+    from trainer.ddqn import TrainConfig  # trainer.ddqn imports this module for its loop
+
+    ck = read_checkpoint(path) if ck is None else ck
+    config = ck["config"]
     # fields of features this version no longer has are dropped: a run that used one has a
     # network of another input width, refused below
     known = {f.name for f in dataclasses.fields(TrainConfig)}

@@ -32,7 +32,7 @@ from torch import nn
 
 from runtime.grid import HEADING_NAMES
 from runtime.observe import OBS_SPEC_VERSION
-from trainer.checkpoint import load_checkpoint
+from trainer.checkpoint import load_checkpoint, read_checkpoint
 from trainer.network import QNetwork
 
 
@@ -88,13 +88,14 @@ def export(
     options has one) to ``out``; return the metadata written, with the parity figures."""
     from trainer.options_ddqn import is_option_checkpoint, load_options
 
-    if is_option_checkpoint(ckpt):
+    ck = read_checkpoint(ckpt)  # once: either trainer's loader takes it as read
+    if is_option_checkpoint(ck):
         from runtime.option_input import option_contract
         from runtime.options import OPTIONS, RULE_OPTION
 
         if vehicle != 0:
             raise ValueError(f"vehicle {vehicle} out of range: a run over options has one network")
-        otc, net = load_options(ckpt)
+        otc, net = load_options(ckpt, ck)
         cfg = otc.mission(otc.scenarios[0])
         penalty = torch.full((OPTIONS,), float(otc.deviation_margin))
         penalty[RULE_OPTION] = 0.0
@@ -104,7 +105,7 @@ def export(
         return write_onnx(
             _Exported(net, penalty), contract["input_size"], OPTIONS, out, meta, rtol, atol, samples
         )
-    tc, q, _ = load_checkpoint(ckpt)
+    tc, q, _ = load_checkpoint(ckpt, ck)
     if not 0 <= vehicle < len(q.nets):
         raise ValueError(f"vehicle {vehicle} out of range: the checkpoint has {len(q.nets)} network(s)")
     cfg = tc.mission(tc.scenarios[0])

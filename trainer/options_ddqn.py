@@ -41,6 +41,7 @@ from runtime.policies.base import Situation
 from runtime.policies.finish import FinishPolicy
 from runtime.policies.options import OptionPolicy, OthersLooks, fly, with_goals
 from sim_bridge.batch import BatchCore
+from trainer.checkpoint import read_checkpoint
 from trainer.ddqn import ddqn_target
 from trainer.network import QNetwork, masked_argmax
 from trainer.options_config import OptionTrainConfig
@@ -294,19 +295,16 @@ def save(path: Path, q: QNetwork, target: QNetwork, opt, tc: OptionTrainConfig, 
     )
 
 
-def is_option_checkpoint(path: Path) -> bool:
-    """Whether ``path`` is a checkpoint of this trainer (its config has ``total_decisions``);
-    False for any other file, which the heading trainer's loader then judges."""
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
-        return isinstance(ck, dict) and "total_decisions" in ck.get("config", {})
-    except Exception:  # torch raises many kinds for a file that is not a checkpoint
-        return False
+def is_option_checkpoint(ck: dict) -> bool:
+    """Whether the checkpoint ``ck`` (``trainer.checkpoint.read_checkpoint``) is this trainer's:
+    its config has ``total_decisions``."""
+    return "total_decisions" in ck["config"]
 
 
-def load_options(path: Path) -> tuple[OptionTrainConfig, QNetwork]:
-    """(config, online network in eval mode) of a checkpoint of this trainer."""
-    ck = torch.load(path, map_location="cpu", weights_only=False)
+def load_options(path: Path, ck: dict | None = None) -> tuple[OptionTrainConfig, QNetwork]:
+    """(config, online network in eval mode) of a checkpoint of this trainer (``ck``: the file
+    as read, where the caller has it)."""
+    ck = read_checkpoint(path) if ck is None else ck
     tc = OptionTrainConfig(**{**ck["config"], "scenarios": tuple(ck["config"]["scenarios"])})
     q = new_network(tc)
     q.load_state_dict(ck["q"])
