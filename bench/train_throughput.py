@@ -27,43 +27,44 @@ import json
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import machine
 
 from sim_bridge import kernel
-from trainer.checkpoint import load_checkpoint
+from trainer.checkpoint import read_checkpoint
 from trainer.ddqn import TrainConfig, train
 
 SCENARIOS = "paper-c3,paper-t5,paper-t1"
 
 
-def run(tc: TrainConfig) -> dict:
+def run(tc: object, train_fn: Callable = train, counter: str = "step") -> dict:
+    """One run of ``train_fn`` on ``tc`` in a fresh folder: its transitions (the checkpoint's
+    ``counter``), gradient steps and wall time."""
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        final = train(tc, Path(tmp), progress=False)
+        final = train_fn(tc, Path(tmp), progress=False)
         wall = time.perf_counter() - t0
-        state = load_checkpoint(final)[2]["state"]
-    return {"transitions": state["step"], "grad_steps": state["grad_steps"], "wall_s": wall}
+        state = read_checkpoint(final)["state"]
+    return {"transitions": state[counter], "grad_steps": state["grad_steps"], "wall_s": wall}
 
 
-def run_options(otc) -> dict:
-    import torch
-
-    from trainer.options_ddqn import train as train_options
-
-    with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        final = train_options(otc, Path(tmp), progress=False)
-        wall = time.perf_counter() - t0
-        state = torch.load(final, weights_only=False)["state"]
-    return {"transitions": state["decisions"], "grad_steps": state["grad_steps"], "wall_s": wall}
+def print_rates(rows: dict[str, dict], unit: str, total: int) -> None:
+    """Each run's ``unit``/s (stored in its row as ``<unit>_per_s``), gradient steps/s and the
+    hours ``total`` of them would take at that rate."""
+    print(f"{'loop':10s} {unit + '/s':>14s} {'grad steps/s':>13s} {f'{total:,} {unit}':>20s}")
+    for name, r in rows.items():
+        rate = r["transitions"] / r["wall_s"]
+        r[f"{unit}_per_s"], r["grad_steps_per_s"] = rate, r["grad_steps"] / r["wall_s"]
+        print(f"{name:10s} {rate:14,.0f} {r['grad_steps_per_s']:13,.0f} {total / rate / 3600:18.1f} h")
 
 
 def options_main(args: argparse.Namespace) -> None:
     from runtime.option_input import option_input_size
     from trainer.options_config import OptionTrainConfig
+    from trainer.options_ddqn import train as train_options
 
     names = tuple(args.scenario.split(",")) if args.scenario != SCENARIOS else ("paper-c2",)
     base = OptionTrainConfig(
@@ -73,6 +74,10 @@ def options_main(args: argparse.Namespace) -> None:
         threads=args.threads,
         eval_every=0,
     )
+
+    def run_options(otc: OptionTrainConfig) -> dict:
+        return run(otc, train_options, "decisions")
+
     run_options(dataclasses.replace(base, total_decisions=1_000, learning_starts=500))  # warm-up
     recipe = OptionTrainConfig().total_decisions  # the hours are the recipe's run
     rows = {
@@ -83,11 +88,7 @@ def options_main(args: argparse.Namespace) -> None:
         f"\n{','.join(names)}, options, input {option_input_size(base.mission(names[0]).obs.size)}, {args.num_envs} episodes "
         f"per core, {args.steps} decisions, batch {base.batch_size} every {base.decisions_per_update} decisions"
     )
-    print(f"{'loop':10s} {'decisions/s':>12s} {'grad steps/s':>13s} {f'{recipe:,} decisions':>18s}")
-    for name, r in rows.items():
-        rate = r["transitions"] / r["wall_s"]
-        r["decisions_per_s"], r["grad_steps_per_s"] = rate, r["grad_steps"] / r["wall_s"]
-        print(f"{name:10s} {rate:12,.0f} {r['grad_steps_per_s']:13,.0f} {recipe / rate / 3600:16.1f} h")
+    print_rates(rows, "decisions", recipe)
     if args.json:
         args.json.write_text(json.dumps({"machine": machine(), "options": True, **rows}, indent=2))
 
@@ -135,11 +136,7 @@ def main() -> None:
         f"\n{args.scenario}, evidence fusion, {view}, obs {base.mission(base.scenarios[0]).obs.size}, {args.num_envs} episodes per core step, {args.steps} transitions, "
         f"batch {base.batch_size} x {base.gradient_steps} gradient steps per core step"
     )
-    print(f"{'loop':10s} {'transitions/s':>14s} {'grad steps/s':>13s} {'1e7 transitions':>16s}")
-    for name, r in rows.items():
-        rate = r["transitions"] / r["wall_s"]
-        r["transitions_per_s"], r["grad_steps_per_s"] = rate, r["grad_steps"] / r["wall_s"]
-        print(f"{name:10s} {rate:14,.0f} {r['grad_steps_per_s']:13,.0f} {1e7 / rate / 3600:14.1f} h")
+    print_rates(rows, "transitions", 10_000_000)
     if args.json:
         args.json.write_text(json.dumps({"machine": machine(), "step_path": step_path, **rows}, indent=2))
 
